@@ -1,0 +1,49 @@
+"""jaxarm: a differentiable, vectorised simulator of classical robot joint control.
+
+Lewis, Dawson & Abdallah, *Robot Manipulator Control*, Section 3.4: the
+two-link planar elbow arm, the motor model, the control laws of Table 3.4-1,
+torque saturation and anti-windup, in pure JAX.
+"""
+
+from jaxarm.antiwindup import back_calculation, clamping, observer_polynomial, with_antiwindup
+from jaxarm.arm import RigidArm, TwoLinkArm
+from jaxarm.controllers import (
+    LAWS,
+    Controller,
+    Gains,
+    Observation,
+    acceleration_feedforward,
+    approximate_computed_torque,
+    classical_pd,
+    classical_pid,
+    get_law,
+    pd_computed_torque,
+    pd_gravity,
+    pid_computed_torque,
+)
+from jaxarm.digital import digital_pid, position_only
+from jaxarm.motor import JointModel, Motor, MotorDrivenArm, decoupled_joint_model
+from jaxarm.rollout import (
+    Simulation,
+    Summary,
+    Trace,
+    batch_gains,
+    enable_float64,
+    evaluate,
+    evaluate_batch,
+    rollout,
+    saturate,
+)
+from jaxarm.trajectory import Quintic, Reference, SetPoint, Sinusoid
+
+__version__ = "0.1.0"
+
+BOOK_X0 = (0.1, 0.0, 0.0, 0.0)
+"""Initial state of the book's Examples 3.4-1 ... 3.4-4 (inferred from reproductions)."""
+
+
+def book_simulation(controller=classical_pid, u_max=float("inf"), **overrides) -> Simulation:
+    """Example 3.4-4's setup: book arm and sinusoid, x0 = BOOK_X0, dt = 1 ms, 10 s."""
+    kw = dict(controller=controller, x0=BOOK_X0, dt=1e-3, duration=10.0, u_max=u_max)
+    kw.update(overrides)
+    return Simulation(**kw)

@@ -1,0 +1,107 @@
+"""Frozen dataclasses that are JAX pytrees.
+
+Fields listed in ``static`` go into the tree structure (hashable, compared by
+value, never traced); every other field is a leaf.  Unflattening bypasses
+``__init__``/``__post_init__``, so validation in ``__post_init__`` runs only
+when a user builds the object, never on tracers inside a transformation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import numpy as np
+
+
+def pytree_dataclass(cls=None, *, static: tuple[str, ...] = ()):
+    def wrap(cls):
+        data: list[str] = []
+        user_post_init = getattr(cls, "__post_init__", None)
+
+        def __post_init__(self):
+            # Sequences given for numeric fields become arrays (one leaf each).
+            for n in data:
+                v = getattr(self, n)
+                if isinstance(v, (tuple, list)):
+                    object.__setattr__(self, n, np.asarray(v, dtype=float))
+            if user_post_init is not None:
+                user_post_init(self)
+
+        cls.__post_init__ = __post_init__
+        cls = dataclasses.dataclass(frozen=True)(cls)
+        names = [f.name for f in dataclasses.fields(cls)]
+        data[:] = [n for n in names if n not in static]
+        meta = tuple(n for n in names if n in static)
+
+        def flatten_with_keys(obj):
+            children = [(jax.tree_util.GetAttrKey(n), getattr(obj, n)) for n in data]
+            return children, tuple(getattr(obj, n) for n in meta)
+
+        def flatten(obj):
+            return [getattr(obj, n) for n in data], tuple(getattr(obj, n) for n in meta)
+
+        def unflatten(aux, children):
+            obj = object.__new__(cls)
+            for n, v in zip(data, children):
+                object.__setattr__(obj, n, v)
+            for n, v in zip(meta, aux):
+                object.__setattr__(obj, n, v)
+            return obj
+
+        jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
+        return cls
+
+    return wrap if cls is None else wrap(cls)
+
+
+def replace(obj, **changes):
+    """``dataclasses.replace`` that re-runs validation on the new values."""
+    return dataclasses.replace(obj, **changes)
+
+
+def is_concrete(x: Any) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def check_finite(name: str, value: Any) -> None:
+    """Raise if a concrete value holds NaN or inf; tracers are left alone."""
+    if value is None or not is_concrete(value) or callable(value):
+        return
+    arr = np.asarray(value)
+    if arr.dtype.kind in "fc" and not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite (got {arr.tolist()})")
+
+
+def check_positive(name: str, value: Any, *, allow_zero: bool = False) -> None:
+    """Raise unless every element of a concrete value is > 0 (or >= 0)."""
+    if not is_concrete(value):
+        return
+    check_finite(name, value)
+    arr = np.asarray(value)
+    bad = arr < 0 if allow_zero else arr <= 0
+    if np.any(bad):
+        rng = "[0, inf)" if allow_zero else "(0, inf)"
+        raise ValueError(f"{name} must be in {rng} (got {arr.tolist()})")
+
+
+def check_shape(name: str, value: Any, n: int) -> None:
+    """Per-joint quantities are scalars (broadcast) or length-n vectors."""
+    shape = np.shape(value)
+    if shape not in ((), (n,)):
+        raise ValueError(
+            f"{name} must be a scalar or have shape ({n},) for {n} joints (got shape {shape})"
+        )
+
+
+def check_period(name: str, period: float, dt: float) -> int:
+    """Return period/dt as an int, or raise if it is not a whole number of steps."""
+    ratio = period / dt
+    k = int(round(ratio))
+    if k < 1 or not math.isclose(ratio, k, rel_tol=1e-9, abs_tol=1e-9):
+        raise ValueError(
+            f"{name} must be a whole multiple (>= 1) of dt={dt} (got {period}, ratio {ratio:.6g})"
+        )
+    return k

@@ -1,0 +1,151 @@
+"""Rigid-arm dynamics: the two-link planar elbow arm and the plant interface.
+
+The robot model of Table 3.4-1:
+
+    M(q) q'' + V(q, q') + F_v q' + F_d(q') + G(q) + tau_d = tau
+    N(q, q') = V(q, q') + F_v q' + F_d(q') + G(q)
+
+A plant is any pytree with the methods of :class:`RigidArm`: ``mass_matrix``,
+``coriolis``, ``gravity`` (model specific) and the shared ``friction``,
+``nonlinear``, ``forward_dynamics``, ``inverse_dynamics``, ``input_gain`` and
+``nominal_inertia``.  Control laws see a plant only through these methods, so an
+n-link arm is added by writing the three model-specific ones.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax.numpy as jnp
+
+from jaxarm._pytree import check_finite, check_positive, check_shape, pytree_dataclass
+
+Array = Any
+
+
+def solve(M: Array, b: Array) -> Array:
+    """Solve M x = b for a symmetric positive-definite M (closed form for n = 2)."""
+    if M.shape == (2, 2):
+        det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+        return jnp.stack(
+            [M[1, 1] * b[0] - M[0, 1] * b[1], M[0, 0] * b[1] - M[1, 0] * b[0]]
+        ) / det
+    return jnp.linalg.solve(M, b)
+
+
+class RigidArm:
+    """Methods shared by every rigid arm; subclasses give M, V and G."""
+
+    n_joints: int
+
+    def mass_matrix(self, q: Array) -> Array:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def coriolis(self, q: Array, qdot: Array) -> Array:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def gravity(self, q: Array) -> Array:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def friction(self, qdot: Array) -> Array:
+        """F_v q' + F_d(q'), the Coulomb part smoothed as fc tanh(q'/fc_width)."""
+        return self.fv * qdot + self.fc * jnp.tanh(qdot / self.fc_width)
+
+    def nonlinear(self, q: Array, qdot: Array) -> Array:
+        """N(q, q') = V + F_v q' + F_d(q') + G (Table 3.4-1)."""
+        return self.coriolis(q, qdot) + self.friction(qdot) + self.gravity(q)
+
+    def input_gain(self) -> Array:
+        """Generalised joint force per unit plant input (torque input: 1)."""
+        return jnp.ones(self.n_joints, dtype=jnp.result_type(self.m1))
+
+    def nominal_inertia(self) -> Array:
+        """Constant part of diag M(q), per unit plant input: the J of (3.4-58)."""
+        return self.constant_inertia() / self.input_gain()
+
+    def forward_dynamics(self, q: Array, qdot: Array, u: Array, tau_d: Array = 0.0) -> Array:
+        """q'' = M^-1 (b u - N - tau_d), b the input gain."""
+        return solve(self.mass_matrix(q), self.input_gain() * u - self.nonlinear(q, qdot) - tau_d)
+
+    def inverse_dynamics(self, q: Array, qdot: Array, qddot: Array, tau_d: Array = 0.0) -> Array:
+        """The plant input u that produces q'' at (q, q')."""
+        return (self.mass_matrix(q) @ qddot + self.nonlinear(q, qdot) + tau_d) / self.input_gain()
+
+
+@pytree_dataclass
+class TwoLinkArm(RigidArm):
+    """Two-link planar elbow arm, point masses at the link ends (Example 3.2-2).
+
+    q1 is measured from the horizontal, q2 relative to link 1, gravity along -y.
+    ``fv`` and ``fc`` are per-joint viscous and Coulomb friction coefficients
+    (scalars broadcast); ``fc_width`` (rad/s) is the velocity over which the
+    smoothed Coulomb term reaches 76 % of ``fc``.  Defaults: the book's arm, no
+    friction.
+    """
+
+    m1: float = 1.0
+    m2: float = 1.0
+    a1: float = 1.0
+    a2: float = 1.0
+    g: float = 9.8
+    fv: Any = 0.0
+    fc: Any = 0.0
+    fc_width: float = 0.01
+
+    n_joints = 2
+
+    def __post_init__(self):
+        for name in ("m1", "m2", "a1", "a2", "fc_width"):
+            check_positive(name, getattr(self, name))
+        check_finite("g", self.g)
+        for name in ("fv", "fc"):
+            check_shape(name, getattr(self, name), 2)
+            check_positive(name, getattr(self, name), allow_zero=True)
+
+    def mass_matrix(self, q):
+        m1, m2, a1, a2 = self.m1, self.m2, self.a1, self.a2
+        c2 = jnp.cos(q[1])
+        m12 = m2 * a2**2 + m2 * a1 * a2 * c2
+        m11 = (m1 + m2) * a1**2 + m2 * a2**2 + 2 * m2 * a1 * a2 * c2
+        m22 = m2 * a2**2 * jnp.ones_like(c2)
+        return jnp.stack([jnp.stack([m11, m12]), jnp.stack([m12, m22])])
+
+    def coriolis_matrix(self, q, qdot):
+        """V_m(q, q') with V = V_m q'; M' - 2 V_m is skew-symmetric (Table 2.3-1)."""
+        h = self.m2 * self.a1 * self.a2 * jnp.sin(q[1])
+        z = jnp.zeros_like(h)
+        return jnp.stack(
+            [jnp.stack([-h * qdot[1], -h * (qdot[0] + qdot[1])]), jnp.stack([h * qdot[0], z])]
+        )
+
+    def coriolis(self, q, qdot):
+        h = self.m2 * self.a1 * self.a2 * jnp.sin(q[1])
+        return jnp.stack([-h * (2 * qdot[0] * qdot[1] + qdot[1] ** 2), h * qdot[0] ** 2])
+
+    def gravity(self, q):
+        c12 = jnp.cos(q[0] + q[1])
+        return jnp.stack(
+            [
+                (self.m1 + self.m2) * self.g * self.a1 * jnp.cos(q[0]) + self.m2 * self.g * self.a2 * c12,
+                self.m2 * self.g * self.a2 * c12,
+            ]
+        )
+
+    def gravity_bound(self):
+        """Per-joint bound g_b on |G(q)| over all q (Table 2.3-1)."""
+        return jnp.stack(
+            [(self.m1 + self.m2) * self.g * self.a1 + self.m2 * self.g * self.a2, self.m2 * self.g * self.a2]
+        )
+
+    def constant_inertia(self):
+        """The constant portion m_ii of diag M(q): its mean over q2."""
+        m1, m2, a1, a2 = self.m1, self.m2, self.a1, self.a2
+        return jnp.stack([(m1 + m2) * a1**2 + m2 * a2**2, m2 * a2**2])
+
+    def kinetic_energy(self, q, qdot):
+        return 0.5 * qdot @ self.mass_matrix(q) @ qdot
+
+    def potential_energy(self, q):
+        y1 = self.a1 * jnp.sin(q[0])
+        y2 = y1 + self.a2 * jnp.sin(q[0] + q[1])
+        return self.g * (self.m1 * y1 + self.m2 * y2)

@@ -1,0 +1,202 @@
+"""Control laws of Table 3.4-1 behind one interface.
+
+A controller is ``Controller(init, step)``, two pure functions:
+
+    init(n_joints, dtype) -> state
+    step(gains, state, plant, obs, ref, dt) -> (u, new_state)
+
+``plant`` is the model the law may use (M, N, G, input gain), ``obs`` the
+measured :class:`Observation`, ``ref`` the desired :class:`Reference` and
+``dt`` the control period (the rollout holds ``u`` over it, zero-order hold).
+``u`` is the commanded plant input: joint torque for a bare arm, armature
+voltage for a :class:`~jaxarm.motor.MotorDrivenArm`.  Laws written in Table
+3.4-1 as a torque tau are mapped through the plant's input gain b (u = tau/b).
+Integrating laws keep the integrator state ``eps`` (epsilon' = e), advanced by
+forward Euler once per control period: eps_{k+1} = eps_k + dt e_k.
+
+Gains are :class:`Gains`; each of kp, kv, ki is a scalar (all joints) or a
+per-joint vector.  Saturation is not a law: the rollout clips ``u`` at the
+actuator limits; anti-windup wrappers live in :mod:`jaxarm.antiwindup`.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable, NamedTuple
+
+import jax.numpy as jnp
+
+from jaxarm._pytree import check_finite, pytree_dataclass
+
+__all__ = [
+    "Controller",
+    "Gains",
+    "Observation",
+    "PIDState",
+    "acceleration_feedforward",
+    "approximate_computed_torque",
+    "classical_pd",
+    "classical_pid",
+    "pd_computed_torque",
+    "pd_gravity",
+    "pid_computed_torque",
+    "LAWS",
+    "get_law",
+]
+
+
+class Controller(NamedTuple):
+    init: Callable
+    step: Callable
+    name: str = "controller"
+    integrating: bool = False
+
+
+class Observation(NamedTuple):
+    """What a law measures at a sample: time, joint angles and rates, and the actuator limit."""
+
+    t: Any
+    q: Any
+    qdot: Any
+    u_max: Any
+
+
+class PIDState(NamedTuple):
+    eps: Any  # integral of the tracking error, (3.4-59)
+
+
+@pytree_dataclass
+class Gains:
+    """PD/PID gains; each a scalar (every joint) or a per-joint vector."""
+
+    kp: Any = 100.0
+    kv: Any = 20.0
+    ki: Any = 0.0
+
+    def __post_init__(self):
+        for k in ("kp", "kv", "ki"):
+            check_finite(k, getattr(self, k))
+
+    @classmethod
+    def critical(cls, wn, ki=0.0):
+        """Critically damped PD gains kp = wn^2, kv = 2 wn (Example 3.4-4, eq. 2)."""
+        wn = jnp.asarray(wn)
+        return cls(kp=wn**2, kv=2 * wn, ki=ki)
+
+
+def _no_state(n, dtype):
+    return ()
+
+
+def _pid_state(n, dtype):
+    return PIDState(eps=jnp.zeros(n, dtype))
+
+
+def _errors(obs, ref):
+    return ref.q - obs.q, ref.qdot - obs.qdot
+
+
+def _pd_step(gains, state, plant, obs, ref, dt):
+    e, edot = _errors(obs, ref)
+    return gains.kv * edot + gains.kp * e, state  # (3.4-54); Table 3.4-1, classical PD
+
+
+def _pid_step(gains, state, plant, obs, ref, dt):
+    e, edot = _errors(obs, ref)
+    u = gains.kv * edot + gains.kp * e + gains.ki * state.eps  # (3.4-59); Table 3.4-1, classical PID
+    return u, PIDState(eps=state.eps + dt * e)
+
+
+def _pd_gravity_step(gains, state, plant, obs, ref, dt):
+    e, edot = _errors(obs, ref)
+    tau = gains.kv * edot + gains.kp * e + plant.gravity(obs.q)  # Table 3.4-1, PD-gravity
+    return tau / plant.input_gain(), state
+
+
+def _feedforward_step(gains, state, plant, obs, ref, dt):
+    e, edot = _errors(obs, ref)
+    u = gains.kv * edot + gains.kp * e + plant.nominal_inertia() * ref.qddot  # (3.4-58)
+    return u, state
+
+
+def _computed_torque(M_hat, N_hat, plant, obs, ref, outer):
+    tau = M_hat(plant, obs.q) @ (ref.qddot + outer) + N_hat(plant, obs.q, obs.qdot, ref)
+    return tau / plant.input_gain()
+
+
+def _exact_M(plant, q):
+    return plant.mass_matrix(q)
+
+
+def _exact_N(plant, q, qdot, ref):
+    return plant.nonlinear(q, qdot)
+
+
+def _ct_step(gains, state, plant, obs, ref, dt):
+    e, edot = _errors(obs, ref)
+    # Table 3.4-1, PD computed torque: tau = M(q)(qdd_d + Kv e' + Kp e) + N(q, q')
+    return _computed_torque(_exact_M, _exact_N, plant, obs, ref, gains.kv * edot + gains.kp * e), state
+
+
+def _pid_ct_step(gains, state, plant, obs, ref, dt):
+    e, edot = _errors(obs, ref)
+    outer = gains.kv * edot + gains.kp * e + gains.ki * state.eps
+    # Table 3.4-1, PID computed torque
+    return _computed_torque(_exact_M, _exact_N, plant, obs, ref, outer), PIDState(eps=state.eps + dt * e)
+
+
+classical_pd = Controller(_no_state, _pd_step, "classical_pd")
+classical_pid = Controller(_pid_state, _pid_step, "classical_pid", integrating=True)
+pd_gravity = Controller(_no_state, _pd_gravity_step, "pd_gravity")
+acceleration_feedforward = Controller(_no_state, _feedforward_step, "acceleration_feedforward")
+pd_computed_torque = Controller(_no_state, _ct_step, "pd_computed_torque")
+pid_computed_torque = Controller(_pid_state, _pid_ct_step, "pid_computed_torque", integrating=True)
+
+
+def identity_mass(plant, q):
+    """M_hat = I of (3.4-50)."""
+    return jnp.eye(plant.n_joints, dtype=q.dtype)
+
+
+def minus_desired_acceleration(plant, q, qdot, ref):
+    """N_hat = -qdd_d of (3.4-50): with M_hat = I it reduces the law to independent joint PD."""
+    return -ref.qddot
+
+
+@functools.cache
+def approximate_computed_torque(M_hat: Callable = identity_mass, N_hat: Callable = minus_desired_acceleration):
+    """Approximate computed torque tau = M_hat (qdd_d - u) + N_hat, u = -(Kv e' + Kp e) (3.4-43).
+
+    ``M_hat(plant, q)`` and ``N_hat(plant, q, qdot, ref)`` are the estimates.
+    The defaults are the choice (3.4-50), which gives independent joint PD
+    control tau = Kv e' + Kp e (3.4-51).  Passing the plant's own
+    ``mass_matrix`` and ``nonlinear`` gives exact computed torque.
+    """
+
+    def step(gains, state, plant, obs, ref, dt):
+        e, edot = _errors(obs, ref)
+        return _computed_torque(M_hat, N_hat, plant, obs, ref, gains.kv * edot + gains.kp * e), state
+
+    return Controller(_no_state, step, "approximate_computed_torque")
+
+
+LAWS = {
+    c.name: c
+    for c in (
+        classical_pd,
+        classical_pid,
+        pd_gravity,
+        acceleration_feedforward,
+        pd_computed_torque,
+        pid_computed_torque,
+    )
+}
+
+
+def get_law(name: str) -> Controller:
+    """Look a law up by name; raises ValueError listing the known names."""
+    from jaxarm.digital import digital_pid  # noqa: F401  (registers itself)
+
+    if name not in LAWS:
+        raise ValueError(f"law must be one of {sorted(LAWS)} (got {name!r})")
+    return LAWS[name]

@@ -1,0 +1,332 @@
+"""The rollout: one ``lax.scan`` over control samples, RK4 plant steps inside.
+
+The control input is computed once per control period T and held over it
+(zero-order hold), as the book's TRESP holds it over each RK period.  With
+``control_period == dt`` that is continuous control in the book's sense; with
+T a multiple of dt it is digital control (Section 3.5).  Holding the input
+(rather than re-evaluating the law at the RK stages) keeps the law's state a
+discrete-time state, updated once per sample, and evaluates the law once per
+step: the cheaper and, for digital control, the physically right choice.
+
+Everything numeric -- gains, plant parameters, trajectory, limits, initial
+state -- is a traced argument, so ``jax.vmap`` over any of them is one line
+and ``jax.grad``/``jax.jvp`` go through.  Two outputs share one scan:
+:func:`rollout` returns the full :class:`Trace`, :func:`evaluate` only the
+running :class:`Summary` (cost sums), so large batches never store traces.
+
+A rollout that leaves the state bound (|q|, |q'| > ``state_bound``, or a
+non-finite value) is frozen at its last good state and flagged ``diverged``;
+its error keeps accumulating, so costs are large but finite, and so are their
+gradients.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxarm._pytree import check_finite, check_period, check_positive, check_shape, pytree_dataclass
+from jaxarm.arm import TwoLinkArm
+from jaxarm.controllers import Controller, Gains, Observation
+from jaxarm.integrate import rk4_step
+from jaxarm.trajectory import Sinusoid
+
+SATURATIONS = ("hard", "smooth")
+
+
+@pytree_dataclass(
+    static=("controller", "dt", "duration", "control_period", "saturation", "disturbance_fn", "dtype")
+)
+class Simulation:
+    """Everything but the gains that defines a rollout.
+
+    controller      a :class:`~jaxarm.controllers.Controller`
+    plant           arm (or motor-driven arm) simulated and seen by model-based laws
+    trajectory      desired motion, ``trajectory(t) -> Reference``
+    x0              initial (q, q') as a length-2n vector; ``None`` starts on the trajectory
+    dt              RK4 step (s), > 0
+    duration        horizon (s), a whole number of control periods
+    control_period  sample period T of the law (s), a whole multiple of dt; ``None`` = dt
+    u_max           actuator limit |u| <= u_max per joint (inf = none)
+    saturation      ``"hard"`` clip, or ``"smooth"`` u_max tanh(u/u_max) (differentiable)
+    tau_d           constant disturbance torque tau_d (Table 3.4-1), per joint
+    disturbance_fn  optional ``t -> tau_d(t)`` added to ``tau_d``
+    cost_window     (t_start, t_end) over which error terms of the Summary accumulate
+    state_bound     divergence threshold on |q| (rad) and |q'| (rad/s)
+    dtype           ``"float32"`` or ``"float64"`` (needs ``jaxarm.enable_float64()``)
+    """
+
+    controller: Controller
+    plant: Any = TwoLinkArm()
+    trajectory: Any = Sinusoid()
+    x0: Any = None
+    dt: float = 1e-3
+    duration: float = 10.0
+    control_period: Optional[float] = None
+    u_max: Any = math.inf
+    saturation: str = "hard"
+    tau_d: Any = 0.0
+    disturbance_fn: Optional[Callable] = None
+    cost_window: Any = (0.0, math.inf)
+    state_bound: float = 1e3
+    dtype: str = "float32"
+
+    def __post_init__(self):
+        if not isinstance(self.controller, Controller):
+            raise ValueError(f"controller must be a jaxarm Controller (got {type(self.controller).__name__})")
+        check_positive("dt", self.dt)
+        check_positive("duration", self.duration)
+        period = self.dt if self.control_period is None else self.control_period
+        check_positive("control_period", period)
+        check_period("control_period", period, self.dt)
+        check_period("duration", self.duration, period)
+        n = self.plant.n_joints
+        if self.trajectory.n_joints not in (1, n):
+            raise ValueError(f"trajectory must have {n} joints (got {self.trajectory.n_joints})")
+        if self.x0 is not None:
+            check_finite("x0", self.x0)
+            if np.shape(self.x0) != (2 * n,):
+                raise ValueError(f"x0 must have shape ({2 * n},) = (q, qdot) (got {np.shape(self.x0)})")
+        check_shape("u_max", self.u_max, n)
+        if not isinstance(self.u_max, jax.core.Tracer) and not np.all(np.asarray(self.u_max) > 0):
+            raise ValueError(f"u_max must be in (0, inf] (got {np.asarray(self.u_max).tolist()})")
+        if self.saturation not in SATURATIONS:
+            raise ValueError(f"saturation must be one of {SATURATIONS} (got {self.saturation!r})")
+        check_shape("tau_d", self.tau_d, n)
+        check_finite("tau_d", self.tau_d)
+        if np.shape(self.cost_window) != (2,):
+            raise ValueError("cost_window must be a pair (t_start, t_end)")
+        check_positive("state_bound", self.state_bound)
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"dtype must be 'float32' or 'float64' (got {self.dtype!r})")
+        if self.dtype == "float64" and not jax.config.jax_enable_x64:
+            raise ValueError("dtype='float64' needs 64-bit JAX: call jaxarm.enable_float64() first")
+
+    @property
+    def period(self) -> float:
+        return self.dt if self.control_period is None else self.control_period
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.period / self.dt))
+
+    @property
+    def samples(self) -> int:
+        return int(round(self.duration / self.period))
+
+    @property
+    def steps(self) -> int:
+        return self.samples * self.substeps
+
+
+class Summary(NamedTuple):
+    """Running sums over the rollout, per joint (Riemann sums at the step starts)."""
+
+    ise: Any  # integral of e^2 over the cost window
+    itae: Any  # integral of t |e| over the cost window
+    max_abs_error: Any  # max |e| over the cost window
+    effort: Any  # integral of u_applied^2
+    excess: Any  # integral of (|u_cmd| - u_max)_+^2, commanded beyond the limit
+    peak_command: Any  # max |u_cmd|
+    peak_applied: Any  # max |u_applied|
+    final_error: Any  # e at the end of the horizon
+    window_time: Any  # length of the cost window inside the horizon
+    diverged: Any  # left the state bound
+    diverged_at: Any  # time it did (inf if never)
+
+
+class Trace(NamedTuple):
+    """Time series at the start of every RK step (length ``sim.steps``)."""
+
+    t: Any
+    q: Any
+    qdot: Any
+    q_d: Any
+    e: Any
+    u_cmd: Any  # commanded input, held over the control period
+    u_applied: Any  # after saturation: what reaches the plant
+    ctrl_state: Any  # controller state used for that step
+    x_final: Any  # (q, q') at the end of the horizon
+    summary: Summary
+
+
+def enable_float64():
+    """Turn on 64-bit JAX so that ``Simulation(dtype="float64")`` can run."""
+    jax.config.update("jax_enable_x64", True)
+
+
+def _cast(tree, dtype):
+    def cast(x):
+        x = jnp.asarray(x)
+        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) or jnp.issubdtype(x.dtype, jnp.integer) else x
+
+    return jax.tree.map(cast, tree)
+
+
+def _check_gains(gains, n):
+    if not isinstance(gains, Gains):
+        raise ValueError(f"gains must be a jaxarm Gains (got {type(gains).__name__})")
+    for k in ("kp", "kv", "ki"):
+        check_shape(f"gains.{k}", getattr(gains, k), n)
+        check_finite(f"gains.{k}", getattr(gains, k))
+
+
+def saturate(u, u_max, kind):
+    """Hard clip, or the smooth u_max tanh(u/u_max); an infinite limit passes u through."""
+    if kind == "hard":
+        return jnp.clip(u, -u_max, u_max)
+    finite = jnp.isfinite(u_max)
+    safe = jnp.where(finite, u_max, 1.0)
+    return jnp.where(finite, safe * jnp.tanh(u / safe), u)
+
+
+def _run(sim: Simulation, gains: Gains, record: bool):
+    dtype = jnp.dtype(sim.dtype)
+    n = sim.plant.n_joints
+    plant, traj = _cast(sim.plant, dtype), _cast(sim.trajectory, dtype)
+    gains = _cast(gains, dtype)
+    u_max = jnp.broadcast_to(jnp.asarray(sim.u_max, dtype), (n,))
+    tau_d = jnp.broadcast_to(jnp.asarray(sim.tau_d, dtype), (n,))
+    w0, w1 = (jnp.asarray(w, dtype) for w in sim.cost_window)
+    dt, T = jnp.asarray(sim.dt, dtype), jnp.asarray(sim.period, dtype)
+    bound = jnp.asarray(sim.state_bound, dtype)
+    ctrl = sim.controller
+
+    if sim.x0 is None:
+        ref0 = traj(jnp.zeros((), dtype))
+        q0, qd0 = ref0.q * jnp.ones(n, dtype), ref0.qdot * jnp.ones(n, dtype)
+    else:
+        x0 = jnp.asarray(sim.x0, dtype)
+        q0, qd0 = x0[:n], x0[n:]
+
+    def disturbance(t):
+        return tau_d if sim.disturbance_fn is None else tau_d + sim.disturbance_fn(t)
+
+    def plant_step(x, t, u):
+        def f(t, x):
+            q, qd = x
+            return qd, plant.forward_dynamics(q, qd, u, disturbance(t))
+
+        return rk4_step(f, t, x, dt)
+
+    zeros = jnp.zeros(n, dtype)
+    summary0 = Summary(
+        ise=zeros, itae=zeros, max_abs_error=zeros, effort=zeros, excess=zeros,
+        peak_command=zeros, peak_applied=zeros, final_error=zeros,
+        window_time=jnp.zeros((), dtype), diverged=jnp.zeros((), bool),
+        diverged_at=jnp.asarray(jnp.inf, dtype),
+    )
+
+    def substep(carry, j, k, u_cmd, u_app):
+        x, s = carry
+        t = (k * sim.substeps + j) * dt
+        ref = traj(t)
+        e = ref.q - x[0]
+        w = ((t >= w0) & (t < w1)).astype(dtype)
+        x_new = plant_step(x, t, u_app)
+        ok = ~s.diverged & jnp.all(jnp.isfinite(x_new[0]) & jnp.isfinite(x_new[1]))
+        ok &= jnp.all(jnp.abs(x_new[0]) <= bound) & jnp.all(jnp.abs(x_new[1]) <= bound)
+        x_new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), x_new, x)
+        over = jnp.maximum(jnp.abs(u_cmd) - u_max, 0.0)
+        s = Summary(
+            ise=s.ise + w * dt * e**2,
+            itae=s.itae + w * dt * t * jnp.abs(e),
+            max_abs_error=jnp.maximum(s.max_abs_error, w * jnp.abs(e)),
+            effort=s.effort + dt * u_app**2,
+            excess=s.excess + dt * over**2,
+            peak_command=jnp.maximum(s.peak_command, jnp.abs(u_cmd)),
+            peak_applied=jnp.maximum(s.peak_applied, jnp.abs(u_app)),
+            final_error=s.final_error,
+            window_time=s.window_time + w * dt,
+            diverged=s.diverged | ~ok,
+            diverged_at=jnp.where(s.diverged | ok, s.diverged_at, t + dt),
+        )
+        out = (t, x[0], x[1], ref.q, e) if record else None
+        return (x_new, s), out
+
+    def sample(carry, k):
+        x, cstate, s = carry
+        t = k * T
+        obs = Observation(t, x[0], x[1], u_max)
+        u_cmd, cstate_new = ctrl.step(gains, cstate, plant, obs, traj(t), T)
+        u_app = saturate(u_cmd, u_max, sim.saturation)
+        (x, s), out = jax.lax.scan(
+            lambda c, j: substep(c, j, k, u_cmd, u_app), (x, s), jnp.arange(sim.substeps)
+        )
+        rec = (out, u_cmd, u_app, cstate) if record else None
+        return (x, cstate_new, s), rec
+
+    carry0 = ((q0, qd0), ctrl.init(n, dtype), summary0)
+    (x, _, s), rec = jax.lax.scan(sample, carry0, jnp.arange(sim.samples))
+    t_end = jnp.asarray(sim.duration, dtype)
+    s = s._replace(final_error=traj(t_end).q - x[0])
+    if not record:
+        return s
+    (t, q, qd, qdes, e), u_cmd, u_app, cstates = rec
+    flat = lambda a: a.reshape((-1,) + a.shape[2:])
+    held = lambda a: jnp.repeat(a, sim.substeps, axis=0)
+    return Trace(
+        t=flat(t), q=flat(q), qdot=flat(qd), q_d=flat(qdes), e=flat(e),
+        u_cmd=held(u_cmd), u_applied=held(u_app), ctrl_state=jax.tree.map(held, cstates),
+        x_final=jnp.concatenate(x), summary=s,
+    )
+
+
+_run_jit = jax.jit(_run, static_argnames=("record",))
+
+
+def _validated(sim, gains):
+    if not isinstance(sim, Simulation):
+        raise ValueError(f"sim must be a jaxarm Simulation (got {type(sim).__name__})")
+    _check_gains(gains, sim.plant.n_joints)
+
+
+def rollout(sim: Simulation, gains: Gains) -> Trace:
+    """Simulate ``sim`` with ``gains`` and return the full trace."""
+    _validated(sim, gains)
+    return _run_jit(sim, gains, True)
+
+
+def evaluate(sim: Simulation, gains: Gains) -> Summary:
+    """Simulate ``sim`` with ``gains`` and return only the running sums."""
+    _validated(sim, gains)
+    return _run_jit(sim, gains, False)
+
+
+def evaluate_batch(sim: Simulation, gains: Gains, chunk_size: Optional[int] = None) -> Summary:
+    """``vmap`` of :func:`evaluate` over the leading axis of every gain leaf.
+
+    With ``chunk_size`` the batch runs in chunks of that many rollouts
+    (``lax.map``), so memory stays bounded for any batch size.
+    """
+    gains = batch_gains(gains)
+    _validated(sim, jax.tree.map(lambda a: a[0], gains))
+    if chunk_size is not None and int(chunk_size) < 1:
+        raise ValueError(f"chunk_size must be >= 1 (got {chunk_size})")
+    return _evaluate_batch_jit(sim, gains, None if chunk_size is None else int(chunk_size))
+
+
+def batch_gains(gains: Gains) -> Gains:
+    """Give every gain leaf the common leading batch axis (scalars are broadcast)."""
+    if not isinstance(gains, Gains):
+        raise ValueError(f"gains must be a jaxarm Gains (got {type(gains).__name__})")
+    leaves = {k: jnp.asarray(getattr(gains, k)) for k in ("kp", "kv", "ki")}
+    sizes = sorted({a.shape[0] for a in leaves.values() if a.ndim > 0})
+    if len(sizes) != 1:
+        raise ValueError(f"batched gains need one common leading batch size (got sizes {sizes})")
+    (b,) = sizes
+    return Gains(**{k: a if a.ndim > 0 else jnp.full((b,), a) for k, a in leaves.items()})
+
+
+def _evaluate_batch(sim, gains, chunk_size):
+    one = lambda g: _run(sim, g, False)
+    if chunk_size is None or chunk_size >= gains.kp.shape[0]:
+        return jax.vmap(one)(gains)
+    return jax.lax.map(one, gains, batch_size=chunk_size)
+
+
+_evaluate_batch_jit = jax.jit(_evaluate_batch, static_argnames=("chunk_size",))

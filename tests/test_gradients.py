@@ -1,0 +1,83 @@
+"""Gradients of a tracking cost through the rollout against central finite differences (float64)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxarm as ja
+
+
+def make_cost(sim):
+    def cost(theta):
+        g = ja.Gains(kp=theta[0], kv=theta[1], ki=theta[2])
+        return jnp.sum(ja.evaluate(sim, g).ise)
+
+    return cost
+
+
+def central_difference(f, x, rel=1e-5):
+    out = np.zeros_like(x)
+    for i in range(len(x)):
+        h = rel * abs(x[i])
+        xp, xm = x.copy(), x.copy()
+        xp[i] += h
+        xm[i] -= h
+        out[i] = (f(jnp.asarray(xp)) - f(jnp.asarray(xm))) / (2 * h)
+    return out
+
+
+SIMS = {
+    "pid_free": lambda: ja.book_simulation(ja.classical_pid, duration=0.6, dtype="float64"),
+    "pid_smooth_sat": lambda: ja.book_simulation(ja.classical_pid, u_max=35.0, saturation="smooth",
+                                                 duration=0.6, dtype="float64"),
+    "pid_ct_digital": lambda: ja.book_simulation(ja.pid_computed_torque, control_period=5e-3, duration=0.6,
+                                                 tau_d=1.0, dtype="float64"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(SIMS))
+def test_grad_and_jvp_match_finite_differences(name):
+    cost = make_cost(SIMS[name]())
+    theta = np.array([2500.0, 100.0, 1000.0]) if "ct" not in name else np.array([100.0, 20.0, 500.0])
+    fd = central_difference(cost, theta)
+    g = np.asarray(jax.grad(cost)(jnp.asarray(theta)))
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-12 * np.abs(fd).max())
+    basis = np.eye(3)
+    fwd = np.array([jax.jvp(cost, (jnp.asarray(theta),), (jnp.asarray(v),))[1] for v in basis])
+    np.testing.assert_allclose(fwd, fd, rtol=1e-5, atol=1e-12 * np.abs(fd).max())
+    assert np.all(fd != 0)
+
+
+def test_per_joint_gradient_and_arm_parameters():
+    sim = ja.book_simulation(ja.pd_gravity, duration=0.4, dtype="float64")
+
+    def cost(kp, m2):
+        s = ja.Simulation(**{**sim.__dict__, "plant": ja.TwoLinkArm(m2=m2)})
+        return jnp.sum(ja.evaluate(s, ja.Gains(kp=kp, kv=20.0)).ise)
+
+    kp = jnp.array([100.0, 50.0])
+    gk, gm = jax.grad(cost, argnums=(0, 1))(kp, 1.0)
+    fd_m = (cost(kp, 1.0 + 1e-5) - cost(kp, 1.0 - 1e-5)) / 2e-5
+    np.testing.assert_allclose(gm, fd_m, rtol=1e-5)
+    fd_k = central_difference(lambda k: cost(k, 1.0), np.asarray(kp))
+    np.testing.assert_allclose(gk, fd_k, rtol=1e-5)
+
+
+def test_vmap_of_grad_equals_grad_of_vmap():
+    cost = make_cost(ja.book_simulation(ja.classical_pid, u_max=35.0, saturation="smooth",
+                                        duration=0.3, dtype="float64"))
+    thetas = jnp.array([[2500.0, 100.0, 1000.0], [900.0, 60.0, 300.0], [400.0, 40.0, 0.0]])
+    per = jax.vmap(jax.grad(cost))(thetas)
+    total = jax.grad(lambda th: jnp.sum(jax.vmap(cost)(th)))(thetas)
+    np.testing.assert_allclose(per, total, rtol=1e-12)
+    for i in range(3):
+        np.testing.assert_allclose(per[i], jax.grad(cost)(thetas[i]), rtol=1e-12)
+
+
+def test_gradient_finite_for_unstable_gains():
+    cost = make_cost(ja.book_simulation(ja.classical_pid, duration=1.0))
+    for theta in ([100.0, -30.0, 0.0], [2500.0, 1.0, 1e6], [1e7, 1e3, 1e7]):
+        g = jax.grad(cost)(jnp.asarray(theta, jnp.float32))
+        assert np.all(np.isfinite(np.asarray(g))), (theta, g)
+        assert np.isfinite(float(cost(jnp.asarray(theta, jnp.float32))))
