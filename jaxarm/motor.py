@@ -19,6 +19,7 @@ from __future__ import annotations
 from typing import Any
 
 import jax.numpy as jnp
+import numpy as np
 
 from jaxarm._pytree import check_positive, check_shape, pytree_dataclass
 from jaxarm.arm import RigidArm
@@ -95,18 +96,48 @@ class MotorDrivenArm(RigidArm):
 
 
 @pytree_dataclass
-class JointModel:
+class JointModel(RigidArm):
     """Decoupled linear joint model J theta'' + B theta' = u - r d (3.4-53), per joint.
 
+    It is also a plant: ``Simulation(plant=JointModel(...))`` simulates n
+    independent joints, with ``tau_d = r d`` as the disturbance, so the
+    classical analysis can be checked against the same rollout as the arm.
     ``d_scale`` converts a link-side torque into the units of d (R/k_m for a
     motor, 1 for a bare arm), so the gravity bound in those units is
     ``d_scale * g_b``.
     """
 
-    J: Any
-    B: Any
-    r: Any
-    d_scale: Any
+    J: Any = (3.0, 1.0)
+    B: Any = (0.0, 0.0)
+    r: Any = (1.0, 1.0)
+    d_scale: Any = (1.0, 1.0)
+
+    def __post_init__(self):
+        check_positive("J", self.J)
+        check_positive("B", self.B, allow_zero=True)
+        check_positive("r", self.r)
+
+    @property
+    def n_joints(self):
+        return int(np.size(self.J))
+
+    def mass_matrix(self, q):
+        return jnp.diag(jnp.broadcast_to(self.J, q.shape).astype(q.dtype))
+
+    def coriolis(self, q, qdot):
+        return jnp.zeros_like(qdot)
+
+    def gravity(self, q):
+        return jnp.zeros_like(q)
+
+    def friction(self, qdot):
+        return self.B * qdot
+
+    def input_gain(self):
+        return jnp.ones(self.n_joints, dtype=jnp.result_type(self.J))
+
+    def constant_inertia(self):
+        return jnp.asarray(self.J)
 
 
 def decoupled_joint_model(plant) -> JointModel:

@@ -23,7 +23,7 @@ gradients.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, NamedTuple, Optional
+from typing import Any, Callable, NamedTuple, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -52,7 +52,7 @@ class Simulation:
     duration        horizon (s), a whole number of control periods
     control_period  sample period T of the law (s), a whole multiple of dt; ``None`` = dt
     u_max           actuator limit |u| <= u_max per joint (inf = none)
-    saturation      ``"hard"`` clip, or ``"smooth"`` u_max tanh(u/u_max) (differentiable)
+    saturation      ``"hard"`` clip, or ``"smooth"`` (differentiable, see :func:`saturate`)
     tau_d           constant disturbance torque tau_d (Table 3.4-1), per joint
     disturbance_fn  optional ``t -> tau_d(t)`` added to ``tau_d``
     cost_window     (t_start, t_end) over which error terms of the Summary accumulate
@@ -146,7 +146,8 @@ class Trace(NamedTuple):
     q: Any
     qdot: Any
     q_d: Any
-    e: Any
+    qdot_d: Any
+    e: Any  # q_d - q
     u_cmd: Any  # commanded input, held over the control period
     u_applied: Any  # after saturation: what reaches the plant
     ctrl_state: Any  # controller state used for that step
@@ -175,13 +176,29 @@ def _check_gains(gains, n):
         check_finite(f"gains.{k}", getattr(gains, k))
 
 
+SMOOTH_WIDTH = 0.05
+
+
 def saturate(u, u_max, kind):
-    """Hard clip, or the smooth u_max tanh(u/u_max); an infinite limit passes u through."""
+    """Clip u to [-u_max, u_max]; an infinite limit passes u through.
+
+    ``"hard"`` is the actuator (Example 3.4-4, eq. 4).  ``"smooth"`` is a
+    differentiable stand-in for optimisation: with w = 0.05 u_max,
+    u - w softplus((u - u_max)/w) + w softplus((-u - u_max)/w) -- within 0.2 %
+    of u up to 0.7 u_max and always inside the limit, with a rounded knee
+    (a tanh would already give 0.69 u_max at 0.86 u_max, where the book's arm
+    holds itself against gravity).
+    """
     if kind == "hard":
         return jnp.clip(u, -u_max, u_max)
     finite = jnp.isfinite(u_max)
-    safe = jnp.where(finite, u_max, 1.0)
-    return jnp.where(finite, safe * jnp.tanh(u / safe), u)
+    w = SMOOTH_WIDTH * jnp.where(finite, u_max, 1.0)
+    lim = jnp.where(finite, u_max, 0.0)
+    sp = jax.nn.softplus
+    near = u - w * sp((u - lim) / w) + w * sp((-u - lim) / w)  # exact for |u| small
+    upper = lambda x: lim - w * sp((lim - x) / w) + w * sp((-x - lim) / w)  # same, exact for x large
+    soft = jnp.where(jnp.abs(u) < lim / 2, near, jnp.where(u >= 0, upper(u), -upper(-u)))
+    return jnp.where(finite, soft, u)
 
 
 def _run(sim: Simulation, gains: Gains, record: bool):
@@ -245,7 +262,7 @@ def _run(sim: Simulation, gains: Gains, record: bool):
             diverged=s.diverged | ~ok,
             diverged_at=jnp.where(s.diverged | ok, s.diverged_at, t + dt),
         )
-        out = (t, x[0], x[1], ref.q, e) if record else None
+        out = (t, x[0], x[1], ref.q, ref.qdot, e) if record else None
         return (x_new, s), out
 
     def sample(carry, k):
@@ -261,16 +278,18 @@ def _run(sim: Simulation, gains: Gains, record: bool):
         return (x, cstate_new, s), rec
 
     carry0 = ((q0, qd0), ctrl.init(n, dtype), summary0)
-    (x, _, s), rec = jax.lax.scan(sample, carry0, jnp.arange(sim.samples))
+    # Checkpointing each sample bounds reverse-mode memory to one carry per
+    # sample; it changes nothing in a forward evaluation.
+    (x, _, s), rec = jax.lax.scan(jax.checkpoint(sample), carry0, jnp.arange(sim.samples))
     t_end = jnp.asarray(sim.duration, dtype)
     s = s._replace(final_error=traj(t_end).q - x[0])
     if not record:
         return s
-    (t, q, qd, qdes, e), u_cmd, u_app, cstates = rec
+    (t, q, qd, qdes, qddes, e), u_cmd, u_app, cstates = rec
     flat = lambda a: a.reshape((-1,) + a.shape[2:])
     held = lambda a: jnp.repeat(a, sim.substeps, axis=0)
     return Trace(
-        t=flat(t), q=flat(q), qdot=flat(qd), q_d=flat(qdes), e=flat(e),
+        t=flat(t), q=flat(q), qdot=flat(qd), q_d=flat(qdes), qdot_d=flat(qddes), e=flat(e),
         u_cmd=held(u_cmd), u_applied=held(u_app), ctrl_state=jax.tree.map(held, cstates),
         x_final=jnp.concatenate(x), summary=s,
     )
@@ -297,17 +316,38 @@ def evaluate(sim: Simulation, gains: Gains) -> Summary:
     return _run_jit(sim, gains, False)
 
 
-def evaluate_batch(sim: Simulation, gains: Gains, chunk_size: Optional[int] = None) -> Summary:
+def evaluate_batch(
+    sim: Simulation, gains: Gains, chunk_size: Optional[int] = None, devices: Optional[Sequence] = None
+) -> Summary:
     """``vmap`` of :func:`evaluate` over the leading axis of every gain leaf.
 
-    With ``chunk_size`` the batch runs in chunks of that many rollouts
-    (``lax.map``), so memory stays bounded for any batch size.
+    The batch is split over ``devices`` (default: all of ``jax.devices()``)
+    with ``jax.sharding``; with ``chunk_size``, each device runs its share in
+    chunks of that many rollouts (``lax.map``), so memory stays bounded for
+    any batch size.  The result is the same as a plain ``vmap``.
     """
     gains = batch_gains(gains)
     _validated(sim, jax.tree.map(lambda a: a[0], gains))
-    if chunk_size is not None and int(chunk_size) < 1:
-        raise ValueError(f"chunk_size must be >= 1 (got {chunk_size})")
-    return _evaluate_batch_jit(sim, gains, None if chunk_size is None else int(chunk_size))
+    if chunk_size is not None and (int(chunk_size) != chunk_size or chunk_size < 1):
+        raise ValueError(f"chunk_size must be an integer >= 1 (got {chunk_size})")
+    devices = list(jax.devices() if devices is None else devices)
+    if not devices:
+        raise ValueError("devices must name at least one device")
+    batch = int(gains.kp.shape[0])
+    per_device = -(-batch // len(devices))
+    chunk = per_device if chunk_size is None else min(int(chunk_size), per_device)
+    steps = -(-per_device // chunk)
+    padded = steps * chunk * len(devices)
+    # (steps, devices * chunk): the second axis is split over the devices
+    pad = lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], padded - batch, axis=0)]).reshape(
+        (steps, len(devices) * chunk) + a.shape[1:])
+    gains = jax.tree.map(pad, gains)
+    if len(devices) > 1:
+        mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
+        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "batch"))
+        gains = jax.device_put(gains, sharding)
+    out = _evaluate_chunks(sim, gains)
+    return jax.tree.map(lambda a: a.reshape((padded,) + a.shape[2:])[:batch], out)
 
 
 def batch_gains(gains: Gains) -> Gains:
@@ -322,11 +362,7 @@ def batch_gains(gains: Gains) -> Gains:
     return Gains(**{k: a if a.ndim > 0 else jnp.full((b,), a) for k, a in leaves.items()})
 
 
-def _evaluate_batch(sim, gains, chunk_size):
-    one = lambda g: _run(sim, g, False)
-    if chunk_size is None or chunk_size >= gains.kp.shape[0]:
-        return jax.vmap(one)(gains)
-    return jax.lax.map(one, gains, batch_size=chunk_size)
-
-
-_evaluate_batch_jit = jax.jit(_evaluate_batch, static_argnames=("chunk_size",))
+@jax.jit
+def _evaluate_chunks(sim, gains):
+    one = jax.vmap(lambda g: _run(sim, g, False))
+    return jax.lax.map(one, gains)

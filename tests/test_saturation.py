@@ -1,5 +1,6 @@
 """Torque saturation and the anti-windup wrappers, as mechanisms and on the textbook windup case."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -30,7 +31,11 @@ def test_saturation_never_exceeded(law):
 def test_smooth_saturation_is_below_the_limit_and_differentiable():
     u = jnp.linspace(-200, 200, 101)
     s = ja.saturate(u, 35.0, "smooth")
-    assert np.all(np.abs(np.asarray(s)) < 35.0)
+    assert np.all(np.abs(np.asarray(s)) <= 35.0)
+    assert float(ja.saturate(jnp.array(35.0), 35.0, "smooth")) < 35.0
+    np.testing.assert_allclose(ja.saturate(jnp.array([0.7 * 35, -0.7 * 35]), 35.0, "smooth"), [24.5, -24.5], rtol=2e-3)
+    slopes = jax.vmap(jax.grad(lambda x: ja.saturate(x, 35.0, "smooth")))(u)
+    assert np.all(np.asarray(slopes) >= 0) and np.all(np.asarray(slopes) <= 1 + 1e-12)
     np.testing.assert_allclose(ja.saturate(u, jnp.inf, "smooth"), u)
     np.testing.assert_allclose(ja.saturate(jnp.array([0.1]), 35.0, "smooth"), [0.1], rtol=1e-5)
 

@@ -1,0 +1,143 @@
+"""Vmapped gain grids on the two-link arm and on the decoupled linear joint model.
+
+A. Classical PD tracking the book's sinusoid (started on the trajectory, 4 s,
+   dt = 1 ms) over a (kp, kv) grid: RMS tracking error and peak torque, with
+   the +-35 N m contour.
+B. Classical PID stability over a (kp, kv, ki) grid, for the arm (gravity off,
+   so that only the coupled, pose-dependent inertia and the Coriolis terms
+   differ from the linear model) and for the decoupled linear joint model
+   J theta'' = u (J = m_ii = 3, 1) -- both from a 0.05 rad set-point offset at
+   q_d = 0, 3 s at dt = 2 ms.  A point counts as stable if the rollout did not
+   diverge and its error over the last second stays below the initial offset.
+   The Routh bound (3.4-62), ki < kv kp / J for the slower joint J = 3, is
+   drawn over ki slices.
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax.numpy as jnp
+import numpy as np
+
+import jaxarm as ja
+from jaxarm.analysis import routh_ki_bound
+from experiments._common import parser, plt, save_figure, save_json, save_text
+
+U_MAX = 35.0
+
+
+def grid_pd(n, chunk):
+    kp = np.logspace(1, 4, n)
+    kv = np.logspace(0, np.log10(300), n)
+    KP, KV = np.meshgrid(kp, kv, indexing="ij")
+    sim = ja.Simulation(ja.classical_pd, x0=None, duration=4.0)
+    t0 = time.perf_counter()
+    s = ja.evaluate_batch(sim, ja.Gains(jnp.asarray(KP.ravel()), jnp.asarray(KV.ravel())), chunk_size=chunk)
+    rms = np.sqrt(np.sum(np.asarray(s.ise), 1) / 4.0).reshape(n, n)
+    peak = np.max(np.asarray(s.peak_command), 1).reshape(n, n)
+    return dict(kp=kp, kv=kv, rms=rms, peak=peak, diverged=np.asarray(s.diverged).reshape(n, n),
+                seconds=time.perf_counter() - t0, rollouts=n * n, steps=sim.steps)
+
+
+def grid_pid_stability(plant, n, chunk):
+    kp = np.logspace(1, 4, n)
+    kv = np.logspace(0, np.log10(200), n)
+    ki = np.logspace(0, 6, n)
+    KP, KV, KI = (a.ravel() for a in np.meshgrid(kp, kv, ki, indexing="ij"))
+    offset = 0.05
+    sim = ja.Simulation(ja.classical_pid, plant=plant, trajectory=ja.SetPoint((0.0, 0.0), (0.0, 0.0)),
+                        x0=np.array([offset, offset, 0.0, 0.0]), dt=2e-3, duration=3.0, cost_window=(2.0, 3.0))
+    t0 = time.perf_counter()
+    s = ja.evaluate_batch(sim, ja.Gains(jnp.asarray(KP), jnp.asarray(KV), jnp.asarray(KI)), chunk_size=chunk)
+    late = np.max(np.asarray(s.max_abs_error), 1)
+    stable = (~np.asarray(s.diverged)) & (late < offset)
+    return dict(kp=kp, kv=kv, ki=ki, stable=stable.reshape(n, n, n), seconds=time.perf_counter() - t0,
+                rollouts=n**3, steps=sim.steps)
+
+
+def main(argv=None) -> int:
+    args = parser("gain_grids", __doc__).parse_args(argv)
+    n2, n3, chunk = (24, 10, 512) if args.quick else (317, 47, 8192)
+    A = grid_pd(n2, chunk)
+    print(f"A: {A['rollouts']} rollouts x {A['steps']} steps in {A['seconds']:.1f} s")
+    arm = grid_pid_stability(ja.TwoLinkArm(g=0.0), n3, chunk)
+    lin = grid_pid_stability(ja.JointModel(J=(3.0, 1.0)), n3, chunk)
+    print(f"B: 2 x {arm['rollouts']} rollouts x {arm['steps']} steps in {arm['seconds'] + lin['seconds']:.1f} s")
+
+    KP, KV, KI = np.meshgrid(arm["kp"], arm["kv"], arm["ki"], indexing="ij")
+    routh = KI < np.asarray(routh_ki_bound(3.0, 0.0, KP, KV))
+    agree_lin = float(np.mean(lin["stable"] == routh))
+    agree_arm = float(np.mean(arm["stable"] == routh))
+    arm_vs_lin = float(np.mean(arm["stable"] == lin["stable"]))
+    # where they differ, by how far is the arm's boundary from the Routh one? (ratio ki / bound)
+    ratio = KI / np.asarray(routh_ki_bound(3.0, 0.0, KP, KV))
+    dis_arm = ratio[arm["stable"] != routh]
+    dis_lin = ratio[lin["stable"] != routh]
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
+    for ax, key, title in ((axes[0], "rms", "RMS tracking error (rad)"), (axes[1], "peak", "peak |torque| (N m)")):
+        im = ax.pcolormesh(A["kp"], A["kv"], np.log10(A[key].T), shading="auto", cmap="viridis")
+        fig.colorbar(im, ax=ax, label=f"log10 {title}")
+        cs = ax.contour(A["kp"], A["kv"], A["peak"].T, levels=[U_MAX], colors="w", linewidths=1.5)
+        ax.clabel(cs, fmt="35 N m", fontsize=8)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("kp")
+        ax.set_ylabel("kv")
+        ax.set_title(f"classical PD, book trajectory: {title}", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, args.out, "pd_grid_heatmaps.png")
+
+    slices = np.linspace(0, n3 - 1, 4).round().astype(int)
+    fig, axes = plt.subplots(2, len(slices), figsize=(4 * len(slices), 7), squeeze=False)
+    for row, (res, name) in enumerate(((arm, "two-link arm (g = 0)"), (lin, "decoupled linear model"))):
+        for col, k in enumerate(slices):
+            ax = axes[row, col]
+            ax.pcolormesh(res["kp"], res["kv"], res["stable"][:, :, k].T.astype(float), shading="auto",
+                          cmap="RdYlGn", vmin=0, vmax=1)
+            kvb = res["ki"][k] * 3.0 / res["kp"]  # Routh: ki = kv kp / J  ->  kv = ki J / kp
+            ax.plot(res["kp"], kvb, "k--", lw=1.5, label="Routh bound (3.4-62)")
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_ylim(res["kv"][0], res["kv"][-1])
+            ax.set_title(f"{name}, ki = {res['ki'][k]:.3g}", fontsize=9)
+            ax.set_xlabel("kp")
+            ax.set_ylabel("kv")
+            if row == 0 and col == 0:
+                ax.legend(fontsize=7, loc="lower left")
+    fig.suptitle("PID stability (green: stable in simulation); dashed: Routh bound for J = 3", fontsize=10)
+    fig.tight_layout()
+    save_figure(fig, args.out, "pid_stability_slices.png")
+
+    res = {
+        "pd_grid": {"rollouts": A["rollouts"], "steps": A["steps"], "seconds": A["seconds"],
+                    "kp_range": [A["kp"][0], A["kp"][-1]], "kv_range": [A["kv"][0], A["kv"][-1]],
+                    "best_rms": float(np.min(A["rms"])),
+                    "best_rms_within_35Nm": float(np.min(np.where(A["peak"] <= U_MAX, A["rms"], np.inf))),
+                    "fraction_within_35Nm": float(np.mean(A["peak"] <= U_MAX)),
+                    "diverged": int(np.sum(A["diverged"]))},
+        "pid_stability": {"rollouts_each": arm["rollouts"], "steps": arm["steps"],
+                          "seconds": arm["seconds"] + lin["seconds"],
+                          "linear_agrees_with_routh": agree_lin, "arm_agrees_with_routh": agree_arm,
+                          "arm_agrees_with_linear": arm_vs_lin,
+                          "stable_fraction": {"arm": float(np.mean(arm["stable"])), "linear": float(np.mean(lin["stable"])),
+                                              "routh": float(np.mean(routh))},
+                          "disagreement_ki_over_bound_range": {
+                              "linear": [float(dis_lin.min()), float(dis_lin.max())] if dis_lin.size else None,
+                              "arm": [float(dis_arm.min()), float(dis_arm.max())] if dis_arm.size else None}},
+    }
+    save_json(args.out, "results.json", res)
+    p = res["pid_stability"]
+    text = (f"PD grid: {A['rollouts']} rollouts x {A['steps']} steps in {A['seconds']:.1f} s; best RMS "
+            f"{res['pd_grid']['best_rms']:.2e} rad, best within +-35 N m {res['pd_grid']['best_rms_within_35Nm']:.2e} rad\n"
+            f"PID stability, {arm['rollouts']} gain sets each: linear model agrees with Routh (3.4-62) on "
+            f"{100 * agree_lin:.2f} %, the arm on {100 * agree_arm:.2f} %, arm vs linear {100 * arm_vs_lin:.2f} %; "
+            f"disagreements at ki/bound in {p['disagreement_ki_over_bound_range']}\n")
+    save_text(args.out, "summary.txt", text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,57 @@
+"""Every experiment runs end to end at a small size and writes its figures and numbers."""
+
+import json
+
+import pytest
+
+from experiments import (
+    digital_control,
+    example_3_4_4,
+    gain_grids,
+    steady_state,
+    theorem_3_4_2,
+    tuning_baselines,
+)
+
+
+def run(module, tmp_path, *extra):
+    assert module.main(["--quick", "--out", str(tmp_path), *extra]) == 0
+    return {p.name for p in tmp_path.iterdir()}
+
+
+def test_example_3_4_4(tmp_path):
+    files = run(example_3_4_4, tmp_path)
+    assert {"claims.md", "results.json", "fig_3_4_13_pd_errors.png", "fig_3_4_16_pid_sat_error.png"} <= files
+    res = json.loads((tmp_path / "results.json").read_text())
+    claims = res["book_x0"]["claims"]
+    assert len(claims) == 8 and all(c["verdict"] in ("agrees", "disagrees") for c in claims)
+
+
+def test_gain_grids(tmp_path):
+    files = run(gain_grids, tmp_path)
+    assert {"pd_grid_heatmaps.png", "pid_stability_slices.png", "results.json"} <= files
+    res = json.loads((tmp_path / "results.json").read_text())
+    # on a coarse grid the simulated linear model still matches the Routh test almost everywhere
+    assert res["pid_stability"]["linear_agrees_with_routh"] > 0.9
+
+
+def test_theorem_3_4_2(tmp_path):
+    files = run(theorem_3_4_2, tmp_path)
+    assert {"theorem_3_4_2.png", "results.json", "table.md"} <= files
+
+
+def test_steady_state(tmp_path):
+    run(steady_state, tmp_path)
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert all(r["within_bound"] for r in res.values())
+
+
+def test_digital_control(tmp_path):
+    files = run(digital_control, tmp_path)
+    assert {"digital_computed_torque.png", "digital_pid_antiwindup.png", "results.json"} <= files
+
+
+@pytest.mark.slow
+def test_tuning_baselines(tmp_path):
+    files = run(tuning_baselines, tmp_path, "--problems", "book_pid_35Nm")
+    assert {"cost_vs_rollouts.png", "table.md", "results.json"} <= files

@@ -1,0 +1,176 @@
+"""The gain tuner: costs, gradients, constraints, resume, and the CLI."""
+
+import json
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxarm as ja
+from tuning import costs
+from tuning.config import TuneConfig, to_toml
+from tuning.optimize import main
+from tuning.params import from_gains, to_gains
+from tuning.problem import batched_value_and_grad, build_problem, objective, value_and_grad
+from tuning.tuner import Interrupted, tune
+
+SHORT = dict(horizon=1.0, iterations=8, starts=2, eval_every=2, checkpoint_every=2, grad_mode="forward")
+
+
+def quiet(_):
+    pass
+
+
+def test_tuned_cost_below_initial_and_limits_honoured(tmp_path):
+    cfg = TuneConfig(out=str(tmp_path), **SHORT)
+    r = tune(cfg, log=quiet)
+    assert r["tuned"]["cost"] < 0.7 * r["initial"]["cost"]
+    assert np.all(np.asarray(r["tuned"]["peak_applied"]) <= 35.0 + 1e-4)
+    tr = r["_traces"][1]
+    assert np.all(np.abs(np.asarray(tr.u_applied)) <= 35.0 + 1e-4)
+    # the reported cost is the hard-limit model's cost of the reported gains
+    prob = build_problem(cfg)
+    g = ja.Gains(**{k: jnp.asarray(v) for k, v in r["tuned"]["gains"].items()})
+    c = costs.cost(ja.evaluate(prob.final, g), prob.spec, cfg.horizon)
+    np.testing.assert_allclose(float(c), r["tuned"]["cost"], rtol=1e-4)
+
+
+def test_torque_penalty_reduces_commanded_excess(tmp_path):
+    base = dict(SHORT, iterations=12)
+    free = tune(TuneConfig(out=str(tmp_path / "a"), **base), log=quiet)
+    pen = tune(TuneConfig(out=str(tmp_path / "b"), torque_weight=1e-3, **base), log=quiet)
+    excess = lambda r: float(np.sum(np.asarray(r["_traces"][1].summary.excess)))
+    assert excess(pen) < excess(free)
+
+
+def test_forward_and_reverse_gradients_match_finite_differences():
+    ja.enable_float64()
+    cfg = TuneConfig(horizon=0.4, float64=True, per_joint=True, antiwindup="back_calculation")
+    prob = build_problem(cfg)
+    f = objective(prob.train, prob.space, prob.spec)
+    theta = jnp.asarray(prob.theta0) + 0.1
+    fwd = value_and_grad(f, "forward")(theta)
+    rev = value_and_grad(f, "reverse")(theta)
+    fd = np.array([(f(theta.at[i].add(1e-6)) - f(theta.at[i].add(-1e-6))) / 2e-6 for i in range(theta.shape[0])])
+    np.testing.assert_allclose(fwd[0], rev[0], rtol=1e-12)
+    np.testing.assert_allclose(fwd[1], fd, rtol=1e-5, atol=1e-9 * np.abs(fd).max())
+    np.testing.assert_allclose(rev[1], fd, rtol=1e-5, atol=1e-9 * np.abs(fd).max())
+
+
+@pytest.mark.parametrize("u_max", [35.0, math.inf])
+def test_gradients_finite_and_cost_large_for_unstable_gains(u_max):
+    prob = build_problem(TuneConfig(horizon=1.0, u_max=[u_max]))
+    # log-gains: kv = e^-10 (almost no damping), ki far past the Routh bound; then the book's gains
+    thetas = jnp.asarray([[np.log(2500), -10.0, np.log(1e7)], [np.log(1e6), np.log(1e-3), np.log(1e8)],
+                          list(prob.theta0)], jnp.float32)
+    for mode in ("forward", "reverse"):
+        v, g = batched_value_and_grad(prob, mode)(thetas)
+        assert np.all(np.isfinite(np.asarray(v))) and np.all(np.isfinite(np.asarray(g)))
+        assert float(v[0]) > 1e3 * float(v[2]) and float(v[1]) > 1e3 * float(v[2])
+        if u_max == math.inf:  # unbounded torque: the state leaves its bound
+            assert float(v[0]) >= costs.DIVERGED_COST
+
+
+def test_routh_parametrisation_keeps_ki_below_the_bound():
+    prob = build_problem(TuneConfig(routh=True, per_joint=True))
+    rng = np.random.default_rng(0)
+    J, B = np.asarray(prob.space.J), np.asarray(prob.space.B)
+    for _ in range(20):
+        theta = jnp.asarray(prob.theta0 + rng.normal(size=prob.theta0.shape) * 3)
+        g = to_gains(theta, prob.space)
+        bound = (B + np.asarray(g.kv)) * np.asarray(g.kp) / J
+        assert np.all(np.asarray(g.ki) < bound)
+    np.testing.assert_allclose(to_gains(jnp.asarray(prob.theta0), prob.space).ki, 1000.0, rtol=1e-9)
+    with pytest.raises(ValueError, match="Routh"):
+        build_problem(TuneConfig(routh=True, kp=[10.0], kv=[1.0], ki=[100.0]))
+
+
+def test_parametrisation_round_trip():
+    prob = build_problem(TuneConfig(per_joint=True, kp=[2500.0, 900.0], kv=[100.0, 60.0], ki=[1000.0, 10.0]))
+    g = to_gains(jnp.asarray(prob.theta0), prob.space)
+    np.testing.assert_allclose(g.kp, [2500.0, 900.0], rtol=1e-6)
+    np.testing.assert_allclose(g.ki, [1000.0, 10.0], rtol=1e-6)
+    np.testing.assert_allclose(from_gains(g, prob.space), prob.theta0, rtol=1e-6)
+
+
+def test_resume_gives_the_same_gains_as_an_uninterrupted_run(tmp_path):
+    whole = tune(TuneConfig(out=str(tmp_path / "whole"), **SHORT), log=quiet)
+    cfg = TuneConfig(out=str(tmp_path / "split"), **SHORT)
+    with pytest.raises(Interrupted):
+        tune(cfg, log=quiet, stop_after=4)
+    assert os.path.exists(tmp_path / "split" / "checkpoint.pkl")
+    lines = []
+    resumed = tune(cfg, log=lines.append)
+    assert any("resuming from iteration 4" in s for s in lines)
+    assert resumed["tuned"]["gains"] == whole["tuned"]["gains"]
+    assert resumed["history"]["train_cost"] == whole["history"]["train_cost"]
+    # a different configuration in the same folder is refused, not mixed in
+    with pytest.raises(ValueError, match="different configuration"):
+        tune(TuneConfig(out=str(tmp_path / "split"), **{**SHORT, "lr": 0.3}), log=quiet)
+
+
+def test_cli_writes_json_plots_and_a_repeatable_config(tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = main(["--horizon", "0.5", "--iterations", "4", "--starts", "2", "--grad-mode", "reverse",
+               "--out", str(out), "--quiet"])
+    assert rc == 0
+    r = json.loads((out / "result.json").read_text())
+    for key in ("config", "versions", "initial", "tuned", "history", "time_s", "grad_mode"):
+        assert key in r
+    assert r["config"]["horizon"] == 0.5 and r["versions"]["jax"] == jax.__version__
+    assert set(r["tuned"]["gains"]) == {"kp", "kv", "ki"}
+    assert len(r["history"]["train_cost"]) == 4
+    assert (out / "cost_history.png").stat().st_size > 1000 and (out / "tracking.png").stat().st_size > 1000
+    assert not [p for p in os.listdir(out) if p.startswith(".tmp-")]
+    text = capsys.readouterr().out
+    assert "tuned gains" in text and "cost reduced" in text
+    # the written config repeats the run
+    again = tmp_path / "again"
+    cfg = TuneConfig.from_toml(str(out / "config.toml"))
+    assert cfg == TuneConfig.from_dict({**r["config"]})
+    assert main(["--config", str(out / "config.toml"), "--out", str(again), "--quiet"]) == 0
+    r2 = json.loads((again / "result.json").read_text())
+    assert r2["tuned"]["gains"] == r["tuned"]["gains"]
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--law", "bang_bang"], "--law"),
+        (["--kp", "-5"], "kp"),
+        (["--kv", "nan"], "kv"),
+        (["--u-max", "0"], "u_max"),
+        (["--u-max", "-35"], "u_max"),
+        (["--dt", "0"], "dt"),
+        (["--dt", "-0.001"], "dt"),
+        (["--horizon", "1", "--control-period", "0.0025"], "control_period"),
+        (["--law", "classical_pd", "--antiwindup", "clamping"], "integrating"),
+        (["--iterations", "0"], "iterations"),
+        (["--frobnicate"], "unrecognized"),
+    ],
+)
+def test_cli_bad_input_exits_2_with_one_line(argv, needle, tmp_path, capsys):
+    rc = main(argv + ["--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err
+    assert rc == 2 if rc is not None else False
+    assert len(err.strip().splitlines()) == 1 and needle in err and "Traceback" not in err
+    assert not (tmp_path / "x" / "result.json").exists()
+
+
+def test_cli_config_with_unknown_key_exits_2(tmp_path, capsys):
+    cfgfile = tmp_path / "c.toml"
+    cfgfile.write_text('law = "classical_pid"\nwarp_speed = 9\n')
+    assert main(["--config", str(cfgfile)]) == 2
+    err = capsys.readouterr().err
+    assert "warp_speed" in err and len(err.strip().splitlines()) == 1
+
+
+def test_toml_round_trip():
+    cfg = TuneConfig(window=[0.5, math.inf], per_joint=True, kp=[1.0, 2.0], x0=[])
+    path_text = to_toml(cfg)
+    import tomllib
+
+    assert TuneConfig.from_dict(tomllib.loads(path_text)) == cfg

@@ -1,0 +1,142 @@
+"""Gradient-free baselines over the same log-gain parametrisation and the same cost.
+
+All of them judge gains on the hard-saturation model (``problem.final``) with
+batched rollouts, inside the box theta0 +- ``span`` (log units: a factor
+e^span, 20 for the default 3, either way).  Each returns a :class:`SearchResult` with the best theta,
+its cost and the best-so-far cost after every batch of rollouts.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple, Optional
+
+import jax.numpy as jnp
+import numpy as np
+
+from tuning.problem import Problem, batched_cost
+
+
+class SearchResult(NamedTuple):
+    theta: np.ndarray
+    cost: float
+    rollouts: list  # cumulative rollouts after each batch
+    best_cost: list  # best cost so far after each batch
+    seconds: list  # cumulative wall time (after compilation) after each batch
+
+
+def _box(problem: Problem, span: float):
+    t0 = np.asarray(problem.theta0, float)
+    return t0 - span, t0 + span
+
+
+class _Evaluator:
+    """Batched hard-model cost with bookkeeping; compiled once per batch size."""
+
+    def __init__(self, problem: Problem):
+        self.fn = batched_cost(problem.final, problem.space, problem.spec)
+        self.dtype = jnp.float64 if problem.final.dtype == "float64" else jnp.float32
+        self.best_theta, self.best = None, np.inf
+        self.rollouts, self.best_costs, self.seconds = [], [], []
+        self.n, self.elapsed = 0, 0.0
+        self._warm = set()
+
+    def warm(self, batch: int, dim: int):
+        if batch not in self._warm:
+            self.fn(jnp.zeros((batch, dim), self.dtype)).block_until_ready()
+            self._warm.add(batch)
+
+    def __call__(self, thetas: np.ndarray, count: Optional[int] = None) -> np.ndarray:
+        """Cost of each row; only the first ``count`` rows count as rollouts (the rest is padding)."""
+        count = thetas.shape[0] if count is None else count
+        self.warm(thetas.shape[0], thetas.shape[1])
+        t0 = time.perf_counter()
+        c = np.asarray(self.fn(jnp.asarray(thetas, self.dtype)))
+        self.elapsed += time.perf_counter() - t0
+        c = np.where(np.isfinite(c), c, np.inf)[:count]
+        i = int(np.argmin(c))
+        if c[i] < self.best:
+            self.best, self.best_theta = float(c[i]), np.asarray(thetas[i])
+        self.n += count
+        self.rollouts.append(self.n)
+        self.best_costs.append(self.best)
+        self.seconds.append(self.elapsed)
+        return c
+
+    def result(self) -> SearchResult:
+        return SearchResult(self.best_theta, self.best, self.rollouts, self.best_costs, self.seconds)
+
+
+def grid_search(problem: Problem, per_axis: int, span: float = 3.0, batch: int = 512) -> SearchResult:
+    """Every point of a per_axis^P log-spaced grid over the box."""
+    if per_axis < 2:
+        raise ValueError(f"per_axis must be >= 2 (got {per_axis})")
+    lo, hi = _box(problem, span)
+    axes = [np.linspace(a, b, per_axis) for a, b in zip(lo, hi)]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lo))
+    ev = _Evaluator(problem)
+    for i in range(0, len(pts), batch):
+        chunk = pts[i:i + batch]
+        pad = np.repeat(chunk[-1:], batch - len(chunk), 0)  # one compiled batch size
+        ev(np.concatenate([chunk, pad]), count=len(chunk))
+    return ev.result()
+
+
+def random_search(problem: Problem, budget: Optional[int] = None, seconds: Optional[float] = None,
+                  span: float = 3.0, batch: int = 256, seed: int = 0) -> SearchResult:
+    """Uniform samples in the box until ``budget`` rollouts or ``seconds`` of evaluation."""
+    if (budget is None) == (seconds is None):
+        raise ValueError("give exactly one of budget or seconds")
+    lo, hi = _box(problem, span)
+    rng = np.random.default_rng(seed)
+    ev = _Evaluator(problem)
+    ev(np.asarray(problem.theta0)[None].repeat(batch, 0), count=1)  # the starting gains are a sample too
+    while (budget is not None and ev.n < budget) or (seconds is not None and ev.elapsed < seconds):
+        count = batch if budget is None else min(batch, budget - ev.n)
+        ev(rng.uniform(lo, hi, size=(batch, len(lo))), count=count)
+    return ev.result()
+
+
+def cma_es(problem: Problem, budget: Optional[int] = None, seconds: Optional[float] = None,
+           popsize: int = 16, sigma0: float = 0.7, span: float = 3.0, seed: int = 0) -> SearchResult:
+    """(mu/mu_w, lambda)-CMA-ES (Hansen's standard settings) from theta0, clipped to the box."""
+    if (budget is None) == (seconds is None):
+        raise ValueError("give exactly one of budget or seconds")
+    lo, hi = _box(problem, span)
+    n = len(lo)
+    rng = np.random.default_rng(seed)
+    lam, mu = popsize, popsize // 2
+    w = np.log(mu + 0.5) - np.log(np.arange(1, mu + 1))
+    w /= w.sum()
+    mueff = 1.0 / np.sum(w**2)
+    cc = (4 + mueff / n) / (n + 4 + 2 * mueff / n)
+    cs = (mueff + 2) / (n + mueff + 5)
+    c1 = 2 / ((n + 1.3) ** 2 + mueff)
+    cmu = min(1 - c1, 2 * (mueff - 2 + 1 / mueff) / ((n + 2) ** 2 + mueff))
+    damps = 1 + 2 * max(0.0, np.sqrt((mueff - 1) / (n + 1)) - 1) + cs
+    chin = np.sqrt(n) * (1 - 1 / (4 * n) + 1 / (21 * n**2))
+    mean, sigma = np.asarray(problem.theta0, float).copy(), sigma0
+    C, pc, ps = np.eye(n), np.zeros(n), np.zeros(n)
+    ev = _Evaluator(problem)
+    gen = 0
+    while (budget is not None and ev.n < budget) or (seconds is not None and ev.elapsed < seconds):
+        gen += 1
+        vals, B = np.linalg.eigh(C)
+        D = np.sqrt(np.maximum(vals, 1e-20))
+        z = rng.normal(size=(lam, n))
+        y = z @ (B * D).T
+        x = np.clip(mean + sigma * y, lo, hi)
+        y = (x - mean) / sigma
+        f = ev(x)
+        idx = np.argsort(f)[:mu]
+        yw = w @ y[idx]
+        mean = mean + sigma * yw
+        Cinvsqrt = B @ np.diag(1 / D) @ B.T
+        ps = (1 - cs) * ps + np.sqrt(cs * (2 - cs) * mueff) * Cinvsqrt @ yw
+        hsig = np.linalg.norm(ps) / np.sqrt(1 - (1 - cs) ** (2 * gen)) / chin < 1.4 + 2 / (n + 1)
+        pc = (1 - cc) * pc + hsig * np.sqrt(cc * (2 - cc) * mueff) * yw
+        C = ((1 - c1 - cmu) * C + c1 * (np.outer(pc, pc) + (1 - hsig) * cc * (2 - cc) * C)
+             + cmu * (y[idx].T * w) @ y[idx])
+        sigma *= np.exp((cs / damps) * (np.linalg.norm(ps) / chin - 1))
+        sigma = min(sigma, 2 * span)
+    return ev.result()

@@ -1,0 +1,193 @@
+"""The tuning run's configuration: defaults, validation, TOML in and out.
+
+Every field can come from the command line or from a TOML file with the same
+keys; ``config.toml`` written beside the results repeats the run exactly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from jaxarm.antiwindup import SCHEMES
+from jaxarm.controllers import LAWS
+from tuning.costs import ERROR_TERMS
+
+TRAJECTORIES = ("book", "setpoint", "quintic")
+OPTIMIZERS = ("adam", "adamw", "sgd", "rmsprop")
+SCHEDULES = ("constant", "cosine", "exponential")
+GRAD_MODES = ("auto", "forward", "reverse")
+SATURATION_MODELS = ("smooth", "hard")
+
+
+@dataclass
+class TuneConfig:
+    # problem
+    law: str = "classical_pid"
+    antiwindup: str = "none"
+    tracking_time: float = 0.05  # back_calculation T_t (s)
+    alpha: float = 0.9  # observer_polynomial pole
+    trajectory: str = "book"
+    target: list = field(default_factory=lambda: [0.5, 0.5])  # setpoint/quintic end point (rad)
+    move_time: float = 1.0  # quintic duration (s)
+    x0: list = field(default_factory=lambda: [0.1, 0.0, 0.0, 0.0])  # (q, qdot); [] = start on the trajectory
+    horizon: float = 10.0
+    dt: float = 1e-3
+    control_period: float = 0.0  # 0 = dt (continuous control)
+    u_max: list = field(default_factory=lambda: [35.0, 35.0])
+    disturbance: list = field(default_factory=lambda: [0.0, 0.0])  # constant tau_d (N m)
+    # cost
+    cost: str = "mse"
+    window: list = field(default_factory=lambda: [0.0, math.inf])
+    effort_weight: float = 0.0
+    torque_weight: float = 0.0
+    # gains
+    kp: list = field(default_factory=lambda: [2500.0])
+    kv: list = field(default_factory=lambda: [100.0])
+    ki: list = field(default_factory=lambda: [1000.0])
+    per_joint: bool = False
+    routh: bool = False
+    # optimiser
+    optimizer: str = "adam"
+    lr: float = 0.1
+    iterations: int = 60
+    clip: float = 1.0
+    schedule: str = "cosine"
+    starts: int = 8
+    spread: float = 0.5  # std of log-gain perturbation of the extra starts
+    seed: int = 0
+    train_saturation: str = "smooth"
+    grad_mode: str = "auto"
+    eval_every: int = 5
+    checkpoint_every: int = 10
+    float64: bool = False
+    out: str = "runs/tune"
+
+    def validate(self) -> "TuneConfig":
+        def one_of(name, options):
+            if getattr(self, name) not in options:
+                raise ValueError(f"{name} must be one of {sorted(options)} (got {getattr(self, name)!r})")
+
+        def positive(name, allow_zero=False, upper=math.inf):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ValueError(f"{name} must be a number (got {v!r})")
+            lo_ok = v >= 0 if allow_zero else v > 0
+            if not (lo_ok and v <= upper) or math.isnan(v):
+                lo = "[0" if allow_zero else "(0"
+                raise ValueError(f"{name} must be in {lo}, {upper:g}] (got {v})")
+
+        def vector(name, lengths, check=None):
+            v = getattr(self, name)
+            if not isinstance(v, list) or len(v) not in lengths:
+                raise ValueError(f"{name} must be a list of {' or '.join(map(str, lengths))} numbers (got {v!r})")
+            for x in v:
+                if isinstance(x, bool) or not isinstance(x, (int, float)) or math.isnan(x):
+                    raise ValueError(f"{name} must hold numbers (got {v!r})")
+                if check is not None and not check(x):
+                    raise ValueError(f"{name} {check.__doc__} (got {v!r})")
+
+        one_of("law", LAWS)
+        one_of("antiwindup", SCHEMES)
+        one_of("trajectory", TRAJECTORIES)
+        one_of("cost", ERROR_TERMS)
+        one_of("optimizer", OPTIMIZERS)
+        one_of("schedule", SCHEDULES)
+        one_of("grad_mode", GRAD_MODES)
+        one_of("train_saturation", SATURATION_MODELS)
+        for name in ("horizon", "dt", "move_time", "lr", "clip", "tracking_time"):
+            positive(name)
+        positive("control_period", allow_zero=True)
+        positive("alpha", allow_zero=True, upper=1.0)
+        for name in ("effort_weight", "torque_weight", "spread"):
+            positive(name, allow_zero=True)
+        for name in ("iterations", "starts", "eval_every", "checkpoint_every"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1 (got {v!r})")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            raise ValueError(f"seed must be an integer (got {self.seed!r})")
+
+        def pos(x):
+            """must be in (0, inf]"""
+            return x > 0
+
+        def gain(x):
+            """must be finite and >= 0"""
+            return 0 <= x < math.inf
+
+        def finite(x):
+            """must be finite"""
+            return math.isfinite(x)
+
+        vector("u_max", (1, 2), pos)
+        vector("disturbance", (1, 2), finite)
+        vector("target", (1, 2), finite)
+        vector("window", (2,))
+        if not (0 <= self.window[0] < self.window[1]):
+            raise ValueError(f"window must satisfy 0 <= start < end (got {self.window})")
+        vector("x0", (0, 4), finite)
+        for name in ("kp", "kv", "ki"):
+            vector(name, (1, 2), gain)
+        for name in ("per_joint", "routh", "float64"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false (got {getattr(self, name)!r})")
+        if not isinstance(self.out, str) or not self.out:
+            raise ValueError("out must be a folder path")
+        return self
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "config") -> "TuneConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"{source}: unknown key(s) {unknown}; known keys are {sorted(known)}")
+        base = cls()
+        vals = {}
+        for k, v in d.items():
+            default = getattr(base, k)
+            if isinstance(default, list) and isinstance(v, (int, float)) and not isinstance(v, bool):
+                v = [v]
+            if isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):
+                v = float(v)
+            if isinstance(default, list):
+                v = [float(x) if isinstance(x, int) and not isinstance(x, bool) else x for x in v]
+            vals[k] = v
+        return cls(**vals)
+
+    @classmethod
+    def from_toml(cls, path: str) -> "TuneConfig":
+        try:
+            with open(path, "rb") as f:
+                d = tomllib.load(f)
+        except FileNotFoundError:
+            raise ValueError(f"config file {path!r} does not exist") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"config file {path!r} is not valid TOML: {exc}") from None
+        return cls.from_dict(d, source=f"config file {path!r}")
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def to_toml(cfg: TuneConfig) -> str:
+    return "".join(f"{k} = {_toml_value(v)}\n" for k, v in cfg.to_dict().items())

@@ -1,0 +1,58 @@
+"""Tracking-error costs computed from a rollout's running sums.
+
+A cost is one scalar per rollout: the error term summed over joints, plus
+optional effort and torque-limit terms.  A rollout that diverged (see
+:mod:`jaxarm.rollout`) gets ``DIVERGED_COST`` on top of its (finite) sums, so
+no NaN or inf ever reaches an optimiser.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+ERROR_TERMS = ("mse", "ise", "itae", "max_abs")
+DIVERGED_COST = 1e6
+
+
+class CostSpec(NamedTuple):
+    """kind: one of ERROR_TERMS; weights multiply the time-averaged terms."""
+
+    kind: str = "mse"
+    effort_weight: float = 0.0  # times mean u_applied^2 (per joint, summed)
+    torque_weight: float = 0.0  # times mean (|u_cmd| - u_max)_+^2: commanding past the limit
+
+
+def validate(spec: CostSpec) -> CostSpec:
+    if spec.kind not in ERROR_TERMS:
+        raise ValueError(f"cost must be one of {ERROR_TERMS} (got {spec.kind!r})")
+    for k in ("effort_weight", "torque_weight"):
+        v = getattr(spec, k)
+        if not (v >= 0 and v < float("inf")):
+            raise ValueError(f"{k} must be in [0, inf) (got {v})")
+    return spec
+
+
+def error_term(summary, kind: str):
+    """The error part of the cost, per joint."""
+    if kind == "mse":
+        return summary.ise / jnp.maximum(summary.window_time, 1e-12)
+    if kind == "ise":
+        return summary.ise
+    if kind == "itae":
+        return summary.itae
+    if kind == "max_abs":
+        return summary.max_abs_error
+    raise ValueError(f"cost must be one of {ERROR_TERMS} (got {kind!r})")
+
+
+def cost(summary, spec: CostSpec, duration: float):
+    """Scalar cost of one rollout; finite for every input."""
+    c = jnp.sum(error_term(summary, spec.kind))
+    if spec.effort_weight:
+        c = c + spec.effort_weight * jnp.sum(summary.effort) / duration
+    if spec.torque_weight:
+        c = c + spec.torque_weight * jnp.sum(summary.excess) / duration
+    c = jnp.where(jnp.isfinite(c), c, DIVERGED_COST)
+    return c + jnp.where(summary.diverged, DIVERGED_COST, 0.0)

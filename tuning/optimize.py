@@ -1,0 +1,167 @@
+"""python -m tuning.optimize: tune kp, kv, ki by gradient descent through the rollout.
+
+With no arguments: PID independent joint control of the book's two-link arm on
+the book's trajectory (10 s, x0 = (0.1, 0, 0, 0)) under +-35 N m torque limits,
+starting from the book's kp = 2500, kv = 100, ki = 1000.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+
+from tuning.config import (
+    GRAD_MODES, OPTIMIZERS, SATURATION_MODELS, SCHEDULES, TRAJECTORIES, TuneConfig, to_toml,
+)
+from tuning.costs import ERROR_TERMS
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit code 2, no usage dump
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        sys.exit(2)
+
+
+def _vector(text):
+    try:
+        return [float(x) for x in text.replace(",", " ").split()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected numbers separated by commas, got {text!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from jaxarm.antiwindup import SCHEMES
+    from jaxarm.controllers import LAWS
+
+    d = TuneConfig()
+    p = _Parser(
+        prog="python -m tuning.optimize",
+        description=__doc__.split("\n\n", 1)[1].strip(),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        argument_default=argparse.SUPPRESS,
+    )
+    a = p.add_argument
+    a("--config", metavar="FILE", help="TOML file with any of the keys below (flags given here override it)")
+    a("--fresh", action="store_true", help="discard a checkpoint in --out instead of resuming from it")
+    a("--quiet", action="store_true", help="no progress lines")
+    g = p.add_argument_group("problem")
+    g.add_argument("--law", choices=sorted(LAWS), help=f"control law (default {d.law})")
+    g.add_argument("--antiwindup", choices=sorted(SCHEMES), help=f"anti-windup scheme (default {d.antiwindup})")
+    g.add_argument("--tracking-time", dest="tracking_time", type=float, help=f"back-calculation T_t in s (default {d.tracking_time})")
+    g.add_argument("--alpha", type=float, help=f"observer-polynomial pole in [0, 1] (default {d.alpha})")
+    g.add_argument("--trajectory", choices=TRAJECTORIES, help=f"desired motion (default {d.trajectory}: 0.1 sin, 0.1 cos, T = 2 s)")
+    g.add_argument("--target", type=_vector, help=f"end point of setpoint/quintic, rad (default {d.target})")
+    g.add_argument("--move-time", dest="move_time", type=float, help=f"quintic move duration, s (default {d.move_time})")
+    g.add_argument("--x0", type=_vector, help="initial q1,q2,qdot1,qdot2; empty string = start on the trajectory "
+                   f"(default {d.x0})")
+    g.add_argument("--horizon", type=float, help=f"simulated time, s (default {d.horizon})")
+    g.add_argument("--dt", type=float, help=f"RK4 step, s (default {d.dt})")
+    g.add_argument("--control-period", dest="control_period", type=float,
+                   help="sample period of a digital law, a multiple of dt; 0 = dt (default 0)")
+    g.add_argument("--u-max", dest="u_max", type=_vector, help=f"torque limit per joint, N m; inf = none (default {d.u_max})")
+    g.add_argument("--disturbance", type=_vector, help=f"constant disturbance torque tau_d, N m (default {d.disturbance})")
+    g = p.add_argument_group("cost")
+    g.add_argument("--cost", choices=ERROR_TERMS, help=f"error term (default {d.cost})")
+    g.add_argument("--window", type=_vector, help="t_start,t_end of the error term, s (default 0,inf)")
+    g.add_argument("--effort-weight", dest="effort_weight", type=float, help="weight of mean u^2 (default 0)")
+    g.add_argument("--torque-weight", dest="torque_weight", type=float,
+                   help="weight of mean (|u_cmd| - u_max)_+^2, commanding past the limit (default 0)")
+    g = p.add_argument_group("gains")
+    g.add_argument("--kp", type=_vector, help=f"initial kp, one value or one per joint (default {d.kp[0]:g})")
+    g.add_argument("--kv", type=_vector, help=f"initial kv (default {d.kv[0]:g})")
+    g.add_argument("--ki", type=_vector, help=f"initial ki, ignored by PD laws (default {d.ki[0]:g})")
+    g.add_argument("--per-joint", dest="per_joint", action="store_true", help="tune each joint's gains separately")
+    g.add_argument("--routh", action="store_true", help="keep ki below the Routh bound (3.4-62) of each joint")
+    g = p.add_argument_group("optimiser")
+    g.add_argument("--optimizer", choices=OPTIMIZERS, help=f"optax optimiser (default {d.optimizer})")
+    g.add_argument("--lr", type=float, help=f"learning rate on log-gains (default {d.lr})")
+    g.add_argument("--iterations", type=int, help=f"optimiser steps (default {d.iterations})")
+    g.add_argument("--clip", type=float, help=f"gradient global-norm clip (default {d.clip})")
+    g.add_argument("--schedule", choices=SCHEDULES, help=f"learning-rate schedule (default {d.schedule})")
+    g.add_argument("--starts", type=int, help=f"initial gain sets tuned at once (default {d.starts})")
+    g.add_argument("--spread", type=float, help=f"std of the log-gain perturbation of starts 2.. (default {d.spread})")
+    g.add_argument("--seed", type=int, help=f"random seed of the starts (default {d.seed})")
+    g.add_argument("--train-saturation", dest="train_saturation", choices=SATURATION_MODELS,
+                   help=f"saturation model the gradients see; results always use hard clipping (default {d.train_saturation})")
+    g.add_argument("--grad-mode", dest="grad_mode", choices=GRAD_MODES, help=f"gradient mode (default {d.grad_mode})")
+    g.add_argument("--eval-every", dest="eval_every", type=int, help=f"iterations between hard-model evaluations (default {d.eval_every})")
+    g.add_argument("--checkpoint-every", dest="checkpoint_every", type=int, help=f"iterations between checkpoints (default {d.checkpoint_every})")
+    g.add_argument("--float64", action="store_true", help="simulate in float64")
+    g.add_argument("--out", help=f"output folder (default {d.out})")
+    return p
+
+
+def config_from_args(argv) -> tuple[TuneConfig, argparse.Namespace]:
+    args = build_parser().parse_args(argv)
+    given = vars(args).copy()
+    flags = {k: given.pop(k, False) for k in ("fresh", "quiet")}
+    path = given.pop("config", None)
+    base = TuneConfig.from_toml(path).to_dict() if path else {}
+    cfg = TuneConfig.from_dict({**base, **given}, source="arguments").validate()
+    return cfg, argparse.Namespace(**flags)
+
+
+def format_report(r: dict) -> str:
+    def gains(g):
+        return "  ".join(f"{k}={v:.5g}" if not isinstance(v, list) else f"{k}={[round(x, 4) for x in v]}"
+                         for k, v in g.items())
+
+    lines = [
+        f"law {r['config']['law']}, anti-windup {r['config']['antiwindup']}, cost {r['config']['cost']}, "
+        f"limits {r['config']['u_max']} N m, horizon {r['config']['horizon']:g} s, gradient mode {r['grad_mode']}",
+        f"{'':8s}{'cost':>12s}{'worst |e|':>12s}{'peak cmd':>22s}{'peak applied':>22s}",
+    ]
+    for key in ("initial", "tuned"):
+        x = r[key]
+        lines.append(
+            f"{key:8s}{x['cost']:12.4e}{x['worst_error']:12.4e}"
+            f"{str([round(v, 1) for v in x['peak_command']]):>22s}{str([round(v, 1) for v in x['peak_applied']]):>22s}"
+        )
+    fine = r["tuned"]["cost_at_dt_over_4"]
+    lines.append(f"tuned cost re-checked at dt/4: {fine:.4e} ({100 * (fine / r['tuned']['cost'] - 1):+.1f} %)")
+    lines.append(f"initial gains: {gains(r['initial']['gains'])}")
+    lines.append(f"tuned gains:   {gains(r['tuned']['gains'])}  (start {r['tuned']['start']}, iteration {r['tuned']['iteration']})")
+    ratio = r["initial"]["cost"] / r["tuned"]["cost"] if r["tuned"]["cost"] > 0 else math.inf
+    lines.append(f"cost reduced {ratio:.2f}x; time {r['time_s']['total']:.1f} s "
+                 f"(optimisation {r['time_s']['optimisation']:.1f} s)")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    try:
+        cfg, flags = config_from_args(argv)
+    except SystemExit as exc:  # --help, or an argparse error already printed
+        return int(exc.code or 0)
+    except ValueError as exc:
+        sys.stderr.write(f"python -m tuning.optimize: error: {exc}\n")
+        return 2
+    from tuning import io, plots
+    from tuning.tuner import tune
+
+    log = (lambda s: None) if flags.quiet else (lambda s: print(s, flush=True))
+    try:
+        result = tune(cfg, fresh=flags.fresh, log=log)
+    except ValueError as exc:
+        sys.stderr.write(f"python -m tuning.optimize: error: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write(f"interrupted: rerun the same command to resume from the last checkpoint in {cfg.out}\n")
+        return 130
+    traces = result.pop("_traces")
+    os.makedirs(cfg.out, exist_ok=True)
+    files = {"result": "result.json", "config": "config.toml", "cost_plot": "cost_history.png",
+             "tracking_plot": "tracking.png"}
+    result["files"] = files
+    plots.cost_history(result, os.path.join(cfg.out, files["cost_plot"]))
+    plots.tracking(result, traces, os.path.join(cfg.out, files["tracking_plot"]))
+    io.write_text(os.path.join(cfg.out, files["config"]), to_toml(cfg))
+    io.write_json(os.path.join(cfg.out, files["result"]), result)
+    print(format_report(result))
+    print(f"wrote {', '.join(os.path.join(cfg.out, f) for f in files.values())}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,72 @@
+"""Report figures for a tuning run (PNG, matplotlib's Agg backend)."""
+
+from __future__ import annotations
+
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _save(fig, path):
+    tmp = os.path.join(os.path.dirname(path), ".tmp-" + os.path.basename(path))
+    fig.savefig(tmp, dpi=120, format="png")
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def cost_history(result: dict, path: str) -> None:
+    h = result["history"]
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    train = np.asarray(h["train_cost"])
+    if train.size:
+        ax.semilogy(h["iteration"], train, color="0.8", lw=0.8)
+        ax.semilogy(h["iteration"], train.min(axis=1), color="C0", label="training model, best start")
+    ev = np.asarray(h["eval_cost"])
+    ax.semilogy(h["eval_iteration"], np.minimum.accumulate(ev.min(axis=1)), "o-", color="C3",
+                label="hard-limit model, best so far")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel(f"cost ({result['config']['cost']})")
+    ax.set_title("Gain tuning: cost history (grey: every start)")
+    ax.legend()
+    ax.grid(True, which="both", alpha=0.3)
+    _save(fig, path)
+
+
+def _label(gains):
+    fmt = lambda v: np.array2string(np.asarray(v), precision=4, separator=", ") if np.ndim(v) else f"{v:.4g}"
+    return f"kp={fmt(gains['kp'])}, kv={fmt(gains['kv'])}, ki={fmt(gains['ki'])}"
+
+
+def tracking(result: dict, traces, path: str) -> None:
+    """Tracking errors and torques before and after, in the manner of Figs 3.4-13 ... 3.4-17."""
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), sharex=True)
+    u_max = np.broadcast_to(np.asarray(result["config"]["u_max"], float), (2,))
+    for col, (tr, key) in enumerate(zip(traces, ("initial", "tuned"))):
+        t = np.asarray(tr.t)
+        ax = axes[0, col]
+        ax.plot(t, np.asarray(tr.e)[:, 0], label="e1")
+        ax.plot(t, np.asarray(tr.e)[:, 1], label="e2")
+        ax.set_ylabel("tracking error (rad)")
+        ax.set_title(f"{key}: {_label(result[key]['gains'])}", fontsize=9)
+        ax.legend(loc="upper right")
+        ax.grid(alpha=0.3)
+        ax = axes[1, col]
+        for j in range(2):
+            ax.plot(t, np.asarray(tr.u_applied)[:, j], color=f"C{j}", label=f"tau{j + 1} applied")
+            ax.plot(t, np.asarray(tr.u_cmd)[:, j], color=f"C{j}", ls=":", lw=0.8, label=f"tau{j + 1} commanded")
+        for s in (1, -1):
+            ax.axhline(s * u_max[0], color="k", lw=0.6, ls="--")
+        lim = 1.5 * max(float(np.max(np.abs(np.asarray(tr.u_applied)))), 1e-9)
+        ax.set_ylim(-lim, lim)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("torque (N m)")
+        ax.legend(loc="upper right", fontsize=7, ncol=2)
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{result['config']['law']} ({result['config']['antiwindup']} anti-windup), "
+                 f"limits +-{u_max[0]:g} N m: before and after tuning")
+    fig.tight_layout()
+    _save(fig, path)

@@ -1,0 +1,141 @@
+"""From a TuneConfig to the objective the optimisers see.
+
+A :class:`Problem` holds two simulations of the same scenario: ``train``
+(the saturation model used for gradients, smooth by default) and ``final``
+(hard-clipped torques, the model every reported number comes from).  Its
+objective maps log-gain vectors theta to scalar costs through the one rollout
+of :mod:`jaxarm`; :func:`value_and_grad` differentiates it by forward mode
+(one tangent per parameter, memory independent of the horizon) or reverse mode
+(the rollout checkpoints every sample, so memory is one carry per sample).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxarm as ja
+from tuning import costs
+from tuning.config import TuneConfig
+from tuning.params import GainSpace, from_gains, to_gains
+
+
+class Problem(NamedTuple):
+    train: ja.Simulation
+    final: ja.Simulation
+    space: GainSpace
+    spec: costs.CostSpec
+    theta0: np.ndarray  # the configured initial gains
+
+
+def build_controller(cfg: TuneConfig) -> ja.Controller:
+    law = ja.get_law(cfg.law)
+    if cfg.antiwindup != "none" and not law.integrating:
+        raise ValueError(f"antiwindup {cfg.antiwindup!r} needs an integrating law; {cfg.law!r} has no integrator")
+    return ja.with_antiwindup(law, cfg.antiwindup, tracking_time=cfg.tracking_time, alpha=cfg.alpha)
+
+
+def build_trajectory(cfg: TuneConfig):
+    if cfg.trajectory == "book":
+        return ja.Sinusoid()
+    if cfg.trajectory == "setpoint":
+        return ja.SetPoint(q_final=np.broadcast_to(cfg.target, (2,)), q_initial=(0.0, 0.0))
+    return ja.Quintic(q0=(0.0, 0.0), qf=np.broadcast_to(cfg.target, (2,)), duration=cfg.move_time)
+
+
+def build_problem(cfg: TuneConfig) -> Problem:
+    cfg.validate()
+    if cfg.float64:
+        ja.enable_float64()
+    controller = build_controller(cfg)
+    plant = ja.TwoLinkArm()
+    common = dict(
+        controller=controller,
+        plant=plant,
+        trajectory=build_trajectory(cfg),
+        x0=np.asarray(cfg.x0) if cfg.x0 else None,
+        dt=cfg.dt,
+        duration=cfg.horizon,
+        control_period=cfg.control_period or None,
+        u_max=np.broadcast_to(np.asarray(cfg.u_max, float), (2,)),
+        tau_d=np.broadcast_to(np.asarray(cfg.disturbance, float), (2,)),
+        cost_window=tuple(cfg.window),
+        dtype="float64" if cfg.float64 else "float32",
+    )
+    train = ja.Simulation(saturation=cfg.train_saturation, **common)
+    final = ja.Simulation(saturation="hard", **common)
+    joint = ja.decoupled_joint_model(plant)
+    tuned = ("kp", "kv", "ki") if controller.integrating else ("kp", "kv")
+    fixed = ja.Gains(*(np.asarray(getattr(cfg, k), float) for k in ("kp", "kv", "ki")))
+    if not cfg.per_joint:
+        for k in ("kp", "kv", "ki"):
+            if len(getattr(cfg, k)) != 1:
+                raise ValueError(f"{k} must be one number for shared gains (got {getattr(cfg, k)}); add per_joint")
+    fixed = ja.Gains(*(v[0] if v.shape == (1,) else v for v in (fixed.kp, fixed.kv, fixed.ki)))
+    if not controller.integrating:
+        fixed = ja.Gains(fixed.kp, fixed.kv, 0.0)  # a PD law has no ki; report none
+    space = GainSpace(
+        tuned=tuned, n_joints=2, per_joint=cfg.per_joint, fixed=fixed, routh=cfg.routh,
+        J=tuple(np.asarray(joint.J, float).tolist()), B=tuple(np.asarray(joint.B, float).tolist()),
+    )
+    spec = costs.validate(costs.CostSpec(cfg.cost, cfg.effort_weight, cfg.torque_weight))
+    return Problem(train, final, space, spec, from_gains(fixed, space))
+
+
+def objective(sim: ja.Simulation, space: GainSpace, spec: costs.CostSpec) -> Callable:
+    """theta -> scalar cost through the rollout."""
+
+    def f(theta):
+        return costs.cost(ja.evaluate(sim, to_gains(theta, space)), spec, sim.duration)
+
+    return f
+
+
+def value_and_grad(f: Callable, mode: str) -> Callable:
+    """theta -> (f(theta), grad f(theta)) by ``forward`` or ``reverse`` mode."""
+    if mode == "reverse":
+        return jax.value_and_grad(f)
+
+    def forward(theta):
+        basis = jnp.eye(theta.shape[0], dtype=theta.dtype)
+        values, tangents = jax.vmap(lambda v: jax.jvp(f, (theta,), (v,)))(basis)
+        return values[0], tangents
+
+    return forward
+
+
+def sanitize(value, grad):
+    """No NaN or inf reaches the optimiser (the rollout already keeps both finite)."""
+    grad = jnp.where(jnp.isfinite(grad), grad, 0.0)
+    return jnp.where(jnp.isfinite(value), value, costs.DIVERGED_COST), grad
+
+
+def batched_value_and_grad(problem: Problem, mode: str) -> Callable:
+    vg = value_and_grad(objective(problem.train, problem.space, problem.spec), mode)
+    return jax.jit(jax.vmap(lambda th: sanitize(*vg(th))))
+
+
+def batched_cost(sim: ja.Simulation, space: GainSpace, spec: costs.CostSpec) -> Callable:
+    return jax.jit(jax.vmap(objective(sim, space, spec)))
+
+
+def choose_grad_mode(problem: Problem, thetas, repeats: int = 2):
+    """Time both modes on the real batch (after compiling) and return the faster, with the timings."""
+    timings = {}
+    fns = {}
+    for mode in ("forward", "reverse"):
+        fn = batched_value_and_grad(problem, mode)
+        jax.block_until_ready(fn(thetas))
+        best = float("inf")
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(thetas))
+            best = min(best, time.perf_counter() - t0)
+        timings[mode] = best
+        fns[mode] = fn
+    mode = min(timings, key=timings.get)
+    return mode, fns[mode], timings

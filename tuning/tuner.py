@@ -1,0 +1,213 @@
+"""Gradient-based gain tuning with optax and vmapped multi-start.
+
+:func:`tune` runs the whole job: it builds the problem from a
+:class:`~tuning.config.TuneConfig`, picks the gradient mode, runs the
+optimiser on every start at once, keeps the best gains as judged on the
+hard-saturation model, checkpoints as it goes and resumes from a checkpoint
+made with the same configuration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from typing import Callable, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+import jaxarm as ja
+from tuning import costs, io
+from tuning.config import TuneConfig
+from tuning.params import as_dict, to_gains
+from tuning.problem import Problem, batched_cost, batched_value_and_grad, build_problem, choose_grad_mode
+
+CHECKPOINT = "checkpoint.pkl"
+
+
+class Interrupted(Exception):
+    """Raised by the ``stop_after`` hook; the checkpoint is on disk."""
+
+
+def make_optimizer(cfg: TuneConfig) -> optax.GradientTransformation:
+    if cfg.schedule == "constant":
+        lr = cfg.lr
+    elif cfg.schedule == "cosine":
+        lr = optax.cosine_decay_schedule(cfg.lr, cfg.iterations, alpha=0.05)
+    else:
+        lr = optax.exponential_decay(cfg.lr, cfg.iterations, decay_rate=0.05)
+    base = {"adam": optax.adam, "adamw": optax.adamw, "sgd": optax.sgd, "rmsprop": optax.rmsprop}[cfg.optimizer]
+    return optax.chain(optax.clip_by_global_norm(cfg.clip), base(lr))
+
+
+def initial_thetas(problem: Problem, cfg: TuneConfig) -> np.ndarray:
+    rng = np.random.default_rng(cfg.seed)
+    theta0 = np.asarray(problem.theta0, float)
+    noise = rng.normal(size=(cfg.starts, theta0.shape[0])) * cfg.spread
+    noise[0] = 0.0  # start 0 is the configured gains
+    return theta0[None, :] + noise
+
+
+def _resume_key(cfg: TuneConfig) -> dict:
+    d = cfg.to_dict()
+    d.pop("out")
+    return d
+
+
+def _load_checkpoint(cfg: TuneConfig) -> Optional[dict]:
+    path = os.path.join(cfg.out, CHECKPOINT)
+    if not os.path.exists(path):
+        return None
+    ck = io.read_pickle(path)
+    if ck.get("key") != _resume_key(cfg):
+        raise ValueError(
+            f"out: {cfg.out!r} holds a checkpoint of a different configuration; "
+            "use --fresh to discard it or choose another --out"
+        )
+    return ck
+
+
+def trace_report(sim: ja.Simulation, gains: ja.Gains) -> tuple[dict, ja.Trace]:
+    tr = ja.rollout(sim, gains)
+    s = tr.summary
+    return {
+        "worst_error": float(np.max(np.asarray(s.max_abs_error))),
+        "rms_error": np.sqrt(np.asarray(s.ise) / max(float(s.window_time), 1e-12)).tolist(),
+        "peak_command": np.asarray(s.peak_command).tolist(),
+        "peak_applied": np.asarray(s.peak_applied).tolist(),
+        "diverged": bool(s.diverged),
+    }, tr
+
+
+def tune(
+    cfg: TuneConfig,
+    *,
+    fresh: bool = False,
+    log: Callable[[str], None] = print,
+    stop_after: Optional[int] = None,
+) -> dict:
+    """Run the tuning job of ``cfg``; returns the result dict (also written to ``cfg.out``).
+
+    ``stop_after`` (for tests) raises :class:`Interrupted` once that many
+    iterations have run and been checkpointed, as a killed run would stop.
+    """
+    t_start = time.perf_counter()
+    problem = build_problem(cfg)
+    dtype = jnp.float64 if cfg.float64 else jnp.float32
+    opt = make_optimizer(cfg)
+    final_cost = batched_cost(problem.final, problem.space, problem.spec)
+    ck = None if fresh else _load_checkpoint(cfg)
+    if fresh and os.path.exists(os.path.join(cfg.out, CHECKPOINT)):
+        os.unlink(os.path.join(cfg.out, CHECKPOINT))
+
+    if ck is None:
+        thetas = jnp.asarray(initial_thetas(problem, cfg), dtype)
+        if cfg.grad_mode == "auto":
+            mode, vg, timings = choose_grad_mode(problem, thetas)
+            log(f"gradient mode: {mode} (forward {timings['forward']:.3f} s, reverse {timings['reverse']:.3f} s per batch)")
+        else:
+            mode, vg, timings = cfg.grad_mode, batched_value_and_grad(problem, cfg.grad_mode), {}
+        opt_state = jax.vmap(opt.init)(thetas)
+        c0 = np.asarray(final_cost(thetas))
+        best_i = int(np.argmin(c0))
+        state = {
+            "iteration": 0, "thetas": thetas, "opt_state": opt_state, "mode": mode, "timings": timings,
+            "history": {"iteration": [], "train_cost": [], "eval_iteration": [0], "eval_cost": [c0.tolist()]},
+            "best": {"cost": float(c0[best_i]), "theta": np.asarray(thetas[best_i]), "start": best_i, "iteration": 0},
+            "elapsed": 0.0,
+        }
+    else:
+        state = ck["state"]
+        state["thetas"] = jnp.asarray(state["thetas"], dtype)
+        state["opt_state"] = jax.tree.map(jnp.asarray, state["opt_state"])
+        mode = state["mode"]
+        vg = batched_value_and_grad(problem, mode)
+        log(f"resuming from iteration {state['iteration']} in {cfg.out} (gradient mode {mode})")
+
+    @jax.jit
+    def step(thetas, opt_state):
+        values, grads = vg(thetas)
+        updates, opt_state = jax.vmap(opt.update)(grads, opt_state, thetas)
+        return optax.apply_updates(thetas, updates), opt_state, values, jnp.linalg.norm(grads, axis=1)
+
+    def save():
+        snap = dict(state)
+        snap["thetas"] = np.asarray(state["thetas"])
+        snap["opt_state"] = jax.tree.map(np.asarray, state["opt_state"])
+        io.write_pickle(os.path.join(cfg.out, CHECKPOINT), {"key": _resume_key(cfg), "state": snap})
+
+    t_compile = time.perf_counter()
+    step = step.lower(state["thetas"], state["opt_state"]).compile()
+    final_cost(state["thetas"]).block_until_ready()
+    compile_s = time.perf_counter() - t_compile
+    # Rollout accounting: a forward-mode value-and-gradient propagates the
+    # primal and one tangent per parameter, so it counts as 1 + P rollouts.
+    per_grad = 1 + problem.space.size
+    t_run = time.perf_counter()
+    elapsed0 = state["elapsed"]
+    h = state["history"]
+    h.setdefault("rollouts", [])
+    while state["iteration"] < cfg.iterations:
+        it = state["iteration"] + 1
+        thetas, opt_state, values, gnorm = step(state["thetas"], state["opt_state"])
+        state.update(thetas=thetas, opt_state=opt_state, iteration=it)
+        values = np.asarray(values)
+        h["iteration"].append(it)
+        h["train_cost"].append(values.tolist())
+        evaluate_now = it % cfg.eval_every == 0 or it == cfg.iterations
+        done = h["rollouts"][-1] if h["rollouts"] else cfg.starts
+        h["rollouts"].append(done + cfg.starts * (per_grad + int(evaluate_now)))
+        if evaluate_now:
+            c = np.asarray(final_cost(thetas))
+            h["eval_iteration"].append(it)
+            h["eval_cost"].append(c.tolist())
+            i = int(np.argmin(c))
+            if c[i] < state["best"]["cost"]:
+                state["best"] = {"cost": float(c[i]), "theta": np.asarray(thetas[i]), "start": i, "iteration": it}
+        state["elapsed"] = elapsed0 + time.perf_counter() - t_run
+        log(
+            f"iter {it:4d}/{cfg.iterations}  train cost {values.min():.4e} (best start)  "
+            f"best on hard-limit model {state['best']['cost']:.4e}  |grad| {float(np.median(np.asarray(gnorm))):.2e}  "
+            f"[{state['elapsed']:.1f} s]"
+        )
+        if it % cfg.checkpoint_every == 0 or it == cfg.iterations:
+            save()
+        if stop_after is not None and it >= stop_after and it < cfg.iterations:
+            save()
+            raise Interrupted(f"stopped after iteration {it}")
+
+    init_gains = to_gains(jnp.asarray(problem.theta0, dtype), problem.space)
+    best_gains = to_gains(jnp.asarray(state["best"]["theta"], dtype), problem.space)
+    before, tr_before = trace_report(problem.final, init_gains)
+    after, tr_after = trace_report(problem.final, best_gains)
+    # Trust check: the tuned gains again with a 4x finer RK4 step.  A large
+    # difference means the optimiser found gains the integrator cannot
+    # resolve (a stiff closed loop), not a better controller.
+    fine = dataclasses.replace(problem.final, dt=problem.final.dt / 4)
+    after["cost_at_dt_over_4"] = float(
+        costs.cost(ja.evaluate(fine, best_gains), problem.spec, fine.duration))
+    h0 = np.asarray(h["eval_cost"][0])
+    result = {
+        "config": cfg.to_dict(),
+        "versions": versions(),
+        "device": str(jax.devices()[0]),
+        "grad_mode": state["mode"],
+        "grad_mode_timings_s": state["timings"],
+        "initial": {"gains": as_dict(init_gains), "cost": float(h0[0]), **before},
+        "tuned": {"gains": as_dict(best_gains), "cost": state["best"]["cost"], "start": state["best"]["start"],
+                  "iteration": state["best"]["iteration"], **after},
+        "history": h,
+        "time_s": {"total": time.perf_counter() - t_start, "compile": compile_s, "optimisation": state["elapsed"]},
+    }
+    result["_traces"] = (tr_before, tr_after)
+    return result
+
+
+def versions() -> dict:
+    import matplotlib
+
+    return {"jaxarm": ja.__version__, "jax": jax.__version__, "optax": optax.__version__,
+            "numpy": np.__version__, "matplotlib": matplotlib.__version__}
