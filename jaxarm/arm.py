@@ -48,8 +48,16 @@ class RigidArm:
         raise NotImplementedError
 
     def friction(self, qdot: Array) -> Array:
-        """F_v q' + F_d(q'), the Coulomb part smoothed as fc tanh(q'/fc_width)."""
-        return self.fv * qdot + self.fc * jnp.tanh(qdot / self.fc_width)
+        """F_v q' + F_d(q'), the Coulomb part smoothed as fc tanh(q'/fc_width).
+
+        ``fc=None`` (the default) leaves the Coulomb term out of the compiled
+        code altogether (it costs two tanh per RK stage); ``fc=0.0`` keeps it,
+        with a traced, differentiable coefficient.
+        """
+        viscous = self.fv * qdot
+        if self.fc is None:
+            return viscous
+        return viscous + self.fc * jnp.tanh(qdot / self.fc_width)
 
     def nonlinear(self, q: Array, qdot: Array) -> Array:
         """N(q, q') = V + F_v q' + F_d(q') + G (Table 3.4-1)."""
@@ -78,7 +86,7 @@ class TwoLinkArm(RigidArm):
 
     q1 is measured from the horizontal, q2 relative to link 1, gravity along -y.
     ``fv`` and ``fc`` are per-joint viscous and Coulomb friction coefficients
-    (scalars broadcast); ``fc_width`` (rad/s) is the velocity over which the
+    (scalars broadcast; ``fc=None``, the default, has no Coulomb term); ``fc_width`` (rad/s) is the velocity over which the
     smoothed Coulomb term reaches 76 % of ``fc``.  Defaults: the book's arm, no
     friction.
     """
@@ -89,7 +97,7 @@ class TwoLinkArm(RigidArm):
     a2: float = 1.0
     g: float = 9.8
     fv: Any = 0.0
-    fc: Any = 0.0
+    fc: Any = None
     fc_width: float = 0.01
 
     n_joints = 2
@@ -99,8 +107,9 @@ class TwoLinkArm(RigidArm):
             check_positive(name, getattr(self, name))
         check_finite("g", self.g)
         for name in ("fv", "fc"):
-            check_shape(name, getattr(self, name), 2)
-            check_positive(name, getattr(self, name), allow_zero=True)
+            if name == "fv" or self.fc is not None:
+                check_shape(name, getattr(self, name), 2)
+                check_positive(name, getattr(self, name), allow_zero=True)
 
     def mass_matrix(self, q):
         m1, m2, a1, a2 = self.m1, self.m2, self.a1, self.a2

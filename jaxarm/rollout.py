@@ -238,15 +238,12 @@ def _run(sim: Simulation, gains: Gains, record: bool):
         diverged_at=jnp.asarray(jnp.inf, dtype),
     )
 
-    def substep(carry, j, k, u_cmd, u_app):
-        x, s = carry
-        t = (k * sim.substeps + j) * dt
-        ref = traj(t)
+    def advance(x, s, t, ref, u_cmd, u_app):
+        """One RK4 step from t with the held input, and the running sums at t."""
         e = ref.q - x[0]
         w = ((t >= w0) & (t < w1)).astype(dtype)
         x_new = plant_step(x, t, u_app)
-        ok = ~s.diverged & jnp.all(jnp.isfinite(x_new[0]) & jnp.isfinite(x_new[1]))
-        ok &= jnp.all(jnp.abs(x_new[0]) <= bound) & jnp.all(jnp.abs(x_new[1]) <= bound)
+        ok = ~s.diverged & jnp.all((jnp.abs(x_new[0]) <= bound) & (jnp.abs(x_new[1]) <= bound))  # NaN fails too
         x_new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), x_new, x)
         over = jnp.maximum(jnp.abs(u_cmd) - u_max, 0.0)
         s = Summary(
@@ -263,17 +260,25 @@ def _run(sim: Simulation, gains: Gains, record: bool):
             diverged_at=jnp.where(s.diverged | ok, s.diverged_at, t + dt),
         )
         out = (t, x[0], x[1], ref.q, ref.qdot, e) if record else None
-        return (x_new, s), out
+        return x_new, s, out
 
     def sample(carry, k):
         x, cstate, s = carry
         t = k * T
+        ref = traj(t)
         obs = Observation(t, x[0], x[1], u_max)
-        u_cmd, cstate_new = ctrl.step(gains, cstate, plant, obs, traj(t), T)
+        u_cmd, cstate_new = ctrl.step(gains, cstate, plant, obs, ref, T)
         u_app = saturate(u_cmd, u_max, sim.saturation)
-        (x, s), out = jax.lax.scan(
-            lambda c, j: substep(c, j, k, u_cmd, u_app), (x, s), jnp.arange(sim.substeps)
-        )
+        if sim.substeps == 1:  # continuous control: one RK step per sample
+            x, s, out = advance(x, s, t, ref, u_cmd, u_app)
+            out = None if out is None else jax.tree.map(lambda a: a[None], out)
+        else:
+            def sub(c, j):
+                tj = (k * sim.substeps + j) * dt
+                x, s, out = advance(c[0], c[1], tj, traj(tj), u_cmd, u_app)
+                return (x, s), out
+
+            (x, s), out = jax.lax.scan(sub, (x, s), jnp.arange(sim.substeps))
         rec = (out, u_cmd, u_app, cstate) if record else None
         return (x, cstate_new, s), rec
 
