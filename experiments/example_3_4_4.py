@@ -50,53 +50,68 @@ def stats(tr, duration):
         "max_torque": np.max(np.asarray(tr.u_cmd), axis=0).tolist(),
         "min_torque": np.min(np.asarray(tr.u_cmd), axis=0).tolist(),
         "max_applied_torque": np.max(u, axis=0).tolist(),
-        "last_time_error_above_1e-6": float(t[np.nonzero(np.max(np.abs(e), 1) > 1e-6)[0][-1]])
-        if np.any(np.max(np.abs(e), 1) > 1e-6) else 0.0,
+        "max_error_after_0.6s": float(np.max(np.abs(e[t > 0.6]))),
         "diverged": bool(tr.summary.diverged),
     }
 
 
 def claims(S):
-    """Each statement of the text, the numbers that test it, and a verdict from those numbers."""
+    """Each statement of the text, the numbers that test it, the criterion, and a verdict from those numbers."""
     rows = []
 
-    def add(claim, numbers, ok):
-        rows.append({"claim": claim, "simulated": numbers, "verdict": "agrees" if ok else "disagrees"})
+    def add(claim, numbers, criterion, verdict):
+        rows.append({"claim": claim, "simulated": numbers, "criterion": criterion, "verdict": verdict})
 
+    yes = lambda ok: "agrees" if ok else "disagrees"
     pd = {wn: S[f"PD wn={wn}"] for wn in (10, 25, 50)}
     dc = {wn: np.abs(pd[wn]["dc_error_last_2_periods"]) for wn in pd}
     ac = {wn: np.asarray(pd[wn]["ac_error_last_2_periods"]) for wn in pd}
     add("PD: 'in all cases a dc component of the tracking error' (gravity neglected)",
-        "; ".join(f"wn={wn}: |dc| {np.round(dc[wn], 5).tolist()} rad vs ac std {np.round(ac[wn], 5).tolist()}"
+        "; ".join(f"wn={wn}: |dc| {np.round(dc[wn], 5).tolist()} rad, ac std {np.round(ac[wn], 5).tolist()}"
                   for wn in pd),
-        all(np.all(dc[wn] > 0.2 * ac[wn]) for wn in pd))
+        "|mean error| over the last two periods > 0.2 x its standard deviation, both joints, every wn",
+        yes(all(np.all(dc[wn] > 0.2 * ac[wn]) for wn in pd)))
     err = {wn: np.max(pd[wn]["rms_error_after_2s"]) for wn in pd}
-    add("PD wn=10 'very bad', higher gains 'much better' (criterion: RMS halves or better, then falls again)",
+    add("PD wn=10 'very bad', higher gains 'much better', 'even higher gains' better still",
         "; ".join(f"wn={wn}: RMS after 2 s {err[wn]:.4f} rad" for wn in pd),
-        err[10] > 2 * err[25] and err[25] > err[50])
+        "RMS error after 2 s at least halves from wn = 10 to 25 and falls again to 50",
+        yes(err[10] > 2 * err[25] and err[25] > err[50]))
     pid_dc = np.abs(np.asarray(S["PID"]["dc_error_per_period"]))
     ref = np.abs(np.asarray(S["PD wn=50"]["dc_error_last_2_periods"]))
     k_small = next((k + 1 for k in range(len(pid_dc)) if np.all(pid_dc[k] < 0.1 * ref)), None)
     add("PID (ki = 1000): dc error goes to zero 'after several iterations of the sinusoidal motion'",
-        f"|dc| per 2 s period (joint 1): {np.round(pid_dc[:, 0], 5).tolist()}; below 10 % of PD wn=50's "
+        f"|dc| per 2 s period, joint 1: {np.round(pid_dc[:, 0], 5).tolist()}; below 10 % of PD wn=50's "
         f"({ref[0]:.5f}) from period {k_small}",
-        k_small is not None and k_small >= 2 and pid_dc[-1, 0] < 0.1 * pid_dc[0, 0])
+        "the per-period mean error falls below 10 % of PD's only after two or more periods, and keeps falling",
+        yes(k_small is not None and k_small >= 2 and pid_dc[-1, 0] < 0.1 * pid_dc[0, 0]))
     a, b = np.max(S["PID"]["rms_error_after_2s"]), np.max(S["PD-gravity wn=50"]["rms_error_after_2s"])
     add("PID 'not as good as the PD-gravity controller ... for the same PD gains'",
-        f"RMS after 2 s: PID {a:.2e} rad, PD-gravity wn=50 {b:.2e} rad", a > b)
+        f"RMS after 2 s: PID {a:.2e} rad, PD-gravity wn=50 {b:.2e} rad", "PID's RMS after 2 s is larger", yes(a > b))
     peak = S["PID"]["max_torque"]
+    j1 = abs(peak[0] - 78) < 0.15 * 78
     add("PID torque: 'frantic action near time zero, where the maximum positive excursion is 78 N-m'",
-        f"max commanded torque {np.round(peak, 1).tolist()} N m", abs(max(peak) - 78) < 0.15 * 78)
-    sat, free = np.max(S["PID +-35"]["rms_error_after_2s"]), np.max(S["PID"]["rms_error_after_2s"])
+        f"max commanded torque per joint {np.round(peak, 1).tolist()} N m",
+        "the largest positive torque within 15 % of 78 N m (joint 1 alone: 'partly')",
+        "agrees" if abs(max(peak) - 78) < 0.15 * 78 else ("partly: joint 1 only" if j1 else "disagrees"))
+    sat, free = S["PID +-35"], S["PID"]
+    rs, rf = np.max(sat["rms_error_after_2s"]), np.max(free["rms_error_after_2s"])
+    ms, mf = np.max(sat["max_abs_error"]), np.max(free["max_abs_error"])
     add("PID with +-35 N m limits: 'terrible'",
-        f"RMS after 2 s: {sat:.4f} rad with limits vs {free:.5f} rad without; max |e| "
-        f"{np.max(S['PID +-35']['max_abs_error']):.3f} rad", sat > 10 * free)
-    pdsat = np.max(S["PD wn=50 +-35"]["rms_error_after_2s"])
+        f"RMS after 2 s {rs:.4f} rad with limits vs {rf:.5f} without; max |e| {ms:.3f} vs {mf:.3f} rad",
+        "RMS after 2 s at least 10x worse than without limits ('partly': 2x to 10x)",
+        "agrees" if rs > 10 * rf else ("partly" if rs > 2 * rf else "disagrees"))
+    pdsat = S["PD wn=50 +-35"]
+    rp, mp = np.max(pdsat["rms_error_after_2s"]), np.max(pdsat["max_abs_error"])
     add("PD with the same limits: 'not as bad' as saturated PID",
-        f"RMS after 2 s: PD wn=50 +-35 {pdsat:.4f} rad vs PID +-35 {sat:.4f} rad", pdsat < sat)
-    ct = S["computed torque wn=10"]["last_time_error_above_1e-6"]
+        f"PD wn=50 +-35: RMS after 2 s {rp:.4f} rad, max |e| {mp:.3f} rad; PID +-35: {rs:.4f} rad, {ms:.3f} rad",
+        "saturated PD has the smaller max |e| and an RMS after 2 s no worse than 1.1x saturated PID's",
+        yes(mp < ms and rp <= 1.1 * rs))
+    ct = S["computed torque wn=10"]
     add("Exact computed torque (Example 3.4-1, 1 ms): 'tracking error exactly zero after 0.6 s'",
-        f"|e| last above 1e-6 rad at t = {ct:.3f} s", ct <= 0.6 + 1e-9)
+        f"max |e| after 0.6 s {ct['max_error_after_0.6s']:.2e} rad (the zero-order hold's jerk dt / (2 kp))",
+        "max |e| after 0.6 s below 1 % of the 0.1 rad initial error (zero at the figure's scale; "
+        "exactly zero is not possible with the input held over each step)",
+        yes(ct["max_error_after_0.6s"] < 1e-3))
     return rows
 
 
@@ -142,10 +157,11 @@ def main(argv=None) -> int:
         results[label] = {"x0": "on the trajectory" if on_traj else list(ja.BOOK_X0), "cases": S, "claims": claims(S)}
         if not on_traj:
             results[label]["figures"] = figures(traces, args.out)
-    lines = ["| statement of the text | simulated, x0 = (0.1, 0, 0, 0) | verdict | simulated, on the trajectory | verdict |",
-             "| --- | --- | --- | --- | --- |"]
+    lines = ["| statement of the text | criterion | simulated, x0 = (0.1, 0, 0, 0) | verdict | "
+             "simulated, started on the trajectory | verdict |", "| --- | --- | --- | --- | --- | --- |"]
     for a, b in zip(results["book_x0"]["claims"], results["on_trajectory"]["claims"]):
-        lines.append(f"| {a['claim']} | {a['simulated']} | {a['verdict']} | {b['simulated']} | {b['verdict']} |")
+        lines.append(f"| {a['claim']} | {a['criterion']} | {a['simulated']} | {a['verdict']} | {b['simulated']} | "
+                     f"{b['verdict']} |")
     text = "\n".join(lines) + "\n"
     save_text(args.out, "claims.md", text)
     save_json(args.out, "results.json", results)

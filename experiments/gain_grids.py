@@ -7,8 +7,11 @@ B. Classical PID stability over a (kp, kv, ki) grid, for the arm (gravity off,
    so that only the coupled, pose-dependent inertia and the Coriolis terms
    differ from the linear model) and for the decoupled linear joint model
    J theta'' = u (J = m_ii = 3, 1) -- both from a 0.05 rad set-point offset at
-   q_d = 0, 3 s at dt = 2 ms.  A point counts as stable if the rollout did not
-   diverge and its error over the last second stays below the initial offset.
+   q_d = 0, 4 s at dt = 2 ms.  A point counts as stable if the rollout did not
+   diverge and the largest error of the last 2 s is below the largest error of
+   the whole run (the error peaked early and is decaying); a growing mode puts
+   its peak at the end.  Points close to the boundary grow or decay too slowly
+   to be told apart in 4 s.
    The Routh bound (3.4-62), ki < kv kp / J for the slower joint J = 3, is
    drawn over ki slices.
 """
@@ -47,11 +50,12 @@ def grid_pid_stability(plant, n, chunk):
     KP, KV, KI = (a.ravel() for a in np.meshgrid(kp, kv, ki, indexing="ij"))
     offset = 0.05
     sim = ja.Simulation(ja.classical_pid, plant=plant, trajectory=ja.SetPoint((0.0, 0.0), (0.0, 0.0)),
-                        x0=np.array([offset, offset, 0.0, 0.0]), dt=2e-3, duration=3.0, cost_window=(2.0, 3.0))
+                        x0=np.array([offset, offset, 0.0, 0.0]), dt=2e-3, duration=4.0, cost_window=(2.0, 4.0))
     t0 = time.perf_counter()
     s = ja.evaluate_batch(sim, ja.Gains(jnp.asarray(KP), jnp.asarray(KV), jnp.asarray(KI)), chunk_size=chunk)
     late = np.max(np.asarray(s.max_abs_error), 1)
-    stable = (~np.asarray(s.diverged)) & (late < offset)
+    peak = np.max(np.asarray(s.peak_error), 1)
+    stable = (~np.asarray(s.diverged)) & (late < peak)
     return dict(kp=kp, kv=kv, ki=ki, stable=stable.reshape(n, n, n), seconds=time.perf_counter() - t0,
                 rollouts=n**3, steps=sim.steps)
 

@@ -151,6 +151,26 @@ class TwoLinkArm(RigidArm):
         m1, m2, a1, a2 = self.m1, self.m2, self.a1, self.a2
         return jnp.stack([(m1 + m2) * a1**2 + m2 * a2**2, m2 * a2**2])
 
+    def forward_dynamics(self, q, qdot, u, tau_d=0.0):
+        """q'' = M^-1 (u - V - F - G - tau_d) in closed form.
+
+        The same equations as :meth:`RigidArm.forward_dynamics`, written so
+        that each sine, cosine and the determinant are computed once per call:
+        the rollout's inner loop is this function, four times per RK4 step.
+        """
+        m1, m2, a1, a2, g = self.m1, self.m2, self.a1, self.a2, self.g
+        c2, s2 = jnp.cos(q[1]), jnp.sin(q[1])
+        c1, c12 = jnp.cos(q[0]), jnp.cos(q[0] + q[1])
+        h = m2 * a1 * a2
+        m22 = m2 * a2**2
+        m12 = m22 + h * c2
+        m11 = (m1 + m2) * a1**2 + m22 + 2 * h * c2
+        f = self.friction(qdot) + tau_d
+        b1 = u[0] + h * s2 * (2 * qdot[0] * qdot[1] + qdot[1] ** 2) - (m1 + m2) * g * a1 * c1 - m2 * g * a2 * c12 - f[0]
+        b2 = u[1] - h * s2 * qdot[0] ** 2 - m2 * g * a2 * c12 - f[1]
+        inv = 1.0 / (m11 * m22 - m12 * m12)
+        return jnp.stack([(m22 * b1 - m12 * b2) * inv, (m11 * b2 - m12 * b1) * inv])
+
     def kinetic_energy(self, q, qdot):
         return 0.5 * qdot @ self.mass_matrix(q) @ qdot
 

@@ -129,6 +129,7 @@ class Summary(NamedTuple):
     ise: Any  # integral of e^2 over the cost window
     itae: Any  # integral of t |e| over the cost window
     max_abs_error: Any  # max |e| over the cost window
+    peak_error: Any  # max |e| over the whole horizon
     effort: Any  # integral of u_applied^2
     excess: Any  # integral of (|u_cmd| - u_max)_+^2, commanded beyond the limit
     peak_command: Any  # max |u_cmd|
@@ -232,7 +233,7 @@ def _run(sim: Simulation, gains: Gains, record: bool):
 
     zeros = jnp.zeros(n, dtype)
     summary0 = Summary(
-        ise=zeros, itae=zeros, max_abs_error=zeros, effort=zeros, excess=zeros,
+        ise=zeros, itae=zeros, max_abs_error=zeros, peak_error=zeros, effort=zeros, excess=zeros,
         peak_command=zeros, peak_applied=zeros, final_error=zeros,
         window_time=jnp.zeros((), dtype), diverged=jnp.zeros((), bool),
         diverged_at=jnp.asarray(jnp.inf, dtype),
@@ -250,6 +251,7 @@ def _run(sim: Simulation, gains: Gains, record: bool):
             ise=s.ise + w * dt * e**2,
             itae=s.itae + w * dt * t * jnp.abs(e),
             max_abs_error=jnp.maximum(s.max_abs_error, w * jnp.abs(e)),
+            peak_error=jnp.maximum(s.peak_error, jnp.abs(e)),
             effort=s.effort + dt * u_app**2,
             excess=s.excess + dt * over**2,
             peak_command=jnp.maximum(s.peak_command, jnp.abs(u_cmd)),
@@ -351,6 +353,8 @@ def evaluate_batch(
         mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
         sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "batch"))
         gains = jax.device_put(gains, sharding)
+    elif devices[0] != jax.devices()[0]:
+        gains = jax.device_put(gains, devices[0])
     out = _evaluate_chunks(sim, gains)
     return jax.tree.map(lambda a: a.reshape((padded,) + a.shape[2:])[:batch], out)
 

@@ -133,3 +133,15 @@ def test_gravity_bound_holds(rng):
 def test_bad_arm_parameters_name_the_parameter(kwargs, name):
     with pytest.raises(ValueError, match=name):
         ja.TwoLinkArm(**kwargs)
+
+
+def test_closed_form_forward_dynamics_equals_generic(rng):
+    """TwoLinkArm's fused forward dynamics against M^-1 (u - N - tau_d) from the parts."""
+    from jaxarm.arm import RigidArm
+
+    for kw in (dict(), dict(fv=(0.3, 0.1), fc=(0.2, 0.4), m1=1.7, a2=0.6, g=9.81)):
+        arm = ja.TwoLinkArm(**kw)
+        for _ in range(5):
+            q, qd, u, td = (jnp.asarray(rng.uniform(-2, 2, 2)) for _ in range(4))
+            np.testing.assert_allclose(arm.forward_dynamics(q, qd, u, td),
+                                       RigidArm.forward_dynamics(arm, q, qd, u, td), rtol=1e-11, atol=1e-12)

@@ -24,7 +24,7 @@ def test_example_3_4_4(tmp_path):
     assert {"claims.md", "results.json", "fig_3_4_13_pd_errors.png", "fig_3_4_16_pid_sat_error.png"} <= files
     res = json.loads((tmp_path / "results.json").read_text())
     claims = res["book_x0"]["claims"]
-    assert len(claims) == 8 and all(c["verdict"] in ("agrees", "disagrees") for c in claims)
+    assert len(claims) == 8 and all(c["verdict"].split(":")[0] in ("agrees", "partly", "disagrees") for c in claims)
 
 
 def test_gain_grids(tmp_path):

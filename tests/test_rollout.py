@@ -53,6 +53,7 @@ def test_summary_equals_sums_over_the_trace():
     np.testing.assert_allclose(s.ise, dt * np.sum(np.asarray(tr.e)[w] ** 2, 0), rtol=1e-12)
     np.testing.assert_allclose(s.itae, dt * np.sum((tr.t[:, None] * np.abs(tr.e))[w], 0), rtol=1e-12)
     np.testing.assert_allclose(s.max_abs_error, np.max(np.abs(tr.e)[w], 0))
+    np.testing.assert_allclose(s.peak_error, np.max(np.abs(tr.e), 0))
     np.testing.assert_allclose(s.effort, dt * np.sum(tr.u_applied**2, 0), rtol=1e-12)
     np.testing.assert_allclose(s.excess, dt * np.sum(np.maximum(np.abs(tr.u_cmd) - 35, 0) ** 2, 0), rtol=1e-12)
     np.testing.assert_allclose(s.peak_command, np.max(np.abs(tr.u_cmd), 0))

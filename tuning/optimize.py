@@ -137,8 +137,11 @@ def main(argv=None) -> int:
     except ValueError as exc:
         sys.stderr.write(f"python -m tuning.optimize: error: {exc}\n")
         return 2
+    from jaxarm.parallel import use_host_cores
     from tuning import io, plots
     from tuning.tuner import tune
+
+    use_host_cores()  # one CPU device per core: the starts run in parallel
 
     log = (lambda s: None) if flags.quiet else (lambda s: print(s, flush=True))
     try:

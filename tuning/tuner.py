@@ -20,6 +20,7 @@ import numpy as np
 import optax
 
 import jaxarm as ja
+from jaxarm.parallel import batch_sharding
 from tuning import costs, io
 from tuning.config import TuneConfig
 from tuning.params import as_dict, to_gains
@@ -103,14 +104,16 @@ def tune(
     if fresh and os.path.exists(os.path.join(cfg.out, CHECKPOINT)):
         os.unlink(os.path.join(cfg.out, CHECKPOINT))
 
+    sharding = batch_sharding(cfg.starts)  # the starts split over all devices (cores)
+    place = (lambda tree: tree) if sharding is None else (lambda tree: jax.device_put(tree, sharding))
     if ck is None:
-        thetas = jnp.asarray(initial_thetas(problem, cfg), dtype)
+        thetas = place(jnp.asarray(initial_thetas(problem, cfg), dtype))
         if cfg.grad_mode == "auto":
             mode, vg, timings = choose_grad_mode(problem, thetas)
             log(f"gradient mode: {mode} (forward {timings['forward']:.3f} s, reverse {timings['reverse']:.3f} s per batch)")
         else:
             mode, vg, timings = cfg.grad_mode, batched_value_and_grad(problem, cfg.grad_mode), {}
-        opt_state = jax.vmap(opt.init)(thetas)
+        opt_state = place(jax.vmap(opt.init)(thetas))
         c0 = np.asarray(final_cost(thetas))
         best_i = int(np.argmin(c0))
         state = {
@@ -121,8 +124,8 @@ def tune(
         }
     else:
         state = ck["state"]
-        state["thetas"] = jnp.asarray(state["thetas"], dtype)
-        state["opt_state"] = jax.tree.map(jnp.asarray, state["opt_state"])
+        state["thetas"] = place(jnp.asarray(state["thetas"], dtype))
+        state["opt_state"] = place(jax.tree.map(jnp.asarray, state["opt_state"]))
         mode = state["mode"]
         vg = batched_value_and_grad(problem, mode)
         log(f"resuming from iteration {state['iteration']} in {cfg.out} (gradient mode {mode})")

@@ -1,0 +1,155 @@
+"""Benchmark of the rollout and its gradient: python -m experiments.bench
+
+Workload: the book's two-link arm, classical PD, the book's sinusoid, dt = 1 ms
+RK4, one (kp, kv) pair per rollout, cost = mean squared tracking error.  For
+each batch size, mode (forward cost / gradient of the summed cost with
+respect to every gain of every rollout, forward or reverse mode) and dtype it
+reports rollout-steps per second (median of --repeats runs after
+compilation), compile time and peak memory; each configuration runs in its
+own process, so peak memory is that configuration's.  The plain numpy
+implementation of the same workload (experiments/numpy_reference.py) is
+measured in the same run, and every JAX cost is compared with it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from experiments._common import parser, save_json, save_text
+
+CHILD = r"""
+import json, resource, sys, time
+import numpy as np
+cfg = json.loads(sys.argv[1])
+import jax, jax.numpy as jnp
+if cfg["dtype"] == "float64":
+    jax.config.update("jax_enable_x64", True)
+import jaxarm as ja
+B, steps = cfg["batch"], cfg["steps"]
+sim = ja.Simulation(ja.classical_pd, x0=ja.BOOK_X0, dt=1e-3, duration=steps * 1e-3, dtype=cfg["dtype"])
+dt_ = jnp.float64 if cfg["dtype"] == "float64" else jnp.float32
+kp = jnp.asarray(np.logspace(2, 3.4, B), dt_)
+kv = 2 * jnp.sqrt(kp)
+chunk = cfg["chunk"]
+def costs(kp, kv):
+    s = ja.evaluate_batch(sim, ja.Gains(kp, kv), chunk_size=chunk)
+    return jnp.sum(s.ise, 1) / s.window_time
+if cfg["mode"] == "forward":
+    fn = jax.jit(costs)
+elif cfg["mode"] == "grad_reverse":
+    fn = jax.jit(jax.grad(lambda kp, kv: jnp.sum(costs(kp, kv)), argnums=(0, 1)))
+else:  # forward mode: one tangent per gain, all rollouts at once
+    def fwd(kp, kv):
+        one = lambda v: jax.jvp(lambda a, b: jnp.sum(costs(a, b)), (kp, kv), v)[1]
+        return one((jnp.ones_like(kp), jnp.zeros_like(kv))), one((jnp.zeros_like(kp), jnp.ones_like(kv)))
+    fn = jax.jit(fwd)
+t0 = time.perf_counter()
+compiled = fn.lower(kp, kv).compile()
+compile_s = time.perf_counter() - t0
+out = jax.block_until_ready(compiled(kp, kv))
+times = []
+for _ in range(cfg["repeats"]):
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(compiled(kp, kv))
+    times.append(time.perf_counter() - t0)
+res = {"compile_s": compile_s, "times_s": times, "median_s": float(np.median(times)),
+       "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+if cfg["mode"] == "forward":
+    res["costs_head"] = np.asarray(out[:8], float).tolist()
+    res["finite"] = bool(np.all(np.isfinite(np.asarray(out))))
+else:
+    res["finite"] = bool(all(np.all(np.isfinite(np.asarray(o))) for o in out))
+print("RESULT " + json.dumps(res))
+"""
+
+
+def run_child(cfg: dict) -> dict:
+    env = dict(os.environ)
+    proc = subprocess.run([sys.executable, "-c", CHILD, json.dumps(cfg)], capture_output=True, text=True, env=env,
+                          cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    for line in proc.stdout.splitlines():
+        if line.startswith("RESULT "):
+            return json.loads(line[7:])
+    return {"error": (proc.stderr or proc.stdout)[-2000:]}
+
+
+def numpy_baseline(batch: int, steps: int, repeats: int):
+    from experiments.numpy_reference import pd_mse
+
+    kp = np.logspace(2, 3.4, batch)
+    times, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = pd_mse(kp, 2 * np.sqrt(kp), steps=steps)
+        times.append(time.perf_counter() - t0)
+    return {"median_s": float(np.median(times)), "times_s": times, "costs_head": out[:8].tolist()}
+
+
+def main(argv=None) -> int:
+    p = parser("bench", __doc__)
+    p.add_argument("--batches", type=int, nargs="+", default=[1, 100, 1000, 10_000, 100_000])
+    p.add_argument("--steps", type=int, default=10_000, help="RK4 steps per rollout (10 s at 1 ms)")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--modes", nargs="+", default=["forward", "grad_forward", "grad_reverse"],
+                   choices=["forward", "grad_forward", "grad_reverse"])
+    p.add_argument("--dtypes", nargs="+", default=["float32", "float64"], choices=["float32", "float64"])
+    p.add_argument("--chunk", type=int, default=10_000, help="rollouts per chunk (bounds memory)")
+    p.add_argument("--numpy-batch", dest="numpy_batch", type=int, default=10_000)
+    args = p.parse_args(argv)
+    if args.quick:
+        args.batches, args.steps, args.repeats, args.numpy_batch = [1, 100], 200, 2, 100
+    if args.steps < 1 or args.repeats < 1 or any(b < 1 for b in args.batches):
+        p.error("--steps, --repeats and --batches must be >= 1")
+    npb = numpy_baseline(args.numpy_batch, args.steps, args.repeats)
+    np_rate = args.numpy_batch * args.steps / npb["median_s"]
+    print(f"numpy: batch {args.numpy_batch}: {np_rate:.3e} rollout-steps/s", flush=True)
+    rows = []
+    for dtype in args.dtypes:
+        for mode in args.modes:
+            for b in args.batches:
+                cfg = dict(batch=b, steps=args.steps, mode=mode, dtype=dtype, repeats=args.repeats,
+                           chunk=min(args.chunk, b))
+                r = run_child(cfg)
+                row = {**cfg, **r}
+                if "median_s" in r:
+                    row["rollout_steps_per_s"] = b * args.steps / r["median_s"]
+                    row["ratio_to_numpy"] = row["rollout_steps_per_s"] / np_rate
+                    if mode == "forward" and args.numpy_batch >= 8 and b >= 8 and b == args.numpy_batch:
+                        row["max_rel_diff_to_numpy"] = float(np.max(np.abs(np.asarray(r["costs_head"]) /
+                                                                           np.asarray(npb["costs_head"]) - 1)))
+                    print(f"{dtype} {mode:12s} batch {b:>7d}: {row['rollout_steps_per_s']:.3e} rollout-steps/s, "
+                          f"compile {r['compile_s']:.2f} s, peak {r['peak_rss_mb']:.0f} MB", flush=True)
+                else:
+                    print(f"{dtype} {mode} batch {b}: failed: {r['error'][-300:]}", flush=True)
+                rows.append(row)
+    import jax
+
+    meta = {"machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+            "jax": jax.__version__, "steps": args.steps, "numpy": {"batch": args.numpy_batch, **npb,
+                                                                    "rollout_steps_per_s": np_rate}}
+    save_json(args.out, "bench.json", {"meta": meta, "rows": rows})
+    lines = [f"numpy (batch {args.numpy_batch}): {np_rate:.3e} rollout-steps/s", "",
+             "| dtype | mode | batch | rollout-steps/s | x numpy | compile (s) | peak RSS (MB) |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: |"]
+    for r in rows:
+        if "rollout_steps_per_s" in r:
+            lines.append(f"| {r['dtype']} | {r['mode']} | {r['batch']} | {r['rollout_steps_per_s']:.3e} | "
+                         f"{r['ratio_to_numpy']:.2f} | {r['compile_s']:.2f} | {r['peak_rss_mb']:.0f} |")
+        else:
+            lines.append(f"| {r['dtype']} | {r['mode']} | {r['batch']} | failed | | | |")
+    text = "\n".join(lines) + "\n"
+    save_text(args.out, "bench.md", text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
