@@ -53,3 +53,11 @@ def save_text(folder: str, name: str, text: str) -> str:
     path = os.path.join(folder, name)
     io.write_text(path, text)
     return path
+
+
+def report(folder: str, name: str, lines) -> int:
+    """Write the table ``lines`` to folder/name, print it, and return exit code 0."""
+    text = "\n".join(lines) + "\n"
+    save_text(folder, name, text)
+    print(text)
+    return 0

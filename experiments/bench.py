@@ -5,8 +5,9 @@ RK4, one (kp, kv) pair per rollout, cost = mean squared tracking error.  For
 each batch size, mode (forward cost / gradient of the summed cost with
 respect to every gain of every rollout, forward or reverse mode) and dtype it
 reports rollout-steps per second (median of --repeats runs after
-compilation), compile time and peak memory; each configuration runs in its
-own process, so peak memory is that configuration's.  The plain numpy
+compilation), compile time (first call less a typical call) and peak memory;
+each configuration runs in its own process, so peak memory is that
+configuration's.  The plain numpy
 implementation of the same workload (experiments/numpy_reference.py) is
 measured in the same run, and every JAX cost is compared with it.
 """
@@ -16,19 +17,20 @@ from __future__ import annotations
 import json
 import os
 import platform
-import resource
 import subprocess
 import sys
 import time
 
 import numpy as np
 
-from experiments._common import parser, save_json, save_text
+from experiments._common import parser, report, save_json
 
 CHILD = r"""
 import json, resource, sys, time
 import numpy as np
 cfg = json.loads(sys.argv[1])
+from jaxarm.parallel import use_host_cores
+use_host_cores(cfg["cores"])
 import jax, jax.numpy as jnp
 if cfg["dtype"] == "float64":
     jax.config.update("jax_enable_x64", True)
@@ -43,7 +45,7 @@ def costs(kp, kv):
     s = ja.evaluate_batch(sim, ja.Gains(kp, kv), chunk_size=chunk)
     return jnp.sum(s.ise, 1) / s.window_time
 if cfg["mode"] == "forward":
-    fn = jax.jit(costs)
+    fn = costs  # as users call it: evaluate_batch is compiled inside and splits the batch over the devices
 elif cfg["mode"] == "grad_reverse":
     fn = jax.jit(jax.grad(lambda kp, kv: jnp.sum(costs(kp, kv)), argnums=(0, 1)))
 else:  # forward mode: one tangent per gain, all rollouts at once
@@ -52,15 +54,15 @@ else:  # forward mode: one tangent per gain, all rollouts at once
         return one((jnp.ones_like(kp), jnp.zeros_like(kv))), one((jnp.zeros_like(kp), jnp.ones_like(kv)))
     fn = jax.jit(fwd)
 t0 = time.perf_counter()
-compiled = fn.lower(kp, kv).compile()
-compile_s = time.perf_counter() - t0
-out = jax.block_until_ready(compiled(kp, kv))
+out = jax.block_until_ready(fn(kp, kv))
+first = time.perf_counter() - t0
 times = []
 for _ in range(cfg["repeats"]):
     t0 = time.perf_counter()
-    out = jax.block_until_ready(compiled(kp, kv))
+    out = jax.block_until_ready(fn(kp, kv))
     times.append(time.perf_counter() - t0)
-res = {"compile_s": compile_s, "times_s": times, "median_s": float(np.median(times)),
+# compile time: the first call (compile + one run) less a typical run
+res = {"compile_s": max(first - float(np.median(times)), 0.0), "times_s": times, "median_s": float(np.median(times)),
        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 if cfg["mode"] == "forward":
     res["costs_head"] = np.asarray(out[:8], float).tolist()
@@ -103,11 +105,13 @@ def main(argv=None) -> int:
     p.add_argument("--dtypes", nargs="+", default=["float32", "float64"], choices=["float32", "float64"])
     p.add_argument("--chunk", type=int, default=10_000, help="rollouts per chunk (bounds memory)")
     p.add_argument("--numpy-batch", dest="numpy_batch", type=int, default=10_000)
+    p.add_argument("--cores", type=int, default=os.cpu_count() or 1,
+                   help="CPU devices the batch is split over (one per core by default)")
     args = p.parse_args(argv)
     if args.quick:
         args.batches, args.steps, args.repeats, args.numpy_batch = [1, 100], 200, 2, 100
-    if args.steps < 1 or args.repeats < 1 or any(b < 1 for b in args.batches):
-        p.error("--steps, --repeats and --batches must be >= 1")
+    if args.steps < 1 or args.repeats < 1 or args.cores < 1 or any(b < 1 for b in args.batches):
+        p.error("--steps, --repeats, --cores and --batches must be >= 1")
     npb = numpy_baseline(args.numpy_batch, args.steps, args.repeats)
     np_rate = args.numpy_batch * args.steps / npb["median_s"]
     print(f"numpy: batch {args.numpy_batch}: {np_rate:.3e} rollout-steps/s", flush=True)
@@ -116,13 +120,13 @@ def main(argv=None) -> int:
         for mode in args.modes:
             for b in args.batches:
                 cfg = dict(batch=b, steps=args.steps, mode=mode, dtype=dtype, repeats=args.repeats,
-                           chunk=min(args.chunk, b))
+                           chunk=min(args.chunk, b), cores=args.cores)
                 r = run_child(cfg)
                 row = {**cfg, **r}
                 if "median_s" in r:
                     row["rollout_steps_per_s"] = b * args.steps / r["median_s"]
                     row["ratio_to_numpy"] = row["rollout_steps_per_s"] / np_rate
-                    if mode == "forward" and args.numpy_batch >= 8 and b >= 8 and b == args.numpy_batch:
+                    if mode == "forward" and b >= 8 and b == args.numpy_batch:
                         row["max_rel_diff_to_numpy"] = float(np.max(np.abs(np.asarray(r["costs_head"]) /
                                                                            np.asarray(npb["costs_head"]) - 1)))
                     print(f"{dtype} {mode:12s} batch {b:>7d}: {row['rollout_steps_per_s']:.3e} rollout-steps/s, "
@@ -145,10 +149,7 @@ def main(argv=None) -> int:
                          f"{r['ratio_to_numpy']:.2f} | {r['compile_s']:.2f} | {r['peak_rss_mb']:.0f} |")
         else:
             lines.append(f"| {r['dtype']} | {r['mode']} | {r['batch']} | failed | | | |")
-    text = "\n".join(lines) + "\n"
-    save_text(args.out, "bench.md", text)
-    print(text)
-    return 0
+    return report(args.out, "bench.md", lines)
 
 
 if __name__ == "__main__":

@@ -6,9 +6,12 @@
    joint-2 torque settles into the trajectory's 2 s period or into a limit
    cycle of its own (the share of the torque's spectrum, over the last 6 s,
    away from the trajectory's harmonics).
-2. Digital PID (bilinear, filtered derivative N = 10) at T = 5 ms with
-   +-35 N m limits, on the book's tracking case and on a saturating set-point
-   step, with the observer-polynomial anti-windup at alpha = 1 (none), 0.9, 0.5, 0.
+2. Digital PID (bilinear, filtered derivative N = 10) at T = 2 ms with
+   +-35 N m limits, on the book's tracking case (x0 = (0.1, 0, 0, 0)) and on a
+   saturating set-point step, with the observer-polynomial anti-windup at
+   alpha = 1 (none), 0.9, 0.5, 0.  (With the book's gains kp = 2500, kv = 100
+   the digital PID is stable at T = 1 and 2 ms but not at 5 ms: the script
+   records the unsaturated RMS error at each of those periods.)
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 import jaxarm as ja
-from experiments._common import parser, plt, save_figure, save_json, save_text
+from experiments._common import parser, report, plt, save_figure, save_json
 
 PERIODS_MS = (5, 20, 50, 100)
 ALPHAS = (1.0, 0.9, 0.5, 0.0)
@@ -49,10 +52,13 @@ def computed_torque_part(duration):
     return out, traces
 
 
+PID_PERIOD = 2e-3
+
+
 def step_sim(law, duration):
     target = (1.0, 0.5)
     return ja.Simulation(law, trajectory=ja.SetPoint(target, (0.0, 0.0)), x0=np.zeros(4), duration=duration,
-                         u_max=35.0, control_period=5e-3)
+                         u_max=35.0, control_period=PID_PERIOD)
 
 
 def pid_part(duration):
@@ -60,15 +66,22 @@ def pid_part(duration):
     g_track, g_step = ja.Gains(2500.0, 100.0, 1000.0), ja.Gains(400.0, 40.0, 1000.0)
     for a in ALPHAS:
         law = ja.digital_pid(alpha=a)
-        tr_t = ja.rollout(ja.book_simulation(law, u_max=35.0, control_period=5e-3, duration=duration), g_track)
+        tr_t = ja.rollout(ja.book_simulation(law, u_max=35.0, control_period=PID_PERIOD, duration=duration), g_track)
         tr_s = ja.rollout(step_sim(law, min(duration, 6.0)), g_step)
         q = np.asarray(tr_s.q)
         out[f"alpha={a:g}"] = {
             "tracking_rms_error_after_2s": np.sqrt(np.mean(np.asarray(tr_t.e)[np.asarray(tr_t.t) >= 2] ** 2, 0)).tolist(),
+            "tracking_max_abs_error": np.max(np.abs(np.asarray(tr_t.e)), 0).tolist(),
             "step_overshoot": (np.max(q / np.array([1.0, 0.5]), 0) - 1).tolist(),
             "step_final_error": np.abs(np.asarray(tr_s.e)[-1]).tolist(),
         }
         traces[a] = (tr_t, tr_s)
+    stability = {}
+    for T in (1e-3, 2e-3, 5e-3):
+        tr = ja.rollout(ja.book_simulation(ja.digital_pid(), control_period=T, duration=duration), g_track)
+        late = np.asarray(tr.t) >= 2
+        stability[f"{T * 1000:g} ms"] = np.sqrt(np.mean(np.asarray(tr.e)[late] ** 2, 0)).tolist()
+    out["unsaturated_rms_error_after_2s_by_period"] = stability
     return out, traces
 
 
@@ -103,25 +116,27 @@ def main(argv=None) -> int:
         ax.set_xlabel("time (s)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle("Digital PID (T = 5 ms) with observer-polynomial anti-windup", fontsize=10)
+    fig.suptitle(f"Digital PID (T = {PID_PERIOD * 1000:g} ms) with observer-polynomial anti-windup", fontsize=10)
     fig.tight_layout()
     save_figure(fig, args.out, "digital_pid_antiwindup.png")
     res = {"computed_torque": ct, "digital_pid": pid}
     save_json(args.out, "results.json", res)
-    lines = ["| T | RMS error (rad) | max |e| (rad) | joint-2 torque energy off the 0.5 Hz harmonics |",
+    lines = ["| T | RMS error (rad) | max abs error (rad) | joint-2 torque energy off the 0.5 Hz harmonics |",
              "| --- | --- | --- | ---: |"]
     for k, v in ct.items():
         lines.append(f"| {k} | {np.round(v['rms_error'], 5).tolist()} | {np.round(v['max_abs_error'], 5).tolist()} | "
                      f"{v['torque2_off_harmonic_share']:.3f} |")
-    lines += ["", "| digital PID | tracking RMS after 2 s (rad) | step overshoot | step final |e| |",
-              "| --- | --- | --- | --- |"]
+    lines += ["", f"| digital PID, T = {PID_PERIOD * 1000:g} ms, +-35 N m | tracking max abs error (rad) | tracking RMS after 2 s (rad) "
+              "| step overshoot | step final abs error |", "| --- | --- | --- | --- | --- |"]
     for k, v in pid.items():
-        lines.append(f"| {k} | {np.round(v['tracking_rms_error_after_2s'], 5).tolist()} | "
+        if not k.startswith("alpha"):
+            continue
+        lines.append(f"| {k} | {np.round(v['tracking_max_abs_error'], 4).tolist()} | "
+                     f"{np.round(v['tracking_rms_error_after_2s'], 5).tolist()} | "
                      f"{np.round(v['step_overshoot'], 3).tolist()} | {np.round(v['step_final_error'], 5).tolist()} |")
-    text = "\n".join(lines) + "\n"
-    save_text(args.out, "table.md", text)
-    print(text)
-    return 0
+    lines += ["", "unsaturated digital PID, book gains, RMS error after 2 s by sample period: "
+              + ", ".join(f"{k}: {np.round(v, 4).tolist()}" for k, v in pid["unsaturated_rms_error_after_2s_by_period"].items())]
+    return report(args.out, "table.md", lines)
 
 
 if __name__ == "__main__":

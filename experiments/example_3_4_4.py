@@ -159,9 +159,10 @@ def main(argv=None) -> int:
             results[label]["figures"] = figures(traces, args.out)
     lines = ["| statement of the text | criterion | simulated, x0 = (0.1, 0, 0, 0) | verdict | "
              "simulated, started on the trajectory | verdict |", "| --- | --- | --- | --- | --- | --- |"]
+    cell = lambda x: str(x).replace("|", "\\|")
     for a, b in zip(results["book_x0"]["claims"], results["on_trajectory"]["claims"]):
-        lines.append(f"| {a['claim']} | {a['criterion']} | {a['simulated']} | {a['verdict']} | {b['simulated']} | "
-                     f"{b['verdict']} |")
+        lines.append("| " + " | ".join(cell(x) for x in (a["claim"], a["criterion"], a["simulated"], a["verdict"],
+                                                         b["simulated"], b["verdict"])) + " |")
     text = "\n".join(lines) + "\n"
     save_text(args.out, "claims.md", text)
     save_json(args.out, "results.json", results)

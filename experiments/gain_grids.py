@@ -43,6 +43,21 @@ def grid_pd(n, chunk):
                 seconds=time.perf_counter() - t0, rollouts=n * n, steps=sim.steps)
 
 
+def grid_pid_tracking(n, chunk):
+    """Classical PID on the arm (gravity on) tracking the book's sinusoid from it, 4 s at 1 ms."""
+    kp = np.logspace(1, 4, n)
+    kv = np.logspace(0, np.log10(300), n)
+    ki = np.logspace(0, 6, n)
+    KP, KV, KI = (a.ravel() for a in np.meshgrid(kp, kv, ki, indexing="ij"))
+    sim = ja.Simulation(ja.classical_pid, x0=None, duration=4.0)
+    t0 = time.perf_counter()
+    s = ja.evaluate_batch(sim, ja.Gains(jnp.asarray(KP), jnp.asarray(KV), jnp.asarray(KI)), chunk_size=chunk)
+    rms = np.sqrt(np.sum(np.asarray(s.ise), 1) / 4.0).reshape(n, n, n)
+    peak = np.max(np.asarray(s.peak_command), 1).reshape(n, n, n)
+    return dict(kp=kp, kv=kv, ki=ki, rms=rms, peak=peak, diverged=np.asarray(s.diverged).reshape(n, n, n),
+                seconds=time.perf_counter() - t0, rollouts=n**3, steps=sim.steps)
+
+
 def grid_pid_stability(plant, n, chunk):
     kp = np.logspace(1, 4, n)
     kv = np.logspace(0, np.log10(200), n)
@@ -65,6 +80,8 @@ def main(argv=None) -> int:
     n2, n3, chunk = (24, 10, 512) if args.quick else (317, 47, 8192)
     A = grid_pd(n2, chunk)
     print(f"A: {A['rollouts']} rollouts x {A['steps']} steps in {A['seconds']:.1f} s")
+    C = grid_pid_tracking(n3, chunk)
+    print(f"C: {C['rollouts']} rollouts x {C['steps']} steps in {C['seconds']:.1f} s")
     arm = grid_pid_stability(ja.TwoLinkArm(g=0.0), n3, chunk)
     lin = grid_pid_stability(ja.JointModel(J=(3.0, 1.0)), n3, chunk)
     print(f"B: 2 x {arm['rollouts']} rollouts x {arm['steps']} steps in {arm['seconds'] + lin['seconds']:.1f} s")
@@ -78,6 +95,24 @@ def main(argv=None) -> int:
     ratio = KI / np.asarray(routh_ki_bound(3.0, 0.0, KP, KV))
     dis_arm = ratio[arm["stable"] != routh]
     dis_lin = ratio[lin["stable"] != routh]
+    # where the simulation cannot tell in 4 s: slowest decay rate kv/(2J) below 0.5/s,
+    # or within a factor 2 of the Routh boundary
+    slow = KV / (2 * 3.0) < 0.5
+    near = (ratio > 0.5) & (ratio < 2.0)
+
+    bins = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.25, 2.0, 5.0]
+    damped = ~slow
+
+    def binned(stable):
+        return [{"ki_over_bound": [lo, hi], "points": int(((ratio >= lo) & (ratio < hi) & damped).sum()),
+                 "stable_fraction": float(stable[(ratio >= lo) & (ratio < hi) & damped].mean())
+                 if ((ratio >= lo) & (ratio < hi) & damped).any() else None}
+                for lo, hi in zip(bins[:-1], bins[1:])]
+
+    def split(stable):
+        d = stable != routh
+        return {"total": int(d.sum()), "lightly_damped": int((d & slow).sum()),
+                "near_boundary": int((d & near & ~slow).sum()), "other": int((d & ~near & ~slow).sum())}
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
     for ax, key, title in ((axes[0], "rms", "RMS tracking error (rad)"), (axes[1], "peak", "peak |torque| (N m)")):
@@ -94,6 +129,30 @@ def main(argv=None) -> int:
     save_figure(fig, args.out, "pd_grid_heatmaps.png")
 
     slices = np.linspace(0, n3 - 1, 4).round().astype(int)
+    # tracking slices up to ki = 2e4: above that almost every rollout diverges
+    informative = int(np.searchsorted(C["ki"], 2e4))
+    track_slices = np.linspace(0, max(informative - 1, 0), 4).round().astype(int)
+    fig, axes = plt.subplots(2, len(track_slices), figsize=(4 * len(track_slices), 7), squeeze=False)
+    for row, key in enumerate(("rms", "peak")):
+        for col, k in enumerate(track_slices):
+            ax = axes[row, col]
+            z = np.where(C["diverged"][:, :, k], np.nan, C[key][:, :, k])
+            im = ax.pcolormesh(C["kp"], C["kv"], np.log10(z.T), shading="auto", cmap="viridis")
+            fig.colorbar(im, ax=ax, label="log10 " + ("RMS error (rad)" if key == "rms" else "peak |torque| (N m)"))
+            if np.nanmin(C["peak"][:, :, k]) < U_MAX < np.nanmax(C["peak"][:, :, k]):
+                ax.contour(C["kp"], C["kv"], C["peak"][:, :, k].T, levels=[U_MAX], colors="w", linewidths=1.2)
+            ax.plot(C["kp"], C["ki"][k] * 3.0 / C["kp"], "r--", lw=1.2)
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_ylim(C["kv"][0], C["kv"][-1])
+            ax.set_xlabel("kp")
+            ax.set_ylabel("kv")
+            ax.set_title(f"PID, ki = {C['ki'][k]:.3g}: {'RMS error' if key == 'rms' else 'peak torque'}", fontsize=9)
+    fig.suptitle("Classical PID tracking the book's sinusoid (white: 35 N m; red dashed: Routh bound, J = 3; "
+                 "blank: diverged)", fontsize=10)
+    fig.tight_layout()
+    save_figure(fig, args.out, "pid_grid_heatmaps.png")
+
     fig, axes = plt.subplots(2, len(slices), figsize=(4 * len(slices), 7), squeeze=False)
     for row, (res, name) in enumerate(((arm, "two-link arm (g = 0)"), (lin, "decoupled linear model"))):
         for col, k in enumerate(slices):
@@ -114,6 +173,8 @@ def main(argv=None) -> int:
     fig.tight_layout()
     save_figure(fig, args.out, "pid_stability_slices.png")
 
+    KPc, KVc, KIc = np.meshgrid(C["kp"], C["kv"], C["ki"], indexing="ij")
+    routh_c = KIc < np.asarray(routh_ki_bound(3.0, 0.0, KPc, KVc))
     res = {
         "pd_grid": {"rollouts": A["rollouts"], "steps": A["steps"], "seconds": A["seconds"],
                     "kp_range": [A["kp"][0], A["kp"][-1]], "kv_range": [A["kv"][0], A["kv"][-1]],
@@ -121,23 +182,47 @@ def main(argv=None) -> int:
                     "best_rms_within_35Nm": float(np.min(np.where(A["peak"] <= U_MAX, A["rms"], np.inf))),
                     "fraction_within_35Nm": float(np.mean(A["peak"] <= U_MAX)),
                     "diverged": int(np.sum(A["diverged"]))},
+        "pid_tracking": {"rollouts": C["rollouts"], "steps": C["steps"], "seconds": C["seconds"],
+                         "best_rms": float(np.nanmin(np.where(C["diverged"], np.nan, C["rms"]))),
+                         "best_rms_within_35Nm": float(np.nanmin(np.where(C["diverged"] | (C["peak"] > U_MAX), np.nan,
+                                                                          C["rms"]))),
+                         "diverged": int(np.sum(C["diverged"])),
+                         "diverged_above_routh_bound": int(np.sum(C["diverged"] & ~routh_c)),
+                         "diverged_below_routh_bound": int(np.sum(C["diverged"] & routh_c))},
         "pid_stability": {"rollouts_each": arm["rollouts"], "steps": arm["steps"],
                           "seconds": arm["seconds"] + lin["seconds"],
                           "linear_agrees_with_routh": agree_lin, "arm_agrees_with_routh": agree_arm,
                           "arm_agrees_with_linear": arm_vs_lin,
                           "stable_fraction": {"arm": float(np.mean(arm["stable"])), "linear": float(np.mean(lin["stable"])),
                                               "routh": float(np.mean(routh))},
+                          "stable_fraction_by_ki_over_bound": {"arm": binned(arm["stable"]),
+                                                               "linear": binned(lin["stable"])},
+                          "disagreements": {"linear": split(lin["stable"]), "arm": split(arm["stable"]),
+                                            "arm_vs_linear": int(np.sum(arm["stable"] != lin["stable"]))},
                           "disagreement_ki_over_bound_range": {
                               "linear": [float(dis_lin.min()), float(dis_lin.max())] if dis_lin.size else None,
                               "arm": [float(dis_arm.min()), float(dis_arm.max())] if dis_arm.size else None}},
     }
     save_json(args.out, "results.json", res)
     p = res["pid_stability"]
-    text = (f"PD grid: {A['rollouts']} rollouts x {A['steps']} steps in {A['seconds']:.1f} s; best RMS "
+    pt = res["pid_tracking"]
+    text = (f"PID tracking grid: {C['rollouts']} rollouts x {C['steps']} steps in {C['seconds']:.1f} s; best RMS "
+            f"{pt['best_rms']:.2e} rad, best within +-35 N m {pt['best_rms_within_35Nm']:.2e} rad; diverged "
+            f"{pt['diverged']} ({pt['diverged_above_routh_bound']} above the Routh bound, "
+            f"{pt['diverged_below_routh_bound']} below)\n")
+    text += (f"PD grid: {A['rollouts']} rollouts x {A['steps']} steps in {A['seconds']:.1f} s; best RMS "
             f"{res['pd_grid']['best_rms']:.2e} rad, best within +-35 N m {res['pd_grid']['best_rms_within_35Nm']:.2e} rad\n"
             f"PID stability, {arm['rollouts']} gain sets each: linear model agrees with Routh (3.4-62) on "
             f"{100 * agree_lin:.2f} %, the arm on {100 * agree_arm:.2f} %, arm vs linear {100 * arm_vs_lin:.2f} %; "
-            f"disagreements at ki/bound in {p['disagreement_ki_over_bound_range']}\n")
+            f"disagreements (lightly damped kv/2J < 0.5/s, near the boundary 0.5 < ki/bound < 2, other): "
+            f"{p['disagreements']}\n")
+    rows = ["| ki / Routh bound (J = 3) | points | stable, linear model | stable, arm (g = 0) |",
+            "| --- | ---: | ---: | ---: |"]
+    for a, b in zip(p["stable_fraction_by_ki_over_bound"]["linear"], p["stable_fraction_by_ki_over_bound"]["arm"]):
+        fmt = lambda x: "-" if x is None else f"{100 * x:.1f} %"
+        rows.append(f"| {a['ki_over_bound'][0]:g} ... {a['ki_over_bound'][1]:g} | {a['points']} | "
+                    f"{fmt(a['stable_fraction'])} | {fmt(b['stable_fraction'])} |")
+    text += "\nStable fraction by distance from the Routh bound (points with kv/2J >= 0.5/s):\n\n" + "\n".join(rows) + "\n"
     save_text(args.out, "summary.txt", text)
     print(text)
     return 0

@@ -12,7 +12,7 @@ import numpy as np
 import jax.numpy as jnp
 
 import jaxarm as ja
-from experiments._common import parser, plt, save_figure, save_json, save_text
+from experiments._common import parser, report, plt, save_figure, save_json
 
 POSES = {"horizontal (0, 0)": (0.0, 0.0), "(0.4, 0.6)": (0.4, 0.6)}
 
@@ -59,14 +59,11 @@ def main(argv=None) -> int:
     fig.tight_layout()
     save_figure(fig, args.out, "steady_state_error.png")
     save_json(args.out, "results.json", res)
-    lines = ["| pose | within bound (3.4-57) at every kp | max |sim - exact| / exact |", "| --- | --- | --- |"]
+    lines = ["| pose | within bound (3.4-57) at every kp | max relative difference, simulated vs exact balance |", "| --- | --- | --- |"]
     for name, r in res.items():
         rel = np.max(np.abs(np.asarray(r["e_ss"]) - np.asarray(r["exact"])) / np.maximum(np.asarray(r["exact"]), 1e-12))
         lines.append(f"| {name} | {r['within_bound']} | {rel:.2e} |")
-    text = "\n".join(lines) + "\n"
-    save_text(args.out, "table.md", text)
-    print(text)
-    return 0
+    return report(args.out, "table.md", lines)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 import jaxarm as ja
-from experiments._common import parser, plt, save_figure, save_json, save_text
+from experiments._common import parser, report, plt, save_figure, save_json
 
 FAMILIES = {"kp = 100 (fixed)": lambda kv: 100.0 + 0 * kv,
             "kp = 10 kv": lambda kv: 10.0 * kv,
@@ -62,10 +62,7 @@ def main(argv=None) -> int:
     for name, r in res.items():
         lines.append(f"| {name} | {r['fitted_slope_upper_half']:.3f} | "
                      f"{min(r['local_slopes']):.2f} ... {max(r['local_slopes']):.2f} |")
-    text = "\n".join(lines) + "\n"
-    save_text(args.out, "table.md", text)
-    print(text)
-    return 0
+    return report(args.out, "table.md", lines)
 
 
 if __name__ == "__main__":

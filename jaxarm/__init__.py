@@ -38,6 +38,48 @@ from jaxarm.trajectory import Quintic, Reference, SetPoint, Sinusoid
 
 __version__ = "0.1.0"
 
+__all__ = [
+    "back_calculation",
+    "clamping",
+    "observer_polynomial",
+    "with_antiwindup",
+    "RigidArm",
+    "TwoLinkArm",
+    "LAWS",
+    "Controller",
+    "Gains",
+    "Observation",
+    "acceleration_feedforward",
+    "approximate_computed_torque",
+    "classical_pd",
+    "classical_pid",
+    "get_law",
+    "pd_computed_torque",
+    "pd_gravity",
+    "pid_computed_torque",
+    "digital_pid",
+    "position_only",
+    "JointModel",
+    "Motor",
+    "MotorDrivenArm",
+    "decoupled_joint_model",
+    "Simulation",
+    "Summary",
+    "Trace",
+    "batch_gains",
+    "enable_float64",
+    "evaluate",
+    "evaluate_batch",
+    "rollout",
+    "saturate",
+    "Quintic",
+    "Reference",
+    "SetPoint",
+    "Sinusoid",
+    "BOOK_X0",
+    "book_simulation",
+]
+
 BOOK_X0 = (0.1, 0.0, 0.0, 0.0)
 """Initial state of the book's Examples 3.4-1 ... 3.4-4 (inferred from reproductions)."""
 

@@ -323,13 +323,17 @@ def evaluate(sim: Simulation, gains: Gains) -> Summary:
     return _run_jit(sim, gains, False)
 
 
+MIN_PER_DEVICE = 64
+
+
 def evaluate_batch(
     sim: Simulation, gains: Gains, chunk_size: Optional[int] = None, devices: Optional[Sequence] = None
 ) -> Summary:
     """``vmap`` of :func:`evaluate` over the leading axis of every gain leaf.
 
-    The batch is split over ``devices`` (default: all of ``jax.devices()``)
-    with ``jax.sharding``; with ``chunk_size``, each device runs its share in
+    The batch is split over ``devices`` (default: as many of ``jax.devices()``
+    as give each at least ``MIN_PER_DEVICE`` rollouts; one device when called
+    inside ``jit``/``grad``, where the caller's shardings decide) with ``jax.sharding``; with ``chunk_size``, each device runs its share in
     chunks of that many rollouts (``lax.map``), so memory stays bounded for
     any batch size.  The result is the same as a plain ``vmap``.
     """
@@ -337,10 +341,17 @@ def evaluate_batch(
     _validated(sim, jax.tree.map(lambda a: a[0], gains))
     if chunk_size is not None and (int(chunk_size) != chunk_size or chunk_size < 1):
         raise ValueError(f"chunk_size must be an integer >= 1 (got {chunk_size})")
-    devices = list(jax.devices() if devices is None else devices)
+    batch = int(gains.kp.shape[0])
+    if devices is None and isinstance(gains.kp, jax.core.Tracer):
+        devices = jax.devices()[:1]  # inside jit/grad the caller's shardings decide
+    if devices is None:
+        # Splitting pays only when each device gets a real batch; below that the
+        # per-step synchronisation costs more than the second core gives.
+        devices = jax.devices()
+        devices = devices[: max(1, min(len(devices), batch // MIN_PER_DEVICE))]
+    devices = list(devices)
     if not devices:
         raise ValueError("devices must name at least one device")
-    batch = int(gains.kp.shape[0])
     per_device = -(-batch // len(devices))
     chunk = per_device if chunk_size is None else min(int(chunk_size), per_device)
     steps = -(-per_device // chunk)
@@ -374,4 +385,6 @@ def batch_gains(gains: Gains) -> Gains:
 @jax.jit
 def _evaluate_chunks(sim, gains):
     one = jax.vmap(lambda g: _run(sim, g, False))
+    if gains.kp.shape[0] == 1:  # a single chunk: no outer loop (it costs about 40 %)
+        return jax.tree.map(lambda a: a[None], one(jax.tree.map(lambda a: a[0], gains)))
     return jax.lax.map(one, gains)

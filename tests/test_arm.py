@@ -87,7 +87,7 @@ def test_energy_conserved_without_input_or_friction():
 
 def test_friction_dissipates_energy():
     arm = ja.TwoLinkArm(fv=0.5, fc=0.2, g=0.0)
-    q, qd = jnp.array([0.3, 0.2]), jnp.array([1.0, -2.0])
+    qd = jnp.array([1.0, -2.0])
     power = qd @ (-arm.friction(qd))
     assert power < 0
     np.testing.assert_allclose(arm.friction(-qd), -arm.friction(qd))

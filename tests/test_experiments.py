@@ -29,7 +29,7 @@ def test_example_3_4_4(tmp_path):
 
 def test_gain_grids(tmp_path):
     files = run(gain_grids, tmp_path)
-    assert {"pd_grid_heatmaps.png", "pid_stability_slices.png", "results.json"} <= files
+    assert {"pd_grid_heatmaps.png", "pid_grid_heatmaps.png", "pid_stability_slices.png", "results.json"} <= files
     res = json.loads((tmp_path / "results.json").read_text())
     # on a coarse grid the simulated linear model still matches the Routh test almost everywhere
     assert res["pid_stability"]["linear_agrees_with_routh"] > 0.9
