@@ -55,3 +55,13 @@ def test_digital_control(tmp_path):
 def test_tuning_baselines(tmp_path):
     files = run(tuning_baselines, tmp_path, "--problems", "book_pid_35Nm")
     assert {"cost_vs_rollouts.png", "table.md", "results.json"} <= files
+
+
+@pytest.mark.slow
+def test_bench_quick(tmp_path):
+    from experiments import bench
+
+    files = run(bench, tmp_path)
+    assert {"bench.json", "bench.md"} <= files
+    rows = json.loads((tmp_path / "bench.json").read_text())["rows"]
+    assert rows and all("rollout_steps_per_s" in r and r["finite"] for r in rows)
