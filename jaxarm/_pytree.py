@@ -57,11 +57,6 @@ def pytree_dataclass(cls=None, *, static: tuple[str, ...] = ()):
     return wrap if cls is None else wrap(cls)
 
 
-def replace(obj, **changes):
-    """``dataclasses.replace`` that re-runs validation on the new values."""
-    return dataclasses.replace(obj, **changes)
-
-
 def is_concrete(x: Any) -> bool:
     return not isinstance(x, jax.core.Tracer)
 

@@ -64,7 +64,6 @@ def to_gains(theta, space: GainSpace) -> Gains:
 
 def from_gains(gains: Gains, space: GainSpace) -> np.ndarray:
     """theta for ``gains``; raises ValueError for gains outside the space."""
-    w = space.width
     out = []
     for name in space.tuned:
         v = np.broadcast_to(np.asarray(getattr(gains, name), float), (space.n_joints,))
@@ -84,9 +83,7 @@ def from_gains(gains: Gains, space: GainSpace) -> np.ndarray:
             out.append(np.log(frac) - np.log1p(-frac))
         else:
             out.append(np.log(v))
-    theta = np.concatenate(out) if out else np.zeros(0)
-    assert theta.shape == (space.size,) and w >= 1
-    return theta
+    return np.concatenate(out) if out else np.zeros(0)
 
 
 def as_dict(gains: Gains) -> dict:
