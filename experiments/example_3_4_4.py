@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 import jaxarm as ja
-from experiments._common import parser, plt, save_figure, save_json, save_text
+from experiments._common import parser, plt, report, save_figure, save_json
 
 PERIOD = 2.0
 PID = ja.Gains(2500.0, 100.0, 1000.0)
@@ -163,11 +163,8 @@ def main(argv=None) -> int:
     for a, b in zip(results["book_x0"]["claims"], results["on_trajectory"]["claims"]):
         lines.append("| " + " | ".join(cell(x) for x in (a["claim"], a["criterion"], a["simulated"], a["verdict"],
                                                          b["simulated"], b["verdict"])) + " |")
-    text = "\n".join(lines) + "\n"
-    save_text(args.out, "claims.md", text)
     save_json(args.out, "results.json", results)
-    print(text)
-    return 0
+    return report(args.out, "claims.md", lines)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ import tempfile
 
 import numpy as np
 
-from experiments._common import parser, plt, save_figure, save_json, save_text
+from experiments._common import parser, plt, report, save_figure, save_json
 from tuning import baselines
 from tuning.config import TuneConfig
 from tuning.problem import build_problem
@@ -106,11 +106,8 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as scratch:  # the tuner's own checkpoints and files
         results = [run_problem(n, PROBLEMS[n], args.quick, scratch, print) for n in args.problems]
     plot(results, args.out)
-    text = table(results)
-    save_text(args.out, "table.md", text)
     save_json(args.out, "results.json", results)
-    print(text)
-    return 0
+    return report(args.out, "table.md", table(results).rstrip("\n").split("\n"))
 
 
 if __name__ == "__main__":
