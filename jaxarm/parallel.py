@@ -39,11 +39,11 @@ def use_host_cores(n: Optional[int] = None) -> bool:
     return True
 
 
-def batch_sharding(batch: int, devices=None):
-    """NamedSharding of a leading axis of length ``batch`` over ``devices`` (default all),
-    or None where there is one device or the batch does not divide evenly."""
+def batch_sharding(batch: int, devices=None, axis: int = 0):
+    """NamedSharding that splits array axis ``axis`` (of length ``batch``) over ``devices``
+    (default all), or None where there is one device or the batch does not divide evenly."""
     devices = list(jax.devices() if devices is None else devices)
     if len(devices) < 2 or batch % len(devices):
         return None
     mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
-    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(*([None] * axis), "batch"))

@@ -33,6 +33,7 @@ from jaxarm._pytree import check_finite, check_period, check_positive, check_sha
 from jaxarm.arm import TwoLinkArm
 from jaxarm.controllers import Controller, Gains, Observation
 from jaxarm.integrate import rk4_step
+from jaxarm.parallel import batch_sharding
 from jaxarm.trajectory import Sinusoid
 
 SATURATIONS = ("hard", "smooth")
@@ -331,11 +332,12 @@ def evaluate_batch(
 ) -> Summary:
     """``vmap`` of :func:`evaluate` over the leading axis of every gain leaf.
 
-    The batch is split over ``devices`` (default: as many of ``jax.devices()``
-    as give each at least ``MIN_PER_DEVICE`` rollouts; one device when called
-    inside ``jit``/``grad``, where the caller's shardings decide) with ``jax.sharding``; with ``chunk_size``, each device runs its share in
-    chunks of that many rollouts (``lax.map``), so memory stays bounded for
-    any batch size.  The result is the same as a plain ``vmap``.
+    The batch is split over ``devices`` with ``jax.sharding`` (default: as
+    many of ``jax.devices()`` as give each at least ``MIN_PER_DEVICE``
+    rollouts; one device when called inside ``jit``/``grad``, where the
+    caller's shardings decide).  With ``chunk_size``, each device runs its
+    share in chunks of that many rollouts (``lax.map``), so memory stays
+    bounded for any batch size.  The result is the same as a plain ``vmap``.
     """
     gains = batch_gains(gains)
     _validated(sim, jax.tree.map(lambda a: a[0], gains))
@@ -361,9 +363,7 @@ def evaluate_batch(
         (steps, len(devices) * chunk) + a.shape[1:])
     gains = jax.tree.map(pad, gains)
     if len(devices) > 1:
-        mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
-        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "batch"))
-        gains = jax.device_put(gains, sharding)
+        gains = jax.device_put(gains, batch_sharding(len(devices) * chunk, devices, axis=1))
     elif devices[0] != jax.devices()[0]:
         gains = jax.device_put(gains, devices[0])
     out = _evaluate_chunks(sim, gains)

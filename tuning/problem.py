@@ -70,14 +70,15 @@ def build_problem(cfg: TuneConfig) -> Problem:
     final = ja.Simulation(saturation="hard", **common)
     joint = ja.decoupled_joint_model(plant)
     tuned = ("kp", "kv", "ki") if controller.integrating else ("kp", "kv")
-    fixed = ja.Gains(*(np.asarray(getattr(cfg, k), float) for k in ("kp", "kv", "ki")))
     if not cfg.per_joint:
         for k in ("kp", "kv", "ki"):
             if len(getattr(cfg, k)) != 1:
                 raise ValueError(f"{k} must be one number for shared gains (got {getattr(cfg, k)}); add per_joint")
-    fixed = ja.Gains(*(v[0] if v.shape == (1,) else v for v in (fixed.kp, fixed.kv, fixed.ki)))
+    vals = [np.asarray(getattr(cfg, k), float) for k in ("kp", "kv", "ki")]
+    vals = [v[0] if v.shape == (1,) else v for v in vals]
     if not controller.integrating:
-        fixed = ja.Gains(fixed.kp, fixed.kv, 0.0)  # a PD law has no ki; report none
+        vals[2] = 0.0  # a PD law has no ki; report none
+    fixed = ja.Gains(*vals)
     space = GainSpace(
         tuned=tuned, n_joints=2, per_joint=cfg.per_joint, fixed=fixed, routh=cfg.routh,
         J=tuple(np.asarray(joint.J, float).tolist()), B=tuple(np.asarray(joint.B, float).tolist()),
