@@ -19,6 +19,7 @@ from typing import Any
 import jax.numpy as jnp
 
 from jaxarm._pytree import check_finite, check_positive, check_shape, pytree_dataclass
+from jaxarm.trig import cos, sin, sincos
 
 Array = Any
 
@@ -113,7 +114,7 @@ class TwoLinkArm(RigidArm):
 
     def mass_matrix(self, q):
         m1, m2, a1, a2 = self.m1, self.m2, self.a1, self.a2
-        c2 = jnp.cos(q[1])
+        c2 = cos(q[1])
         m12 = m2 * a2**2 + m2 * a1 * a2 * c2
         m11 = (m1 + m2) * a1**2 + m2 * a2**2 + 2 * m2 * a1 * a2 * c2
         m22 = m2 * a2**2 * jnp.ones_like(c2)
@@ -121,21 +122,21 @@ class TwoLinkArm(RigidArm):
 
     def coriolis_matrix(self, q, qdot):
         """V_m(q, q') with V = V_m q'; M' - 2 V_m is skew-symmetric (Table 2.3-1)."""
-        h = self.m2 * self.a1 * self.a2 * jnp.sin(q[1])
+        h = self.m2 * self.a1 * self.a2 * sin(q[1])
         z = jnp.zeros_like(h)
         return jnp.stack(
             [jnp.stack([-h * qdot[1], -h * (qdot[0] + qdot[1])]), jnp.stack([h * qdot[0], z])]
         )
 
     def coriolis(self, q, qdot):
-        h = self.m2 * self.a1 * self.a2 * jnp.sin(q[1])
+        h = self.m2 * self.a1 * self.a2 * sin(q[1])
         return jnp.stack([-h * (2 * qdot[0] * qdot[1] + qdot[1] ** 2), h * qdot[0] ** 2])
 
     def gravity(self, q):
-        c12 = jnp.cos(q[0] + q[1])
+        c12 = cos(q[0] + q[1])
         return jnp.stack(
             [
-                (self.m1 + self.m2) * self.g * self.a1 * jnp.cos(q[0]) + self.m2 * self.g * self.a2 * c12,
+                (self.m1 + self.m2) * self.g * self.a1 * cos(q[0]) + self.m2 * self.g * self.a2 * c12,
                 self.m2 * self.g * self.a2 * c12,
             ]
         )
@@ -154,13 +155,16 @@ class TwoLinkArm(RigidArm):
     def forward_dynamics(self, q, qdot, u, tau_d=0.0):
         """q'' = M^-1 (u - V - F - G - tau_d) in closed form.
 
-        The same equations as :meth:`RigidArm.forward_dynamics`, written so
-        that each sine, cosine and the determinant are computed once per call:
-        the rollout's inner loop is this function, four times per RK4 step.
+        The same equations as :meth:`RigidArm.forward_dynamics`, written for
+        the rollout's inner loop (this function, four times per RK4 step): one
+        shared reduction per angle (:func:`jaxarm.trig.sincos`, which
+        vectorises where ``jnp.sin`` does not), cos(q1 + q2) by the angle sum,
+        and det M inverted once.
         """
         m1, m2, a1, a2, g = self.m1, self.m2, self.a1, self.a2, self.g
-        c2, s2 = jnp.cos(q[1]), jnp.sin(q[1])
-        c1, c12 = jnp.cos(q[0]), jnp.cos(q[0] + q[1])
+        s1, c1 = sincos(q[0])
+        s2, c2 = sincos(q[1])
+        c12 = c1 * c2 - s1 * s2
         h = m2 * a1 * a2
         m22 = m2 * a2**2
         m12 = m22 + h * c2
@@ -175,6 +179,6 @@ class TwoLinkArm(RigidArm):
         return 0.5 * qdot @ self.mass_matrix(q) @ qdot
 
     def potential_energy(self, q):
-        y1 = self.a1 * jnp.sin(q[0])
-        y2 = y1 + self.a2 * jnp.sin(q[0] + q[1])
+        y1 = self.a1 * sin(q[0])
+        y2 = y1 + self.a2 * sin(q[0] + q[1])
         return self.g * (self.m1 * y1 + self.m2 * y2)

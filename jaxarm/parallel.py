@@ -1,8 +1,9 @@
 """Using every core: the batch is split over devices, and on a CPU each core can be one.
 
-XLA runs one computation on one CPU device mostly on one thread, so a batch of
-rollouts uses one core unless it is sharded.  :func:`use_host_cores` makes JAX
-expose one CPU device per core (it must run before JAX first touches a
+XLA splits the loops of one computation on one CPU device over threads, but
+it synchronises after each loop, and a rollout step is a dozen short loops;
+a batch sharded over one device per core runs without that.
+:func:`use_host_cores` makes JAX expose one CPU device per core (it must run before JAX first touches a
 device); :func:`batch_sharding` gives the sharding that splits a leading batch
 axis over all devices.  :func:`jaxarm.evaluate_batch` and the tuner use them.
 """
@@ -16,26 +17,56 @@ import jax
 import numpy as np
 
 
-def use_host_cores(n: Optional[int] = None) -> bool:
-    """Expose ``n`` (default: all cores) CPU devices; False if JAX is already initialised.
+# XLA CPU code-generation flags the rollout is measured with (experiments/bench.py):
+# 512-bit vectors where the CPU has them (XLA's default is 256), and XLA's
+# elemental loop emitter, which vectorises the rollout's fused loops over the
+# batch where the newer fusion emitters (the default since jaxlib 0.5) leave
+# them scalar -- about 9x on the benchmark.  An unknown flag aborts XLA, so
+# they are only set for the jaxlib versions they were checked on.
+CPU_FLAGS = ("--xla_cpu_prefer_vector_width=512", "--xla_cpu_use_fusion_emitters=false")
+CPU_FLAGS_CHECKED_ON = ((0, 10),)
 
-    Leaves an explicit user setting (``--xla_force_host_platform_device_count``
-    in XLA_FLAGS, or jax_num_cpu_devices) alone.
+
+def _jaxlib_minor():
+    import jaxlib
+
+    try:
+        return tuple(int(p) for p in jaxlib.__version__.split(".")[:2])
+    except (AttributeError, ValueError):
+        return None
+
+
+def use_host_cores(n: Optional[int] = None) -> bool:
+    """Set up the host CPU for batched rollouts; False if JAX is already initialised.
+
+    Exposes ``n`` (default: all cores) CPU devices, so that a batch sharded
+    over them runs one single-threaded loop nest per core (XLA's own
+    splitting of each loop over threads pays a synchronisation per loop, and
+    a rollout step is a dozen short loops), and adds :data:`CPU_FLAGS` to
+    XLA_FLAGS on the jaxlib versions they were checked on.  Leaves explicit
+    user settings alone: a device count in XLA_FLAGS
+    (``--xla_force_host_platform_device_count``) or jax_num_cpu_devices, and
+    any flag of :data:`CPU_FLAGS` already given a value in XLA_FLAGS.
     """
     from jax._src import xla_bridge
 
+    if n is not None and (int(n) != n or n < 1):
+        raise ValueError(f"n must be an integer >= 1 (got {n})")
     if xla_bridge.backends_are_initialized():
         return False
-    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
-        return True
-    n = n or os.cpu_count() or 1
-    if n < 1:
-        raise ValueError(f"n must be >= 1 (got {n})")
-    try:
-        if jax.config.jax_num_cpu_devices in (-1, None, 1):
-            jax.config.update("jax_num_cpu_devices", int(n))
-    except AttributeError:  # older JAX
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}").strip()
+    flags = os.environ.get("XLA_FLAGS", "")
+    if _jaxlib_minor() in CPU_FLAGS_CHECKED_ON:
+        for flag in CPU_FLAGS:
+            if flag.split("=")[0] not in flags:
+                flags = f"{flags} {flag}".strip()
+    n = int(n or os.cpu_count() or 1)
+    if "xla_force_host_platform_device_count" not in flags:
+        try:
+            if jax.config.jax_num_cpu_devices in (-1, None, 1):
+                jax.config.update("jax_num_cpu_devices", n)
+        except AttributeError:  # older JAX
+            flags = f"{flags} --xla_force_host_platform_device_count={n}"
+    os.environ["XLA_FLAGS"] = flags
     return True
 
 
