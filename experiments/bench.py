@@ -35,6 +35,8 @@ import jax, jax.numpy as jnp
 if cfg["dtype"] == "float64":
     jax.config.update("jax_enable_x64", True)
 import jaxarm as ja
+from jaxarm.parallel import batch_sharding
+from jaxarm.rollout import MIN_PER_DEVICE
 B, steps = cfg["batch"], cfg["steps"]
 sim = ja.Simulation(ja.classical_pd, x0=ja.BOOK_X0, dt=1e-3, duration=steps * 1e-3, dtype=cfg["dtype"])
 dt_ = jnp.float64 if cfg["dtype"] == "float64" else jnp.float32
@@ -44,14 +46,20 @@ chunk = cfg["chunk"]
 def costs(kp, kv):
     s = ja.evaluate_batch(sim, ja.Gains(kp, kv), chunk_size=chunk)
     return jnp.sum(s.ise, 1) / s.window_time
+# The batch is split over the CPU devices (one per core) by sharding the inputs;
+# every mode is one jitted function, as the tuner calls it.
+sharding = batch_sharding(B) if B >= 2 * MIN_PER_DEVICE else None
+if sharding is not None:
+    kp, kv = jax.device_put(kp, sharding), jax.device_put(kv, sharding)
 if cfg["mode"] == "forward":
-    fn = costs  # as users call it: evaluate_batch is compiled inside and splits the batch over the devices
+    fn = jax.jit(costs)  # the cost only: XLA drops the Summary fields the cost does not read
 elif cfg["mode"] == "grad_reverse":
     fn = jax.jit(jax.grad(lambda kp, kv: jnp.sum(costs(kp, kv)), argnums=(0, 1)))
-else:  # forward mode: one tangent per gain, all rollouts at once
+else:  # forward mode: the two tangents (kp, kv) of every rollout in one pass, as the tuner's forward mode
     def fwd(kp, kv):
-        one = lambda v: jax.jvp(lambda a, b: jnp.sum(costs(a, b)), (kp, kv), v)[1]
-        return one((jnp.ones_like(kp), jnp.zeros_like(kv))), one((jnp.zeros_like(kp), jnp.ones_like(kv)))
+        one, zero = jnp.ones_like(kp), jnp.zeros_like(kp)
+        tangents = (jnp.stack([one, zero]), jnp.stack([zero, one]))
+        return jax.vmap(lambda a, b: jax.jvp(costs, (kp, kv), (a, b))[1])(*tangents)  # (2, B): d cost_i / d (kp_i, kv_i)
     fn = jax.jit(fwd)
 t0 = time.perf_counter()
 out = jax.block_until_ready(fn(kp, kv))
