@@ -81,3 +81,26 @@ def test_gradient_finite_for_unstable_gains():
         g = jax.grad(cost)(jnp.asarray(theta, jnp.float32))
         assert np.all(np.isfinite(np.asarray(g))), (theta, g)
         assert np.isfinite(float(cost(jnp.asarray(theta, jnp.float32))))
+
+
+@pytest.mark.parametrize("duration", [0.07, 0.2])  # 70 samples: 8 segments of 8 and a tail of 6; 200: 14 x 14 + 4
+def test_segmented_checkpointing_gives_the_same_gradient_and_trace(duration):
+    from jaxarm.rollout import _segment_length
+
+    sim = ja.book_simulation(ja.classical_pid, u_max=35.0, saturation="smooth", duration=duration, dtype="float64")
+    assert _segment_length(sim.samples) > 1 and sim.samples % _segment_length(sim.samples) != 0
+    cost = make_cost(sim)
+    theta = jnp.array([2500.0, 100.0, 1000.0])
+    reverse = jax.grad(cost)(theta)  # through the segmented, checkpointed scan
+    forward = jax.jacfwd(cost)(theta)  # forward mode does not see the checkpoints
+    np.testing.assert_allclose(reverse, forward, rtol=1e-10)
+    gains = ja.Gains(2500.0, 100.0, 1000.0)
+    trace = ja.rollout(sim, gains)
+    assert trace.t.shape == (sim.steps,)
+    np.testing.assert_allclose(trace.t, np.arange(sim.steps) * sim.dt, rtol=0, atol=1e-12)
+    # the first 50 steps equal an unsegmented (50-sample) rollout: segments and tail are joined in order
+    short = ja.rollout(ja.book_simulation(ja.classical_pid, u_max=35.0, saturation="smooth", duration=0.05,
+                                          dtype="float64"), gains)
+    assert _segment_length(50) == 1
+    np.testing.assert_allclose(trace.q[:50], short.q, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(trace.u_cmd[:50], short.u_cmd, rtol=0, atol=1e-9)
