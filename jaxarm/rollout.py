@@ -406,16 +406,20 @@ def evaluate_batch(
     chunk = per_device if chunk_size is None else min(int(chunk_size), per_device)
     steps = -(-per_device // chunk)
     padded = steps * chunk * len(devices)
-    # (steps, devices * chunk): the second axis is split over the devices
+    # (steps, devices * chunk), element [s, j] = rollout j * steps + s: the
+    # second axis is split over the devices, and each device's columns are one
+    # contiguous block of the batch, so a batch already sharded in blocks (as
+    # under jit) lines up with it and every chunk keeps all devices busy.
+    width = len(devices) * chunk
     pad = lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], padded - batch, axis=0)]).reshape(
-        (steps, len(devices) * chunk) + a.shape[1:])
+        (width, steps) + a.shape[1:]).swapaxes(0, 1)
     gains = jax.tree.map(pad, gains)
     if len(devices) > 1:
-        gains = jax.device_put(gains, batch_sharding(len(devices) * chunk, devices, axis=1))
+        gains = jax.device_put(gains, batch_sharding(width, devices, axis=1))
     elif devices[0] != jax.devices()[0]:
         gains = jax.device_put(gains, devices[0])
     out = _evaluate_chunks(sim, gains)
-    return jax.tree.map(lambda a: a.reshape((padded,) + a.shape[2:])[:batch], out)
+    return jax.tree.map(lambda a: a.swapaxes(0, 1).reshape((padded,) + a.shape[2:])[:batch], out)
 
 
 def batch_gains(gains: Gains) -> Gains:

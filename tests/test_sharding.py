@@ -1,9 +1,12 @@
 """A batch sharded over two (virtual CPU) devices equals the single-device result."""
 
+import json
 import os
 import subprocess
 import sys
 import textwrap
+
+import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -22,9 +25,49 @@ SCRIPT = textwrap.dedent(
     for a, b, c in zip(both, one, plain):
         np.testing.assert_allclose(a, b, rtol=1e-12)
         np.testing.assert_allclose(a, c, rtol=1e-12)
+    # under jit, with the batch already sharded in blocks: both devices work on every chunk
+    from jaxarm.parallel import batch_sharding
+    g40 = ja.batch_gains(ja.Gains(rng.uniform(100, 3000, 40), rng.uniform(10, 120, 40), 0.0))
+    g40 = jax.device_put(g40, batch_sharding(40))
+    jitted = jax.jit(lambda g: ja.evaluate_batch(sim, g, chunk_size=5))(g40)
+    assert len(jitted.ise.sharding.device_set) == 2
+    plain40 = jax.vmap(lambda x: ja.evaluate(sim, x))(g40)
+    for a, c in zip(jitted, plain40):
+        np.testing.assert_allclose(a, c, rtol=1e-12)
     print("SHARDED-OK", both.ise.shape)
     """
 )
+
+FLAGS_SCRIPT = textwrap.dedent(
+    """
+    import os, sys, json
+    from jaxarm.parallel import use_host_cores, CPU_FLAGS, _jaxlib_minor, CPU_FLAGS_CHECKED_ON
+    if sys.argv[1] == "tuned":
+        assert use_host_cores(1)
+        if _jaxlib_minor() in CPU_FLAGS_CHECKED_ON:
+            assert all(f in os.environ["XLA_FLAGS"] for f in CPU_FLAGS), os.environ["XLA_FLAGS"]
+    import jax, numpy as np
+    jax.config.update("jax_enable_x64", True)
+    import jaxarm as ja
+    sim = ja.book_simulation(ja.classical_pid, u_max=35.0, duration=0.3, dtype="float64")
+    g = ja.Gains(np.linspace(100, 3000, 24), np.linspace(10, 120, 24), 500.0)
+    s = ja.evaluate_batch(sim, g)
+    print("RESULT", json.dumps(np.asarray(s.ise).tolist()))
+    """
+)
+
+
+def test_cpu_code_generation_flags_do_not_change_results():
+    def run(mode):
+        env = dict(os.environ, JAX_PLATFORMS="cpu")
+        env.pop("XLA_FLAGS", None)
+        out = subprocess.run([sys.executable, "-c", FLAGS_SCRIPT, mode], cwd=ROOT, env=env, capture_output=True,
+                             text=True, timeout=600)
+        assert out.returncode == 0, out.stderr[-3000:]
+        line = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")][0]
+        return np.asarray(json.loads(line[7:]))
+
+    np.testing.assert_allclose(run("tuned"), run("default"), rtol=1e-12)
 
 
 def test_two_device_sweep_equals_single_device():
