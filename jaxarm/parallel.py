@@ -36,17 +36,38 @@ def _jaxlib_minor():
         return None
 
 
-def use_host_cores(n: Optional[int] = None) -> bool:
-    """Set up the host CPU for batched rollouts; False if JAX is already initialised.
+def set_cpu_flags() -> bool:
+    """Add :data:`CPU_FLAGS` to XLA_FLAGS; False if JAX is already initialised or they do not apply.
 
-    Exposes ``n`` (default: all cores) CPU devices, so that a batch sharded
-    over them runs one single-threaded loop nest per core (XLA's own
-    splitting of each loop over threads pays a synchronisation per loop, and
-    a rollout step is a dozen short loops), and adds :data:`CPU_FLAGS` to
-    XLA_FLAGS on the jaxlib versions they were checked on.  Leaves explicit
-    user settings alone: a device count in XLA_FLAGS
-    (``--xla_force_host_platform_device_count``) or jax_num_cpu_devices, and
-    any flag of :data:`CPU_FLAGS` already given a value in XLA_FLAGS.
+    ``import jaxarm`` calls it, so rollouts are compiled with them unless JAX
+    was started before jaxarm was imported, the jaxlib version is not one they
+    were checked on, or the environment sets ``JAXARM_XLA_FLAGS=0``.  A flag
+    already given a value in XLA_FLAGS is left as the user set it.  The flags
+    change only how XLA generates code, not the results (tested).
+    """
+    from jax._src import xla_bridge
+
+    if os.environ.get("JAXARM_XLA_FLAGS", "1") == "0" or _jaxlib_minor() not in CPU_FLAGS_CHECKED_ON:
+        return False
+    if xla_bridge.backends_are_initialized():
+        return False
+    flags = os.environ.get("XLA_FLAGS", "")
+    for flag in CPU_FLAGS:
+        if flag.split("=")[0] not in flags:
+            flags = f"{flags} {flag}".strip()
+    os.environ["XLA_FLAGS"] = flags
+    return True
+
+
+def use_host_cores(n: Optional[int] = None) -> bool:
+    """Expose ``n`` (default: all cores) CPU devices; False if JAX is already initialised.
+
+    A batch sharded over them runs one single-threaded loop nest per core
+    (XLA's own splitting of each loop over threads pays a synchronisation per
+    loop, and a rollout step is a dozen short loops).  Also calls
+    :func:`set_cpu_flags`.  Leaves an explicit user setting alone: a device
+    count in XLA_FLAGS (``--xla_force_host_platform_device_count``) or in
+    jax_num_cpu_devices.
     """
     from jax._src import xla_bridge
 
@@ -54,19 +75,14 @@ def use_host_cores(n: Optional[int] = None) -> bool:
         raise ValueError(f"n must be an integer >= 1 (got {n})")
     if xla_bridge.backends_are_initialized():
         return False
-    flags = os.environ.get("XLA_FLAGS", "")
-    if _jaxlib_minor() in CPU_FLAGS_CHECKED_ON:
-        for flag in CPU_FLAGS:
-            if flag.split("=")[0] not in flags:
-                flags = f"{flags} {flag}".strip()
+    set_cpu_flags()
     n = int(n or os.cpu_count() or 1)
-    if "xla_force_host_platform_device_count" not in flags:
+    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
         try:
             if jax.config.jax_num_cpu_devices in (-1, None, 1):
                 jax.config.update("jax_num_cpu_devices", n)
         except AttributeError:  # older JAX
-            flags = f"{flags} --xla_force_host_platform_device_count={n}"
-    os.environ["XLA_FLAGS"] = flags
+            os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}").strip()
     return True
 
 
@@ -78,3 +94,8 @@ def batch_sharding(batch: int, devices=None, axis: int = 0):
         return None
     mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
     return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(*([None] * axis), "batch"))
+
+
+# Importing jaxarm (any module that compiles a rollout imports this one) sets
+# the flags before anything is compiled.
+set_cpu_flags()

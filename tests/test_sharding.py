@@ -41,14 +41,15 @@ SCRIPT = textwrap.dedent(
 FLAGS_SCRIPT = textwrap.dedent(
     """
     import os, sys, json
-    from jaxarm.parallel import use_host_cores, CPU_FLAGS, _jaxlib_minor, CPU_FLAGS_CHECKED_ON
-    if sys.argv[1] == "tuned":
-        assert use_host_cores(1)
-        if _jaxlib_minor() in CPU_FLAGS_CHECKED_ON:
-            assert all(f in os.environ["XLA_FLAGS"] for f in CPU_FLAGS), os.environ["XLA_FLAGS"]
+    import jaxarm as ja
+    from jaxarm.parallel import CPU_FLAGS, CPU_FLAGS_CHECKED_ON, _jaxlib_minor
+    flags = os.environ.get("XLA_FLAGS", "")
+    if sys.argv[1] == "tuned" and _jaxlib_minor() in CPU_FLAGS_CHECKED_ON:
+        assert all(f in flags for f in CPU_FLAGS), flags
+    if sys.argv[1] == "default":
+        assert not any(f in flags for f in CPU_FLAGS), flags
     import jax, numpy as np
     jax.config.update("jax_enable_x64", True)
-    import jaxarm as ja
     sim = ja.book_simulation(ja.classical_pid, u_max=35.0, duration=0.3, dtype="float64")
     g = ja.Gains(np.linspace(100, 3000, 24), np.linspace(10, 120, 24), 500.0)
     s = ja.evaluate_batch(sim, g)
@@ -59,7 +60,7 @@ FLAGS_SCRIPT = textwrap.dedent(
 
 def test_cpu_code_generation_flags_do_not_change_results():
     def run(mode):
-        env = dict(os.environ, JAX_PLATFORMS="cpu")
+        env = dict(os.environ, JAX_PLATFORMS="cpu", JAXARM_XLA_FLAGS="0" if mode == "default" else "1")
         env.pop("XLA_FLAGS", None)
         out = subprocess.run([sys.executable, "-c", FLAGS_SCRIPT, mode], cwd=ROOT, env=env, capture_output=True,
                              text=True, timeout=600)
