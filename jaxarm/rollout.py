@@ -240,53 +240,58 @@ def _run(sim: Simulation, gains: Gains, record: bool):
         diverged_at=jnp.asarray(jnp.inf, dtype),
     )
 
-    def advance(x, s, t, ref, u_cmd, u_app):
+    def advance(x, sc, t, ref, u_cmd, u_app):
         """One RK4 step from t with the held input, and the running sums at t."""
+        s, comp = sc
         e = ref.q - x[0]
         w = ((t >= w0) & (t < w1)).astype(dtype)
         x_new = plant_step(x, t, u_app)
         ok = ~s.diverged & jnp.all((jnp.abs(x_new[0]) <= bound) & (jnp.abs(x_new[1]) <= bound))  # NaN fails too
         x_new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), x_new, x)
         over = jnp.maximum(jnp.abs(u_cmd) - u_max, 0.0)
+        terms = _Sums(ise=w * dt * e**2, itae=w * dt * t * jnp.abs(e), effort=dt * u_app**2, excess=dt * over**2,
+                      window_time=w * dt)
+        sums, comp = _compensated_add(_Sums(*(getattr(s, f) for f in _Sums._fields)), comp, terms)
         s = Summary(
-            ise=s.ise + w * dt * e**2,
-            itae=s.itae + w * dt * t * jnp.abs(e),
+            ise=sums.ise,
+            itae=sums.itae,
             max_abs_error=jnp.maximum(s.max_abs_error, w * jnp.abs(e)),
             peak_error=jnp.maximum(s.peak_error, jnp.abs(e)),
-            effort=s.effort + dt * u_app**2,
-            excess=s.excess + dt * over**2,
+            effort=sums.effort,
+            excess=sums.excess,
             peak_command=jnp.maximum(s.peak_command, jnp.abs(u_cmd)),
             peak_applied=jnp.maximum(s.peak_applied, jnp.abs(u_app)),
             final_error=s.final_error,
-            window_time=s.window_time + w * dt,
+            window_time=sums.window_time,
             diverged=s.diverged | ~ok,
             diverged_at=jnp.where(s.diverged | ok, s.diverged_at, t + dt),
         )
         out = (t, x[0], x[1], ref.q, ref.qdot, e) if record else None
-        return x_new, s, out
+        return x_new, (s, comp), out
 
     def sample(carry, k):
-        x, cstate, s = carry
+        x, cstate, sc = carry  # sc: (Summary, compensation terms)
         t = k * T
         ref = traj(t)
         obs = Observation(t, x[0], x[1], u_max)
         u_cmd, cstate_new = ctrl.step(gains, cstate, plant, obs, ref, T)
         u_app = saturate(u_cmd, u_max, sim.saturation)
         if sim.substeps == 1:  # continuous control: one RK step per sample
-            x, s, out = advance(x, s, t, ref, u_cmd, u_app)
+            x, sc, out = advance(x, sc, t, ref, u_cmd, u_app)
             out = None if out is None else jax.tree.map(lambda a: a[None], out)
         else:
             def sub(c, j):
                 tj = (k * sim.substeps + j) * dt
-                x, s, out = advance(c[0], c[1], tj, traj(tj), u_cmd, u_app)
-                return (x, s), out
+                x, sc, out = advance(c[0], c[1], tj, traj(tj), u_cmd, u_app)
+                return (x, sc), out
 
-            (x, s), out = _scan(sub, (x, s), jnp.arange(sim.substeps))
+            (x, sc), out = _scan(sub, (x, sc), jnp.arange(sim.substeps))
         rec = (out, u_cmd, u_app, cstate) if record else None
-        return (x, cstate_new, s), rec
+        return (x, cstate_new, sc), rec
 
-    carry0 = ((q0, qd0), ctrl.init(n, dtype), summary0)
-    (x, _, s), rec = _scan(sample, carry0, jnp.arange(sim.samples), checkpoint=True)
+    comp0 = _Sums(*(jnp.zeros_like(getattr(summary0, f)) for f in _Sums._fields))
+    carry0 = ((q0, qd0), ctrl.init(n, dtype), (summary0, comp0))
+    (x, _, (s, _)), rec = _scan(sample, carry0, jnp.arange(sim.samples), checkpoint=True)
     t_end = jnp.asarray(sim.duration, dtype)
     s = s._replace(final_error=traj(t_end).q - x[0])
     if not record:
@@ -299,6 +304,28 @@ def _run(sim: Simulation, gains: Gains, record: bool):
         u_cmd=held(u_cmd), u_applied=held(u_app), ctrl_state=jax.tree.map(held, cstates),
         x_final=jnp.concatenate(x), summary=s,
     )
+
+
+class _Sums(NamedTuple):
+    """The integrals of the Summary, or their compensation terms."""
+
+    ise: Any
+    itae: Any
+    effort: Any
+    excess: Any
+    window_time: Any
+
+
+def _compensated_add(total, comp, term):
+    """One step of Kahan's compensated summation, leaf by leaf.
+
+    The integrals add thousands of small terms; a plain float32 running sum
+    of 10,000 squared errors is off by about 4e-5 relative, the compensated
+    one by about 1e-7 (the error of the simulated trajectory itself).
+    """
+    y = jax.tree.map(lambda t, c: t - c, term, comp)
+    new = jax.tree.map(lambda a, b: a + b, total, y)
+    return new, jax.tree.map(lambda n_, a, b: (n_ - a) - b, new, total, y)
 
 
 def _scan(body, carry0, xs, checkpoint=False):
