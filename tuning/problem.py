@@ -6,7 +6,8 @@ A :class:`Problem` holds two simulations of the same scenario: ``train``
 objective maps log-gain vectors theta to scalar costs through the one rollout
 of :mod:`jaxarm`; :func:`value_and_grad` differentiates it by forward mode
 (one tangent per parameter, memory independent of the horizon) or reverse mode
-(the rollout checkpoints every sample, so memory is one carry per sample).
+(the rollout checkpoints every sample and segments of about sqrt(N) samples,
+so memory is about 2 sqrt(N) carries for N samples).
 """
 
 from __future__ import annotations
@@ -124,17 +125,25 @@ def batched_cost(sim: ja.Simulation, space: GainSpace, spec: costs.CostSpec) -> 
     return jax.jit(jax.vmap(objective(sim, space, spec)))
 
 
-def choose_grad_mode(problem: Problem, thetas, repeats: int = 2):
-    """Time both modes on the real batch (after compiling) and return the faster, with the timings."""
+def choose_grad_mode(problem: Problem, thetas, repeats: int = 2, wrap=None, args=None):
+    """Time both modes on the real batch (after compiling) and return the faster, with the timings.
+
+    ``wrap(value_and_grad_fn)`` builds the function that is timed and returned
+    (default: the value-and-gradient function itself), called with ``args``
+    (default ``(thetas,)``); the tuner passes its compiled optimiser step, so
+    the mode it keeps is never compiled twice.
+    """
+    wrap = wrap or (lambda fn: fn)
+    args = (thetas,) if args is None else args
     timings = {}
     fns = {}
     for mode in ("forward", "reverse"):
-        fn = batched_value_and_grad(problem, mode)
-        jax.block_until_ready(fn(thetas))
+        fn = wrap(batched_value_and_grad(problem, mode))
+        jax.block_until_ready(fn(*args))
         best = float("inf")
         for _ in range(repeats):
             t0 = time.perf_counter()
-            jax.block_until_ready(fn(thetas))
+            jax.block_until_ready(fn(*args))
             best = min(best, time.perf_counter() - t0)
         timings[mode] = best
         fns[mode] = fn

@@ -106,14 +106,28 @@ def tune(
 
     sharding = batch_sharding(cfg.starts)  # the starts split over all devices (cores)
     place = (lambda tree: tree) if sharding is None else (lambda tree: jax.device_put(tree, sharding))
+
+    def compiled_step(vg, thetas, opt_state):
+        @jax.jit
+        def step(thetas, opt_state):
+            values, grads = vg(thetas)
+            updates, opt_state = jax.vmap(opt.update)(grads, opt_state, thetas)
+            return optax.apply_updates(thetas, updates), opt_state, values, jnp.linalg.norm(grads, axis=1)
+
+        return step.lower(thetas, opt_state).compile()
+
+    t_compile = time.perf_counter()
     if ck is None:
         thetas = place(jnp.asarray(initial_thetas(problem, cfg), dtype))
-        if cfg.grad_mode == "auto":
-            mode, vg, timings = choose_grad_mode(problem, thetas)
-            log(f"gradient mode: {mode} (forward {timings['forward']:.3f} s, reverse {timings['reverse']:.3f} s per batch)")
-        else:
-            mode, vg, timings = cfg.grad_mode, batched_value_and_grad(problem, cfg.grad_mode), {}
         opt_state = place(jax.vmap(opt.init)(thetas))
+        if cfg.grad_mode == "auto":
+            # each mode's whole optimiser step is compiled and timed; the faster is kept as compiled
+            mode, step, timings = choose_grad_mode(
+                problem, thetas, wrap=lambda vg: compiled_step(vg, thetas, opt_state), args=(thetas, opt_state))
+            log(f"gradient mode: {mode} (forward {timings['forward']:.3f} s, reverse {timings['reverse']:.3f} s per step)")
+        else:
+            mode, timings = cfg.grad_mode, {}
+            step = compiled_step(batched_value_and_grad(problem, mode), thetas, opt_state)
         c0 = np.asarray(final_cost(thetas))
         best_i = int(np.argmin(c0))
         state = {
@@ -127,14 +141,11 @@ def tune(
         state["thetas"] = place(jnp.asarray(state["thetas"], dtype))
         state["opt_state"] = place(jax.tree.map(jnp.asarray, state["opt_state"]))
         mode = state["mode"]
-        vg = batched_value_and_grad(problem, mode)
+        step = compiled_step(batched_value_and_grad(problem, mode), state["thetas"], state["opt_state"])
+        final_cost(state["thetas"]).block_until_ready()
         log(f"resuming from iteration {state['iteration']} in {cfg.out} (gradient mode {mode})")
-
-    @jax.jit
-    def step(thetas, opt_state):
-        values, grads = vg(thetas)
-        updates, opt_state = jax.vmap(opt.update)(grads, opt_state, thetas)
-        return optax.apply_updates(thetas, updates), opt_state, values, jnp.linalg.norm(grads, axis=1)
+    # compiling (and, with --grad-mode auto, timing both modes' steps)
+    compile_s = time.perf_counter() - t_compile
 
     def save():
         snap = dict(state)
@@ -142,10 +153,6 @@ def tune(
         snap["opt_state"] = jax.tree.map(np.asarray, state["opt_state"])
         io.write_pickle(os.path.join(cfg.out, CHECKPOINT), {"key": _resume_key(cfg), "state": snap})
 
-    t_compile = time.perf_counter()
-    step = step.lower(state["thetas"], state["opt_state"]).compile()
-    final_cost(state["thetas"]).block_until_ready()
-    compile_s = time.perf_counter() - t_compile
     # Rollout accounting: a forward-mode value-and-gradient propagates the
     # primal and one tangent per parameter, so it counts as 1 + P rollouts.
     per_grad = 1 + problem.space.size
