@@ -5,7 +5,8 @@ RK4, one (kp, kv) pair per rollout, cost = mean squared tracking error.  For
 each batch size, mode (forward cost / gradient of the summed cost with
 respect to every gain of every rollout, forward or reverse mode) and dtype it
 reports rollout-steps per second (median of --repeats runs after
-compilation), compile time (first call less a typical call) and peak memory;
+compilation and one untimed run), compile time (tracing, lowering and XLA
+compilation of the jitted function) and peak memory;
 each configuration runs in its own process, so peak memory is that
 configuration's.  The plain numpy
 implementation of the same workload (experiments/numpy_reference.py) is
@@ -62,18 +63,18 @@ else:  # forward mode: the two tangents (kp, kv) of every rollout in one pass, a
         return jax.vmap(lambda a, b: jax.jvp(costs, (kp, kv), (a, b))[1])(*tangents)  # (2, B): d cost_i / d (kp_i, kv_i)
     fn = jax.jit(fwd)
 t0 = time.perf_counter()
-out = jax.block_until_ready(fn(kp, kv))
-first = time.perf_counter() - t0
+fn = fn.lower(kp, kv).compile()  # tracing, lowering and XLA compilation
+compile_s = time.perf_counter() - t0
+out = jax.block_until_ready(fn(kp, kv))  # a first run, not timed
 times = []
 for _ in range(cfg["repeats"]):
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(kp, kv))
     times.append(time.perf_counter() - t0)
-# compile time: the first call (compile + one run) less a typical run
-res = {"compile_s": max(first - float(np.median(times)), 0.0), "times_s": times, "median_s": float(np.median(times)),
+res = {"compile_s": compile_s, "times_s": times, "median_s": float(np.median(times)),
        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 if cfg["mode"] == "forward":
-    res["costs_head"] = np.asarray(out[:8], float).tolist()
+    res["costs_sample"] = np.asarray(out, float)[np.linspace(0, B - 1, min(B, 64)).astype(int)].tolist()
     res["finite"] = bool(np.all(np.isfinite(np.asarray(out))))
 else:
     res["finite"] = bool(all(np.all(np.isfinite(np.asarray(o))) for o in out))
@@ -100,7 +101,18 @@ def numpy_baseline(batch: int, steps: int, repeats: int):
         t0 = time.perf_counter()
         out = pd_mse(kp, 2 * np.sqrt(kp), steps=steps)
         times.append(time.perf_counter() - t0)
-    return {"median_s": float(np.median(times)), "times_s": times, "costs_head": out[:8].tolist()}
+    sample = np.linspace(0, batch - 1, min(batch, 64)).astype(int)  # the same rollouts as the JAX sample
+    return {"median_s": float(np.median(times)), "times_s": times, "costs_sample": out[sample].tolist()}
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            names = [ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")]
+        flags = open("/proc/cpuinfo").read()
+        return (names[0] if names else platform.machine()) + (" (AVX-512)" if "avx512f" in flags else "")
+    except OSError:
+        return platform.processor() or platform.machine()
 
 
 def main(argv=None) -> int:
@@ -135,8 +147,8 @@ def main(argv=None) -> int:
                     row["rollout_steps_per_s"] = b * args.steps / r["median_s"]
                     row["ratio_to_numpy"] = row["rollout_steps_per_s"] / np_rate
                     if mode == "forward" and b >= 8 and b == args.numpy_batch:
-                        row["max_rel_diff_to_numpy"] = float(np.max(np.abs(np.asarray(r["costs_head"]) /
-                                                                           np.asarray(npb["costs_head"]) - 1)))
+                        row["max_rel_diff_to_numpy"] = float(np.max(np.abs(np.asarray(r["costs_sample"]) /
+                                                                           np.asarray(npb["costs_sample"]) - 1)))
                     print(f"{dtype} {mode:12s} batch {b:>7d}: {row['rollout_steps_per_s']:.3e} rollout-steps/s, "
                           f"compile {r['compile_s']:.2f} s, peak {r['peak_rss_mb']:.0f} MB", flush=True)
                 else:
@@ -144,19 +156,22 @@ def main(argv=None) -> int:
                 rows.append(row)
     import jax
 
-    meta = {"machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+    meta = {"machine": _cpu_model(), "cpus": os.cpu_count(),
             "jax": jax.__version__, "steps": args.steps, "numpy": {"batch": args.numpy_batch, **npb,
                                                                     "rollout_steps_per_s": np_rate}}
     save_json(args.out, "bench.json", {"meta": meta, "rows": rows})
     lines = [f"numpy (batch {args.numpy_batch}): {np_rate:.3e} rollout-steps/s", "",
-             "| dtype | mode | batch | rollout-steps/s | x numpy | compile (s) | peak RSS (MB) |",
-             "| --- | --- | ---: | ---: | ---: | ---: | ---: |"]
+             "| dtype | mode | batch | rollout-steps/s | x numpy | compile (s) | peak RSS (MB) | cost vs numpy |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for r in rows:
         if "rollout_steps_per_s" in r:
+            diff = f"{r['max_rel_diff_to_numpy']:.1e}" if "max_rel_diff_to_numpy" in r else ""
             lines.append(f"| {r['dtype']} | {r['mode']} | {r['batch']} | {r['rollout_steps_per_s']:.3e} | "
-                         f"{r['ratio_to_numpy']:.2f} | {r['compile_s']:.2f} | {r['peak_rss_mb']:.0f} |")
+                         f"{r['ratio_to_numpy']:.2f} | {r['compile_s']:.2f} | {r['peak_rss_mb']:.0f} | {diff} |")
         else:
-            lines.append(f"| {r['dtype']} | {r['mode']} | {r['batch']} | failed | | | |")
+            lines.append(f"| {r['dtype']} | {r['mode']} | {r['batch']} | failed | | | | |")
+    lines += ["", "cost vs numpy: largest relative difference of 64 costs spread over the batch from the float64",
+              "numpy implementation (forward rows whose batch equals the numpy batch)."]
     return report(args.out, "bench.md", lines)
 
 

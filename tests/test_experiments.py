@@ -65,3 +65,6 @@ def test_bench_quick(tmp_path):
     assert {"bench.json", "bench.md"} <= files
     rows = json.loads((tmp_path / "bench.json").read_text())["rows"]
     assert rows and all("rollout_steps_per_s" in r and r["finite"] for r in rows)
+    # float32 costs against the float64 numpy implementation of the same workload (200 steps)
+    compared = [r for r in rows if "max_rel_diff_to_numpy" in r]
+    assert compared and all(r["max_rel_diff_to_numpy"] < 1e-5 for r in compared)
