@@ -1,11 +1,13 @@
-"""Using every core: the batch is split over devices, and on a CPU each core can be one.
+"""Using the host CPU well: code-generation flags, and the batch split over its cores.
 
-XLA splits the loops of one computation on one CPU device over threads, but
-it synchronises after each loop, and a rollout step is a dozen short loops;
-a batch sharded over one device per core runs without that.
-:func:`use_host_cores` makes JAX expose one CPU device per core (it must run before JAX first touches a
-device); :func:`batch_sharding` gives the sharding that splits a leading batch
-axis over all devices.  :func:`jaxarm.evaluate_batch` and the tuner use them.
+:func:`set_cpu_flags` (run when jaxarm is imported) asks XLA for the CPU code
+generation that vectorises the rollout's loops over the batch.  XLA splits
+the loops of one computation on one CPU device over threads but synchronises
+after each loop, and a rollout step is a dozen short loops, so a batch sharded
+over one device per core runs faster: :func:`use_host_cores` makes JAX expose
+one CPU device per core (it must run before JAX first touches a device), and
+:func:`batch_sharding` gives the sharding that splits a batch axis over the
+devices.  :func:`jaxarm.evaluate_batch`, the tuner and the experiments use them.
 """
 
 from __future__ import annotations
