@@ -249,8 +249,7 @@ def _run(sim: Simulation, gains: Gains, record: bool):
         ok = ~s.diverged & jnp.all((jnp.abs(x_new[0]) <= bound) & (jnp.abs(x_new[1]) <= bound))  # NaN fails too
         x_new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), x_new, x)
         over = jnp.maximum(jnp.abs(u_cmd) - u_max, 0.0)
-        terms = _Sums(ise=w * dt * e**2, itae=w * dt * t * jnp.abs(e), effort=dt * u_app**2, excess=dt * over**2,
-                      window_time=w * dt)
+        terms = _Sums(ise=w * dt * e**2, itae=w * dt * t * jnp.abs(e), effort=dt * u_app**2, excess=dt * over**2)
         sums, comp = _compensated_add(_Sums(*(getattr(s, f) for f in _Sums._fields)), comp, terms)
         s = Summary(
             ise=sums.ise,
@@ -262,7 +261,7 @@ def _run(sim: Simulation, gains: Gains, record: bool):
             peak_command=jnp.maximum(s.peak_command, jnp.abs(u_cmd)),
             peak_applied=jnp.maximum(s.peak_applied, jnp.abs(u_app)),
             final_error=s.final_error,
-            window_time=sums.window_time,
+            window_time=s.window_time,  # counted after the loop
             diverged=s.diverged | ~ok,
             diverged_at=jnp.where(s.diverged | ok, s.diverged_at, t + dt),
         )
@@ -293,7 +292,9 @@ def _run(sim: Simulation, gains: Gains, record: bool):
     carry0 = ((q0, qd0), ctrl.init(n, dtype), (summary0, comp0))
     (x, _, (s, _)), rec = _scan(sample, carry0, jnp.arange(sim.samples), checkpoint=True)
     t_end = jnp.asarray(sim.duration, dtype)
-    s = s._replace(final_error=traj(t_end).q - x[0])
+    ts = jnp.arange(sim.steps) * dt  # the step start times, computed as in the loop
+    window_steps = jnp.sum((ts >= w0) & (ts < w1))
+    s = s._replace(final_error=traj(t_end).q - x[0], window_time=window_steps.astype(dtype) * dt)
     if not record:
         return s
     (t, q, qd, qdes, qddes, e), u_cmd, u_app, cstates = rec
@@ -313,7 +314,6 @@ class _Sums(NamedTuple):
     itae: Any
     effort: Any
     excess: Any
-    window_time: Any
 
 
 def _compensated_add(total, comp, term):
