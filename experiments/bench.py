@@ -108,9 +108,9 @@ def numpy_baseline(batch: int, steps: int, repeats: int):
 def _cpu_model() -> str:
     try:
         with open("/proc/cpuinfo") as f:
-            names = [ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")]
-        flags = open("/proc/cpuinfo").read()
-        return (names[0] if names else platform.machine()) + (" (AVX-512)" if "avx512f" in flags else "")
+            info = f.read()
+        names = [ln.split(":", 1)[1].strip() for ln in info.splitlines() if ln.startswith("model name")]
+        return (names[0] if names else platform.machine()) + (" (AVX-512)" if "avx512f" in info else "")
     except OSError:
         return platform.processor() or platform.machine()
 

@@ -66,8 +66,9 @@ def use_host_cores(n: Optional[int] = None) -> bool:
 
     A batch sharded over them runs one single-threaded loop nest per core
     (XLA's own splitting of each loop over threads pays a synchronisation per
-    loop, and a rollout step is a dozen short loops).  Also calls
-    :func:`set_cpu_flags`.  Leaves an explicit user setting alone: a device
+    loop, and a rollout step is a dozen short loops).  (The code-generation
+    flags were already set when this module was imported.)  Leaves an explicit
+    user setting alone: a device
     count in XLA_FLAGS (``--xla_force_host_platform_device_count``) or in
     jax_num_cpu_devices.
     """
@@ -77,7 +78,6 @@ def use_host_cores(n: Optional[int] = None) -> bool:
         raise ValueError(f"n must be an integer >= 1 (got {n})")
     if xla_bridge.backends_are_initialized():
         return False
-    set_cpu_flags()
     n = int(n or os.cpu_count() or 1)
     if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
         try:
