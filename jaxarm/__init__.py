@@ -5,6 +5,7 @@ two-link planar elbow arm, the motor model, the control laws of Table 3.4-1,
 torque saturation and anti-windup, in pure JAX.
 """
 
+from jaxarm.actuator import Actuator
 from jaxarm.antiwindup import back_calculation, clamping, observer_polynomial, with_antiwindup
 from jaxarm.arm import RigidArm, TwoLinkArm
 from jaxarm.controllers import (
@@ -34,11 +35,17 @@ from jaxarm.rollout import (
     rollout,
     saturate,
 )
+from jaxarm.sensors import Sensor
+from jaxarm.summary import Accumulator, StepInfo
 from jaxarm.trajectory import Quintic, Reference, SetPoint, Sinusoid
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "Accumulator",
+    "Actuator",
+    "Sensor",
+    "StepInfo",
     "back_calculation",
     "clamping",
     "observer_polynomial",

@@ -7,8 +7,11 @@ coefficient arrays in descending powers along the last axis.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def _stack(*coeffs):
@@ -169,3 +172,339 @@ def step_response(num, den, t):
     for _ in batch:
         f = jax.vmap(f)
     return f(jnp.broadcast_to(num, batch + num.shape[-1:]), den)
+
+
+# ---------------------------------------------------------------------------
+# The sampled loop: the decoupled joint under zero-order hold at period T
+# ---------------------------------------------------------------------------
+
+
+def _phi(x):
+    """phi1 = (1 - e^-x)/x and phi2 = (x - 1 + e^-x)/x^2, accurate as x -> 0 (series below 0.5)."""
+    small = jnp.abs(x) < 0.5
+    xs = jnp.where(small, 1.0, x)
+    s1 = s2 = 0.0
+    term = jnp.ones_like(x)  # (-x)^k / k!
+    for k in range(14):
+        s1 = s1 + term / (k + 1)
+        s2 = s2 + term / ((k + 1) * (k + 2))
+        term = term * (-x) / (k + 1)
+    phi1 = jnp.where(small, s1, -jnp.expm1(-xs) / xs)
+    phi2 = jnp.where(small, s2, (xs + jnp.expm1(-xs)) / xs**2)
+    return phi1, phi2
+
+
+def zoh_joint(J, B, T):
+    """Exact zero-order-hold discretisation of J theta'' + B theta' = u (3.4-53 with d = 0).
+
+    Returns (Ad, Bd): x_{k+1} = Ad x_k + Bd u_k for x = (theta, theta'), with
+    a = B/J: Ad = [[1, T phi1(aT)], [0, e^{-aT}]], Bd = (T^2 phi2(aT), T phi1(aT))/J.
+    """
+    J, B, T = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.result_type(float, J, B, T)) for v in (J, B, T)))
+    x = B / J * T
+    phi1, phi2 = _phi(x)
+    one, zero = jnp.ones_like(x), jnp.zeros_like(x)
+    Ad = jnp.stack([jnp.stack([one, T * phi1], -1), jnp.stack([zero, jnp.exp(-x)], -1)], -2)
+    Bd = jnp.stack([T**2 * phi2 / J, T * phi1 / J], -1)
+    return Ad, Bd
+
+
+VELOCITY_SOURCES = ("measured", "difference")
+
+
+def sampled_loop_matrix(J, B, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pole=0.0, integral=True,
+                        line=None):
+    """Closed-loop matrix z_{k+1} = A z_k of the sampled PD/PID joint (scalars; see :func:`spectral_radius`).
+
+    The law of the rollout, run every T on measurements delayed by ``delay``
+    samples: u_k = kp e_k + kv r_k + ki eps_k (3.4-59), eps_{k+1} = eps_k + T e_k
+    (the rollout's forward-Euler integrator), with e the measured error and r
+    the measured rate or, with ``velocity="difference"``, the filtered
+    difference v_k = p v_{k-1} + (1 - p)(e_k - e_{k-1})/T of the sensors
+    module.  The plant is :func:`zoh_joint`.  State: (theta, theta'), eps (PID
+    only), a delay line of ``line`` samples (static, default ``delay``; ``delay``
+    may then be traced, and unused taps add only zero eigenvalues), and the
+    rate filter's (last position, last rate).
+    """
+    if velocity not in VELOCITY_SOURCES:
+        raise ValueError(f"velocity must be one of {VELOCITY_SOURCES} (got {velocity!r})")
+    if line is None:
+        if int(delay) != delay or delay < 0:
+            raise ValueError(f"delay must be a whole number of samples >= 0 (got {delay!r})")
+        line = int(delay)
+    Ad, Bd = zoh_joint(J, B, T)
+    dtype = Ad.dtype
+    m = 2 + int(integral) + 2 * line + (2 if velocity == "difference" else 0)
+    i_eps = 2
+    i_line = 2 + int(integral)  # slot j (1..line) holds (theta, theta') of sample k - j
+    i_filt = i_line + 2 * line
+    unit = lambda i: jnp.zeros(m, dtype).at[i].set(1.0)
+    th, om = unit(0), unit(1)
+    if line == 0:
+        m_th, m_om = th, om
+    else:
+        tap = jnp.where(delay == 0, 0, i_line + 2 * (jnp.asarray(delay) - 1))
+        m_th, m_om = unit(tap), unit(tap + 1)
+    if velocity == "difference":
+        v = rate_pole * unit(i_filt + 1) + (1 - rate_pole) / T * (m_th - unit(i_filt))
+        r = v
+    else:
+        r = m_om
+    u = -kp * m_th - kv * r  # regulation about 0: e = -theta
+    if integral:
+        u = u + ki * unit(i_eps)
+    rows = [Ad[0, 0] * th + Ad[0, 1] * om + Bd[0] * u, Ad[1, 1] * om + Bd[1] * u]
+    if integral:
+        rows.append(unit(i_eps) - T * m_th)
+    for j in range(line):
+        rows += [th, om] if j == 0 else [unit(i_line + 2 * (j - 1)), unit(i_line + 2 * (j - 1) + 1)]
+    if velocity == "difference":
+        rows += [m_th, v]
+    return jnp.stack(rows)
+
+
+def _rho(A):
+    return jnp.max(jnp.abs(jnp.linalg.eigvals(A)))
+
+
+def spectral_radius(J, B, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pole=0.0, integral=True):
+    """max |eig| of the sampled closed loop (< 1: stable), vectorised over broadcast J, B, gains, T."""
+    def one(J, B, kp, kv, ki, T, p):
+        return _rho(sampled_loop_matrix(J, B, kp, kv, ki, T, delay=delay, velocity=velocity, rate_pole=p,
+                                        integral=integral))
+
+    return jnp.vectorize(one)(J, B, kp, kv, ki, T, rate_pole)
+
+
+GAIN_GRID = (1e-3, 1e3, 121)  # log-spaced factors searched for the gain margins (1 is a grid point)
+
+
+def sampled_margins(J, B, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pole=0.0, integral=True,
+                    max_extra_delay=10, bisections=40):
+    """Stability margins of the sampled joint loop, vectorised over broadcast J, B, gains, T.
+
+    Returns a dict of arrays:
+
+    spectral_radius      max |eig| at the given gains (< 1: stable)
+    gain_margin          the factor g > 1 on all gains (kp, kv, ki together) at which the
+                         loop first becomes unstable (inf if none up to 1e3); for a loop
+                         unstable as given, the largest g < 1 at which it is stable (0 if none)
+    lower_gain_margin    for a stable loop, the largest g < 1 at which it is unstable
+                         (0 if none down to 1e-3: PID loops have one, from the Routh bound)
+    delay_margin         extra whole samples of measurement delay the loop stays stable
+                         with, up to ``max_extra_delay`` (-1 if unstable as given)
+    """
+    if int(delay) != delay or delay < 0:
+        raise ValueError(f"delay must be a whole number of samples >= 0 (got {delay!r})")
+    if velocity not in VELOCITY_SOURCES:
+        raise ValueError(f"velocity must be one of {VELOCITY_SOURCES} (got {velocity!r})")
+    args = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.result_type(float, J, B, kp, kv, ki, T))
+                                  for v in (J, B, kp, kv, ki, T, rate_pole)))
+    out = _sampled_margins(*args, delay=int(delay), velocity=velocity, integral=bool(integral),
+                           max_extra_delay=int(max_extra_delay), bisections=int(bisections))
+    return dict(zip(("spectral_radius", "gain_margin", "lower_gain_margin", "delay_margin"), out))
+
+
+@functools.partial(jax.jit, static_argnames=("delay", "velocity", "integral", "max_extra_delay", "bisections"))
+def _sampled_margins(J, B, kp, kv, ki, T, rate_pole, *, delay, velocity, integral, max_extra_delay, bisections):
+    lo, hi, num = GAIN_GRID
+    centre = num // 2
+
+    def rho(g, J, B, kp, kv, ki, T, p):
+        return _rho(sampled_loop_matrix(J, B, g * kp, g * kv, g * ki, T, delay=delay, velocity=velocity,
+                                        rate_pole=p, integral=integral))
+
+    def bisect(a, b, args, stable_at_a):
+        """log-bisection between factors a and b (stability differs) for the switch point."""
+        def body(_, ab):
+            a, b = ab
+            mid = jnp.sqrt(a * b)
+            same = (rho(mid, *args) < 1) == stable_at_a
+            return jnp.where(same, mid, a), jnp.where(same, b, mid)
+
+        a, b = jax.lax.fori_loop(0, bisections, body, (a, b))
+        return jnp.sqrt(a * b)
+
+    def one(J, B, kp, kv, ki, T, p):
+        args = (J, B, kp, kv, ki, T, p)
+        g = jnp.logspace(np.log10(lo), np.log10(hi), num, dtype=J.dtype)
+        stable = jax.vmap(lambda gi: rho(gi, *args) < 1)(g)
+        idx = jnp.arange(num)
+        nominal = stable[centre]
+        up = jnp.min(jnp.where((idx > centre) & ~stable, idx, num))  # first unstable factor above 1
+        down = jnp.max(jnp.where((idx < centre) & ~stable, idx, -1))  # last unstable factor below 1
+        back = jnp.max(jnp.where((idx < centre) & stable, idx, -1))  # unstable nominal: last stable below 1
+        at = lambda i: g[jnp.clip(i, 0, num - 1)]
+        gm_stable = jnp.where(up < num, bisect(at(up - 1), at(up), args, True), jnp.inf)
+        lgm = jnp.where(down >= 0, bisect(at(down), at(down + 1), args, False), 0.0)
+        gm_unstable = jnp.where(back >= 0, bisect(at(back), at(back + 1), args, True), 0.0)
+        # one matrix size for every extra delay: a line of delay + max_extra_delay taps
+        extra = jnp.arange(max_extra_delay + 1)
+        ok = jax.vmap(lambda j: _rho(sampled_loop_matrix(
+            J, B, kp, kv, ki, T, delay=delay + j, velocity=velocity, rate_pole=p, integral=integral,
+            line=delay + max_extra_delay)) < 1)(extra)
+        dm = jnp.where(nominal, jnp.sum(jnp.cumprod(ok)) - 1, -1)
+        return rho(1.0, *args), jnp.where(nominal, gm_stable, gm_unstable), jnp.where(nominal, lgm, 0.0), dm
+
+    shape = J.shape
+    flat = [a.reshape(-1) for a in (J, B, kp, kv, ki, T, rate_pole)]
+    out = jax.vmap(one)(*flat)
+    return tuple(o.reshape(shape) for o in out)
+
+
+def continuous_margins(J, B, kp, kv, ki=0.0, *, bisections=80):
+    """Phase margin (deg), crossover frequency (rad/s) and delay margin (s) of the continuous loop.
+
+    L(s) = (kv s + kp + ki/s) / (J s^2 + B s): the loop of (3.4-55)/(3.4-60) broken at
+    the plant input.  Its gain margin is infinite for J, B >= 0 (more gain only
+    speeds the loop up); the delay margin PM/omega_c is what sampling and
+    measurement delay eat into.
+    """
+    def mag2(w, J, B, kp, kv, ki):
+        return (kp**2 + (kv * w - ki / w) ** 2) / ((J * w**2) ** 2 + (B * w) ** 2)
+
+    def one(J, B, kp, kv, ki):
+        def body(_, ab):
+            a, b = ab
+            mid = jnp.sqrt(a * b)
+            above = mag2(mid, J, B, kp, kv, ki) > 1
+            return jnp.where(above, mid, a), jnp.where(above, b, mid)
+
+        a, b = jax.lax.fori_loop(0, bisections, body, (jnp.asarray(1e-6, J.dtype), jnp.asarray(1e9, J.dtype)))
+        wc = jnp.sqrt(a * b)
+        L = (kp + 1j * (kv * wc - ki / wc)) / (-J * wc**2 + 1j * B * wc)
+        pm = jnp.pi + jnp.angle(L)
+        pm = jnp.where(pm > jnp.pi, pm - 2 * jnp.pi, pm)
+        return jnp.degrees(pm), wc, jnp.where(pm > 0, pm / wc, 0.0)
+
+    J, B, kp, kv, ki = (jnp.asarray(v, jnp.result_type(float, J, B, kp, kv, ki)) for v in (J, B, kp, kv, ki))
+    pm, wc, dm = jnp.vectorize(one)(J, B, kp, kv, ki)
+    return {"phase_margin_deg": pm, "crossover": wc, "delay_margin_s": dm}
+
+
+# ---------------------------------------------------------------------------
+# From a Simulation: inertia range, margins of its loop, torque feasibility
+# ---------------------------------------------------------------------------
+
+# Laws whose linearised loop is the decoupled joint J theta'' = u with PD/PID on
+# the arm's own inertia, and laws that make the loop a unit-inertia one.
+INDEPENDENT_JOINT_LAWS = ("classical_pd", "classical_pid", "pd_gravity", "acceleration_feedforward",
+                          "approximate_computed_torque")
+COMPUTED_TORQUE_LAWS = ("pd_computed_torque", "pid_computed_torque")
+
+
+def configurations(sim, points: int = 256):
+    """Joint configurations the loop passes through: q_d on a grid over the horizon, and x0."""
+    t = jnp.linspace(0.0, sim.duration, points)
+    n = sim.plant.n_joints
+    qs = jax.vmap(lambda t: sim.trajectory(t).q * jnp.ones(n))(t)
+    if sim.x0 is not None:
+        qs = jnp.concatenate([qs, jnp.asarray(sim.x0, qs.dtype)[None, :n]])
+    return qs
+
+
+def inertia_range(plant, qs):
+    """(J_low, J_high) per joint, in plant-input units (M / input gain), over configurations ``qs``.
+
+    J_low is the smallest eigenvalue of b^-1/2 M(q) b^-1/2 over ``qs`` (the
+    lightest mode any joint's gains can meet), J_high each joint's largest
+    diagonal M_ii(q)/b_i: the range of the decoupled model (3.4-53) over the motion.
+    """
+    b = jnp.asarray(plant.input_gain())
+    M = jax.vmap(plant.mass_matrix)(jnp.asarray(qs))
+    s = 1.0 / jnp.sqrt(b)
+    lam = jnp.linalg.eigvalsh(M * s[:, None] * s[None, :])
+    diag = jnp.diagonal(M, axis1=-2, axis2=-1) / b
+    return jnp.full(b.shape, jnp.min(lam)), jnp.max(diag, axis=0)
+
+
+def _law_kind(controller):
+    base = controller.name.split("+")[0]
+    if base in INDEPENDENT_JOINT_LAWS:
+        return "independent"
+    if base in COMPUTED_TORQUE_LAWS:
+        return "computed_torque"
+    return None
+
+
+def loop_margins(sim, gains, *, points: int = 5, B=0.0, max_extra_delay: int = 10):
+    """Worst-case margins of ``sim``'s sampled loop with ``gains``, per joint, over its inertia range.
+
+    Each joint's loop is :func:`sampled_margins` at ``points`` inertias
+    log-spaced over :func:`inertia_range` of the configurations the motion
+    passes through (computed-torque laws: the unit-inertia outer loop), with
+    the simulation's control period, measurement delay and rate source; the
+    worst value over the range is returned.  ``B`` (default 0) is the viscous
+    damping credited to the joint: leaving friction out is the conservative
+    choice.  Not modelled: quantisation and noise (no effect on a linear loop),
+    the actuator's rate limit and lag, and saturation.  Returns ``None`` for a
+    law outside Table 3.4-1's PD/PID family (e.g. ``digital_pid``).
+
+    Keys: J_low, J_high, spectral_radius (max), gain_margin (min),
+    lower_gain_margin (max), delay_margin (min, samples), and the continuous
+    loop's phase_margin_deg, delay_margin_s (min) for comparison.
+    """
+    kind = _law_kind(sim.controller)
+    if kind is None:
+        return None
+    n = sim.plant.n_joints
+    dtype = jnp.result_type(float)
+    vec = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (n,))
+    kp, kv = vec(gains.kp), vec(gains.kv)
+    integral = bool(sim.controller.integrating)
+    ki = vec(gains.ki) if integral else jnp.zeros(n, dtype)
+    if kind == "independent":
+        lo, hi = inertia_range(sim.plant, configurations(sim))
+    else:
+        lo = hi = jnp.ones(n, dtype)
+    frac = jnp.linspace(0.0, 1.0, points)[:, None]
+    J = jnp.exp(jnp.log(lo) + frac * (jnp.log(hi) - jnp.log(lo)))  # (points, n)
+    sensor = sim.sensor
+    d = sampled_margins(J, B, kp, kv, ki, sim.period, delay=int(np.asarray(sensor.delay)),
+                        velocity=sensor.velocity, rate_pole=float(np.asarray(sensor.rate_pole)),
+                        integral=integral, max_extra_delay=max_extra_delay)
+    c = continuous_margins(J, jnp.asarray(B, dtype) * jnp.ones_like(J), kp, kv, ki)
+    return {
+        "J_low": lo, "J_high": hi,
+        "spectral_radius": jnp.max(d["spectral_radius"], 0),
+        "gain_margin": jnp.min(d["gain_margin"], 0),
+        "lower_gain_margin": jnp.max(d["lower_gain_margin"], 0),
+        "delay_margin": jnp.min(d["delay_margin"], 0),
+        "phase_margin_deg": jnp.min(c["phase_margin_deg"], 0),
+        "delay_margin_s": jnp.min(c["delay_margin_s"], 0),
+    }
+
+
+def required_torque(sim, points_per_second: int = 1000):
+    """Peak |u| per joint the plant needs to follow the desired trajectory exactly (inverse dynamics).
+
+    u(t) = b^-1 (M(q_d) q_d'' + N(q_d, q_d') + tau_d) on a grid over the horizon,
+    in plant-input units; the initial error of x0 is not included.
+    """
+    steps = max(2, int(round(sim.duration * points_per_second)) + 1)
+    t = jnp.linspace(0.0, sim.duration, steps)
+    n = sim.plant.n_joints
+    tau_d = jnp.broadcast_to(jnp.asarray(sim.tau_d, float), (n,))
+
+    def one(t):
+        ref = sim.trajectory(t)
+        q, qd, qdd = (jnp.broadcast_to(a, (n,)) for a in ref)
+        dist = tau_d if sim.disturbance_fn is None else tau_d + sim.disturbance_fn(t)
+        return sim.plant.inverse_dynamics(q, qd, qdd, dist)
+
+    return jnp.max(jnp.abs(jax.vmap(one)(t)), axis=0)
+
+
+def feasibility(sim) -> dict:
+    """Whether the actuator limits can deliver the trajectory's inverse-dynamics torque, with the numbers.
+
+    Returns {"feasible": bool, "required": peak |u| per joint, "u_max": limit
+    per joint, "headroom": u_max / required per joint}.  Infeasible means no
+    gains can track the motion exactly: the tuner says so before it starts.
+    """
+    need = np.asarray(required_torque(sim), float)
+    u_max = np.broadcast_to(np.asarray(sim.u_max, float), need.shape)
+    with np.errstate(divide="ignore"):
+        headroom = np.where(need > 0, u_max / np.where(need > 0, need, 1.0), np.inf)
+    return {"feasible": bool(np.all(need <= u_max)), "required": need.tolist(), "u_max": u_max.tolist(),
+            "headroom": headroom.tolist()}

@@ -23,24 +23,28 @@ gradients.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, NamedTuple, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxarm import actuator as act
+from jaxarm import sensors
 from jaxarm._pytree import check_finite, check_period, check_positive, check_shape, pytree_dataclass
+from jaxarm.actuator import SATURATIONS, SMOOTH_WIDTH, Actuator, saturate  # noqa: F401  (re-exported)
 from jaxarm.arm import TwoLinkArm
 from jaxarm.controllers import Controller, Gains, Observation
 from jaxarm.integrate import rk4_step
 from jaxarm.parallel import batch_sharding
+from jaxarm.sensors import Sensor
+from jaxarm.summary import Accumulator, StepInfo, Summary, Sums, Trace, compensated_add
 from jaxarm.trajectory import Sinusoid
-
-SATURATIONS = ("hard", "smooth")
 
 
 @pytree_dataclass(
-    static=("controller", "dt", "duration", "control_period", "saturation", "disturbance_fn", "dtype")
+    static=("controller", "dt", "duration", "control_period", "saturation", "disturbance_fn", "dtype",
+            "accumulators")
 )
 class Simulation:
     """Everything but the gains that defines a rollout.
@@ -49,15 +53,21 @@ class Simulation:
     plant           arm (or motor-driven arm) simulated and seen by model-based laws
     trajectory      desired motion, ``trajectory(t) -> Reference``
     x0              initial (q, q') as a length-2n vector; ``None`` starts on the trajectory
-    dt              RK4 step (s), > 0
+    dt              RK4 step of the plant (s), > 0
     duration        horizon (s), a whole number of control periods
     control_period  sample period T of the law (s), a whole multiple of dt; ``None`` = dt
     u_max           actuator limit |u| <= u_max per joint (inf = none)
     saturation      ``"hard"`` clip, or ``"smooth"`` (differentiable, see :func:`saturate`)
+    sensor          what the law measures (:class:`~jaxarm.sensors.Sensor`; default ideal)
+    actuator        rate limit and lag after the clip (:class:`~jaxarm.actuator.Actuator`; default none)
+    key             ``jax.random`` key of the sensor noise (default ``PRNGKey(0)``); vmappable
     tau_d           constant disturbance torque tau_d (Table 3.4-1), per joint
     disturbance_fn  optional ``t -> tau_d(t)`` added to ``tau_d``
     cost_window     (t_start, t_end) over which error terms of the Summary accumulate
     state_bound     divergence threshold on |q| (rad) and |q'| (rad/s)
+    chatter_jump    a jump of the applied input larger than this counts as chatter
+                    (per joint; default ``None`` = half the limit, so none without a limit)
+    accumulators    extra statistics, ``{name: Accumulator}``, returned in ``summary.extra``
     dtype           ``"float32"`` or ``"float64"`` (needs ``jaxarm.enable_float64()``)
     """
 
@@ -70,10 +80,15 @@ class Simulation:
     control_period: Optional[float] = None
     u_max: Any = math.inf
     saturation: str = "hard"
+    sensor: Sensor = Sensor()
+    actuator: Actuator = Actuator()
+    key: Any = None
     tau_d: Any = 0.0
     disturbance_fn: Optional[Callable] = None
     cost_window: Any = (0.0, math.inf)
     state_bound: float = 1e3
+    chatter_jump: Any = None
+    accumulators: Any = ()
     dtype: str = "float32"
 
     def __post_init__(self):
@@ -97,11 +112,25 @@ class Simulation:
             raise ValueError(f"u_max must be in (0, inf] (got {np.asarray(self.u_max).tolist()})")
         if self.saturation not in SATURATIONS:
             raise ValueError(f"saturation must be one of {SATURATIONS} (got {self.saturation!r})")
+        if not isinstance(self.sensor, Sensor):
+            raise ValueError(f"sensor must be a jaxarm Sensor (got {type(self.sensor).__name__})")
+        self.sensor.check_joints(n)
+        if not isinstance(self.actuator, Actuator):
+            raise ValueError(f"actuator must be a jaxarm Actuator (got {type(self.actuator).__name__})")
+        self.actuator.check_joints(n)
         check_shape("tau_d", self.tau_d, n)
         check_finite("tau_d", self.tau_d)
         if np.shape(self.cost_window) != (2,):
             raise ValueError("cost_window must be a pair (t_start, t_end)")
         check_positive("state_bound", self.state_bound)
+        if self.chatter_jump is not None:
+            check_shape("chatter_jump", self.chatter_jump, n)
+            check_positive("chatter_jump", self.chatter_jump)
+        accs = dict(self.accumulators)
+        for name, a in accs.items():
+            if not isinstance(name, str) or not isinstance(a, Accumulator):
+                raise ValueError(f"accumulators must map names to jaxarm Accumulators (got {name!r}: {type(a).__name__})")
+        object.__setattr__(self, "accumulators", tuple(sorted(accs.items())))
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"dtype must be 'float32' or 'float64' (got {self.dtype!r})")
         if self.dtype == "float64" and not jax.config.jax_enable_x64:
@@ -122,39 +151,6 @@ class Simulation:
     @property
     def steps(self) -> int:
         return self.samples * self.substeps
-
-
-class Summary(NamedTuple):
-    """Running sums over the rollout, per joint (Riemann sums at the step starts)."""
-
-    ise: Any  # integral of e^2 over the cost window
-    itae: Any  # integral of t |e| over the cost window
-    max_abs_error: Any  # max |e| over the cost window
-    peak_error: Any  # max |e| over the whole horizon
-    effort: Any  # integral of u_applied^2
-    excess: Any  # integral of (|u_cmd| - u_max)_+^2, commanded beyond the limit
-    peak_command: Any  # max |u_cmd|
-    peak_applied: Any  # max |u_applied|
-    final_error: Any  # e at the end of the horizon
-    window_time: Any  # length of the cost window inside the horizon
-    diverged: Any  # left the state bound
-    diverged_at: Any  # time it did (inf if never)
-
-
-class Trace(NamedTuple):
-    """Time series at the start of every RK step (length ``sim.steps``)."""
-
-    t: Any
-    q: Any
-    qdot: Any
-    q_d: Any
-    qdot_d: Any
-    e: Any  # q_d - q
-    u_cmd: Any  # commanded input, held over the control period
-    u_applied: Any  # after saturation: what reaches the plant
-    ctrl_state: Any  # controller state used for that step
-    x_final: Any  # (q, q') at the end of the horizon
-    summary: Summary
 
 
 def enable_float64():
@@ -178,42 +174,22 @@ def _check_gains(gains, n):
         check_finite(f"gains.{k}", getattr(gains, k))
 
 
-SMOOTH_WIDTH = 0.05
-
-
-def saturate(u, u_max, kind):
-    """Clip u to [-u_max, u_max]; an infinite limit passes u through.
-
-    ``"hard"`` is the actuator (Example 3.4-4, eq. 4).  ``"smooth"`` is a
-    differentiable stand-in for optimisation: with w = 0.05 u_max,
-    u - w softplus((u - u_max)/w) + w softplus((-u - u_max)/w) -- within 0.2 %
-    of u up to 0.7 u_max and always inside the limit, with a rounded knee
-    (a tanh would already give 0.69 u_max at 0.86 u_max, where the book's arm
-    holds itself against gravity).
-    """
-    if kind == "hard":
-        return jnp.clip(u, -u_max, u_max)
-    finite = jnp.isfinite(u_max)
-    w = SMOOTH_WIDTH * jnp.where(finite, u_max, 1.0)
-    lim = jnp.where(finite, u_max, 0.0)
-    sp = jax.nn.softplus
-    near = u - w * sp((u - lim) / w) + w * sp((-u - lim) / w)  # exact for |u| small
-    upper = lambda x: lim - w * sp((lim - x) / w) + w * sp((-x - lim) / w)  # same, exact for x large
-    soft = jnp.where(jnp.abs(u) < lim / 2, near, jnp.where(u >= 0, upper(u), -upper(-u)))
-    return jnp.where(finite, soft, u)
-
-
 def _run(sim: Simulation, gains: Gains, record: bool):
     dtype = jnp.dtype(sim.dtype)
     n = sim.plant.n_joints
     plant, traj = _cast(sim.plant, dtype), _cast(sim.trajectory, dtype)
     gains = _cast(gains, dtype)
+    sensor = sensors.cast(sim.sensor, dtype)
+    actuator = _cast(sim.actuator, dtype)
+    key = jax.random.PRNGKey(0) if sim.key is None else sim.key
     u_max = jnp.broadcast_to(jnp.asarray(sim.u_max, dtype), (n,))
     tau_d = jnp.broadcast_to(jnp.asarray(sim.tau_d, dtype), (n,))
+    jump = 0.5 * u_max if sim.chatter_jump is None else jnp.broadcast_to(jnp.asarray(sim.chatter_jump, dtype), (n,))
     w0, w1 = (jnp.asarray(w, dtype) for w in sim.cost_window)
     dt, T = jnp.asarray(sim.dt, dtype), jnp.asarray(sim.period, dtype)
     bound = jnp.asarray(sim.state_bound, dtype)
     ctrl = sim.controller
+    accs = sim.accumulators
 
     if sim.x0 is None:
         ref0 = traj(jnp.zeros((), dtype))
@@ -237,20 +213,26 @@ def _run(sim: Simulation, gains: Gains, record: bool):
         ise=zeros, itae=zeros, max_abs_error=zeros, peak_error=zeros, effort=zeros, excess=zeros,
         peak_command=zeros, peak_applied=zeros, final_error=zeros,
         window_time=jnp.zeros((), dtype), diverged=jnp.zeros((), bool),
-        diverged_at=jnp.asarray(jnp.inf, dtype),
+        diverged_at=jnp.asarray(jnp.inf, dtype), torque_variation=zeros, saturated_fraction=zeros,
+        chatter=zeros, extra={name: a.init(n, dtype) for name, a in accs},
     )
 
-    def advance(x, sc, t, ref, u_cmd, u_app):
-        """One RK4 step from t with the held input, and the running sums at t."""
+    def advance(x, astate, u_prev, sc, t, ref, u_cmd, u_sat):
+        """One RK4 step from t with the held command through the actuator, and the running sums at t."""
         s, comp = sc
+        u_app, astate = act.step(actuator, astate, u_sat, dt) if actuator.dynamic else (u_sat, astate)
         e = ref.q - x[0]
         w = ((t >= w0) & (t < w1)).astype(dtype)
         x_new = plant_step(x, t, u_app)
         ok = ~s.diverged & jnp.all((jnp.abs(x_new[0]) <= bound) & (jnp.abs(x_new[1]) <= bound))  # NaN fails too
         x_new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), x_new, x)
         over = jnp.maximum(jnp.abs(u_cmd) - u_max, 0.0)
-        terms = _Sums(ise=w * dt * e**2, itae=w * dt * t * jnp.abs(e), effort=dt * u_app**2, excess=dt * over**2)
-        sums, comp = _compensated_add(_Sums(*(getattr(s, f) for f in _Sums._fields)), comp, terms)
+        du = jnp.where(t > 0, jnp.abs(u_app - u_prev), 0.0)  # no jump before the first step
+        terms = Sums(ise=w * dt * e**2, itae=w * dt * t * jnp.abs(e), effort=dt * u_app**2, excess=dt * over**2,
+                     variation=du, saturated=dt * (jnp.abs(u_cmd) >= u_max).astype(dtype))
+        sums, comp = compensated_add(Sums(s.ise, s.itae, s.effort, s.excess, s.torque_variation,
+                                          s.saturated_fraction), comp, terms)
+        info = StepInfo(t, dt, x[0], x[1], ref.q, ref.qdot, e, u_cmd, u_app, u_max, w) if accs else None
         s = Summary(
             ise=sums.ise,
             itae=sums.itae,
@@ -264,68 +246,64 @@ def _run(sim: Simulation, gains: Gains, record: bool):
             window_time=s.window_time,  # counted after the loop
             diverged=s.diverged | ~ok,
             diverged_at=jnp.where(s.diverged | ok, s.diverged_at, t + dt),
+            torque_variation=sums.variation,  # per second after the loop
+            saturated_fraction=sums.saturated,  # as a fraction after the loop
+            chatter=s.chatter + (du > jump).astype(dtype),  # per sample after the loop
+            extra={name: a.update(s.extra[name], info) for name, a in accs},
         )
-        out = (t, x[0], x[1], ref.q, ref.qdot, e) if record else None
-        return x_new, (s, comp), out
+        out = (t, x[0], x[1], ref.q, ref.qdot, e, u_app) if record else None
+        return x_new, astate, u_app, (s, comp), out
 
     def sample(carry, k):
-        x, cstate, sc = carry  # sc: (Summary, compensation terms)
+        x, cstate, sstate, astate, u_prev, sc = carry  # sc: (Summary, compensation terms)
         t = k * T
         ref = traj(t)
-        obs = Observation(t, x[0], x[1], u_max)
+        if sensor.ideal:
+            q_m, qd_m = x
+        else:
+            q_m, qd_m, sstate = sensors.measure(sensor, sstate, x[0], x[1], key, k, T)
+        obs = Observation(t, q_m, qd_m, u_max)
         u_cmd, cstate_new = ctrl.step(gains, cstate, plant, obs, ref, T)
-        u_app = saturate(u_cmd, u_max, sim.saturation)
+        u_sat = saturate(u_cmd, u_max, sim.saturation)
         if sim.substeps == 1:  # continuous control: one RK step per sample
-            x, sc, out = advance(x, sc, t, ref, u_cmd, u_app)
+            x, astate, u_prev, sc, out = advance(x, astate, u_prev, sc, t, ref, u_cmd, u_sat)
             out = None if out is None else jax.tree.map(lambda a: a[None], out)
         else:
             def sub(c, j):
                 tj = (k * sim.substeps + j) * dt
-                x, sc, out = advance(c[0], c[1], tj, traj(tj), u_cmd, u_app)
-                return (x, sc), out
+                x, astate, u_prev, sc, out = advance(*c, tj, traj(tj), u_cmd, u_sat)
+                return (x, astate, u_prev, sc), out
 
-            (x, sc), out = _scan(sub, (x, sc), jnp.arange(sim.substeps))
-        rec = (out, u_cmd, u_app, cstate) if record else None
-        return (x, cstate_new, sc), rec
+            (x, astate, u_prev, sc), out = _scan(sub, (x, astate, u_prev, sc), jnp.arange(sim.substeps))
+        rec = (out, u_cmd, q_m, qd_m, cstate) if record else None
+        return (x, cstate_new, sstate, astate, u_prev, sc), rec
 
-    comp0 = _Sums(*(jnp.zeros_like(getattr(summary0, f)) for f in _Sums._fields))
-    carry0 = ((q0, qd0), ctrl.init(n, dtype), (summary0, comp0))
-    (x, _, (s, _)), rec = _scan(sample, carry0, jnp.arange(sim.samples), checkpoint=True)
+    comp0 = Sums(*(jnp.zeros_like(a) for a in (zeros,) * len(Sums._fields)))
+    sstate0 = () if sensor.ideal else sensors.init(sensor, q0, qd0)
+    astate0 = act.init(n, dtype) if actuator.dynamic else ()
+    carry0 = ((q0, qd0), ctrl.init(n, dtype), sstate0, astate0, zeros, (summary0, comp0))
+    (x, _, _, _, _, (s, _)), rec = _scan(sample, carry0, jnp.arange(sim.samples), checkpoint=True)
     t_end = jnp.asarray(sim.duration, dtype)
     ts = jnp.arange(sim.steps) * dt  # the step start times, computed as in the loop
     window_steps = jnp.sum((ts >= w0) & (ts < w1))
-    s = s._replace(final_error=traj(t_end).q - x[0], window_time=window_steps.astype(dtype) * dt)
+    s = s._replace(
+        final_error=traj(t_end).q - x[0],
+        window_time=window_steps.astype(dtype) * dt,
+        torque_variation=s.torque_variation / t_end,
+        saturated_fraction=s.saturated_fraction / t_end,
+        chatter=s.chatter / sim.samples,
+        extra={name: (a.finish(s.extra[name], sim) if a.finish else s.extra[name]) for name, a in accs},
+    )
     if not record:
         return s
-    (t, q, qd, qdes, qddes, e), u_cmd, u_app, cstates = rec
+    (t, q, qd, qdes, qddes, e, u_app), u_cmd, q_m, qd_m, cstates = rec
     flat = lambda a: a.reshape((-1,) + a.shape[2:])
     held = lambda a: jnp.repeat(a, sim.substeps, axis=0)
     return Trace(
         t=flat(t), q=flat(q), qdot=flat(qd), q_d=flat(qdes), qdot_d=flat(qddes), e=flat(e),
-        u_cmd=held(u_cmd), u_applied=held(u_app), ctrl_state=jax.tree.map(held, cstates),
-        x_final=jnp.concatenate(x), summary=s,
+        u_cmd=held(u_cmd), u_applied=flat(u_app), q_measured=held(q_m), qdot_measured=held(qd_m),
+        ctrl_state=jax.tree.map(held, cstates), x_final=jnp.concatenate(x), summary=s,
     )
-
-
-class _Sums(NamedTuple):
-    """The integrals of the Summary, or their compensation terms."""
-
-    ise: Any
-    itae: Any
-    effort: Any
-    excess: Any
-
-
-def _compensated_add(total, comp, term):
-    """One step of Kahan's compensated summation, leaf by leaf.
-
-    The integrals add thousands of small terms; a plain float32 running sum
-    of 10,000 squared errors is off by about 4e-5 relative, the compensated
-    one by about 1e-7 (the error of the simulated trajectory itself).
-    """
-    y = jax.tree.map(lambda t, c: t - c, term, comp)
-    new = jax.tree.map(lambda a, b: a + b, total, y)
-    return new, jax.tree.map(lambda n_, a, b: (n_ - a) - b, new, total, y)
 
 
 def _scan(body, carry0, xs, checkpoint=False):

@@ -59,7 +59,7 @@ def test_summary_equals_sums_over_the_trace():
     np.testing.assert_allclose(s.peak_command, np.max(np.abs(tr.u_cmd), 0))
     np.testing.assert_allclose(s.window_time, 0.7, rtol=1e-9)
     ev = ja.evaluate(sim, ja.Gains(2500.0, 100.0, 1000.0))
-    for a, b in zip(ev, s):
+    for a, b in zip(jax.tree.leaves(ev), jax.tree.leaves(s)):
         np.testing.assert_array_equal(a, b)
 
 
@@ -72,7 +72,7 @@ def test_vmapped_batch_equals_loop_and_chunks():
     vm = jax.vmap(lambda g: ja.evaluate(sim, g))(ja.Gains(jnp.asarray(kp), jnp.asarray(kv), jnp.asarray(ki)))
     for i in range(7):
         one = ja.evaluate(sim, ja.Gains(kp[i], kv[i], ki[i]))
-        for a, b, c, d in zip(batch, chunked, vm, one):
+        for a, b, c, d in zip(*map(jax.tree.leaves, (batch, chunked, vm, one))):
             np.testing.assert_allclose(a[i], d, rtol=1e-12)
             np.testing.assert_allclose(b[i], d, rtol=1e-12)
             np.testing.assert_allclose(c[i], d, rtol=1e-12)

@@ -22,7 +22,7 @@ SCRIPT = textwrap.dedent(
     both = ja.evaluate_batch(sim, g, chunk_size=5)
     one = ja.evaluate_batch(sim, g, chunk_size=5, devices=jax.devices()[:1])
     plain = jax.vmap(lambda x: ja.evaluate(sim, x))(ja.batch_gains(g))
-    for a, b, c in zip(both, one, plain):
+    for a, b, c in zip(*map(jax.tree.leaves, (both, one, plain))):
         np.testing.assert_allclose(a, b, rtol=1e-12)
         np.testing.assert_allclose(a, c, rtol=1e-12)
     # under jit, with the batch already sharded in blocks: both devices work on every chunk
@@ -32,7 +32,7 @@ SCRIPT = textwrap.dedent(
     jitted = jax.jit(lambda g: ja.evaluate_batch(sim, g, chunk_size=5))(g40)
     assert len(jitted.ise.sharding.device_set) == 2
     plain40 = jax.vmap(lambda x: ja.evaluate(sim, x))(g40)
-    for a, c in zip(jitted, plain40):
+    for a, c in zip(*map(jax.tree.leaves, (jitted, plain40))):
         np.testing.assert_allclose(a, c, rtol=1e-12)
     print("SHARDED-OK", both.ise.shape)
     """

@@ -16,7 +16,8 @@ from jaxarm.antiwindup import SCHEMES
 from jaxarm.controllers import LAWS
 from tuning.costs import ERROR_TERMS
 
-TRAJECTORIES = ("book", "setpoint", "quintic")
+TRAJECTORIES = ("sinusoid", "book", "setpoint", "quintic")  # "book" = the sinusoid with the book's parameters
+VELOCITY_SOURCES = ("measured", "difference")
 OPTIMIZERS = ("adam", "adamw", "sgd", "rmsprop")
 SCHEDULES = ("constant", "cosine", "exponential")
 GRAD_MODES = ("auto", "forward", "reverse")
@@ -30,15 +31,39 @@ class TuneConfig:
     antiwindup: str = "none"
     tracking_time: float = 0.05  # back_calculation T_t (s)
     alpha: float = 0.9  # observer_polynomial pole
-    trajectory: str = "book"
+    trajectory: str = "sinusoid"
+    amplitude: list = field(default_factory=lambda: [0.1, 0.1])  # sinusoid, rad (the book's)
+    period: float = 2.0  # sinusoid period, s
+    phase: list = field(default_factory=lambda: [0.0, math.pi / 2])  # sinusoid phase, rad
+    offset: list = field(default_factory=lambda: [0.0, 0.0])  # sinusoid offset, rad
     target: list = field(default_factory=lambda: [0.5, 0.5])  # setpoint/quintic end point (rad)
     move_time: float = 1.0  # quintic duration (s)
     x0: list = field(default_factory=lambda: [0.1, 0.0, 0.0, 0.0])  # (q, qdot); [] = start on the trajectory
     horizon: float = 10.0
-    dt: float = 1e-3
-    control_period: float = 0.0  # 0 = dt (continuous control)
+    control_period: float = 1e-3  # T: the law runs every T (the book's 1 kHz loop)
+    dt: float = 1e-3  # RK4 step of the plant, a whole divisor of T
     u_max: list = field(default_factory=lambda: [35.0, 35.0])
     disturbance: list = field(default_factory=lambda: [0.0, 0.0])  # constant tau_d (N m)
+    # plant: the book's two-link arm (Example 3.2-2), point masses at the link ends
+    m1: float = 1.0  # kg
+    m2: float = 1.0  # kg
+    a1: float = 1.0  # m
+    a2: float = 1.0  # m
+    g: float = 9.8  # m/s^2
+    payload: float = 0.0  # kg added at the end of link 2 (may be negative, down to -m2)
+    fv: list = field(default_factory=lambda: [0.0, 0.0])  # viscous friction, N m s/rad
+    # sensors (what the law measures)
+    quantum: float = 0.0  # encoder resolution, rad; 0 = exact
+    noise: float = 0.0  # std of position noise, rad
+    rate_noise: float = 0.0  # std of measured-rate noise, rad/s
+    delay: int = 0  # measurement delay, whole control periods
+    velocity: str = "measured"  # or "difference": rate from filtered differences of positions
+    rate_pole: float = 0.0  # pole of the difference filter, [0, 1)
+    noise_seed: int = 0  # jax.random key of the sensor noise
+    # actuator beyond the clip
+    rate_limit: float = math.inf  # |du/dt| bound, N m/s; inf = none
+    lag: float = 0.0  # first-order lag time constant, s; 0 = none
+    chatter_jump: float = 0.0  # jump of the applied torque counted as chatter, N m; 0 = half the limit
     # cost
     cost: str = "mse"
     window: list = field(default_factory=lambda: [0.0, math.inf])
@@ -98,9 +123,34 @@ class TuneConfig:
         one_of("schedule", SCHEDULES)
         one_of("grad_mode", GRAD_MODES)
         one_of("train_saturation", SATURATION_MODELS)
-        for name in ("horizon", "dt", "move_time", "lr", "clip", "tracking_time"):
+        one_of("velocity", VELOCITY_SOURCES)
+        for name in ("horizon", "dt", "move_time", "lr", "clip", "tracking_time", "control_period", "period",
+                     "m1", "m2", "a1", "a2", "rate_limit"):
             positive(name)
-        positive("control_period", allow_zero=True)
+        for name in ("quantum", "noise", "rate_noise", "lag", "chatter_jump"):
+            positive(name, allow_zero=True)
+        if not (isinstance(self.g, (int, float)) and not isinstance(self.g, bool) and math.isfinite(self.g)):
+            raise ValueError(f"g must be a finite number (got {self.g!r})")
+        if isinstance(self.payload, bool) or not isinstance(self.payload, (int, float)) or not (
+                -self.m2 < self.payload < math.inf):
+            raise ValueError(f"payload must be in (-m2, inf) = ({-self.m2:g}, inf) kg (got {self.payload!r})")
+        if isinstance(self.rate_pole, bool) or not isinstance(self.rate_pole, (int, float)) or not (
+                0 <= self.rate_pole < 1):
+            raise ValueError(f"rate_pole must be in [0, 1) (got {self.rate_pole!r})")
+        if self.rate_noise > 0 and self.velocity == "difference":
+            raise ValueError("rate_noise applies to a measured rate; velocity 'difference' has none")
+        for name in ("delay", "noise_seed"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"{name} must be an integer >= 0 (got {v!r})")
+        ratio = self.control_period / self.dt
+        if abs(ratio - round(ratio)) > 1e-9 * max(ratio, 1) or round(ratio) < 1:
+            raise ValueError(f"dt must divide control_period a whole number of times (>= 1) "
+                             f"(got dt={self.dt:g}, control_period={self.control_period:g}, ratio {ratio:.6g})")
+        samples = self.horizon / self.control_period
+        if abs(samples - round(samples)) > 1e-9 * max(samples, 1) or round(samples) < 1:
+            raise ValueError(f"horizon must be a whole number (>= 1) of control periods "
+                             f"(got horizon={self.horizon:g}, control_period={self.control_period:g})")
         positive("alpha", allow_zero=True, upper=1.0)
         for name in ("effort_weight", "torque_weight", "spread"):
             positive(name, allow_zero=True)
@@ -124,6 +174,10 @@ class TuneConfig:
             return math.isfinite(x)
 
         vector("u_max", (1, 2), pos)
+        vector("fv", (1, 2), gain)
+        vector("amplitude", (1, 2), finite)
+        vector("phase", (1, 2), finite)
+        vector("offset", (1, 2), finite)
         vector("disturbance", (1, 2), finite)
         vector("target", (1, 2), finite)
         vector("window", (2,))

@@ -51,17 +51,41 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--antiwindup", choices=sorted(SCHEMES), help=f"anti-windup scheme (default {d.antiwindup})")
     g.add_argument("--tracking-time", dest="tracking_time", type=float, help=f"back-calculation T_t in s (default {d.tracking_time})")
     g.add_argument("--alpha", type=float, help=f"observer-polynomial pole in [0, 1] (default {d.alpha})")
-    g.add_argument("--trajectory", choices=TRAJECTORIES, help=f"desired motion (default {d.trajectory}: 0.1 sin, 0.1 cos, T = 2 s)")
+    g.add_argument("--trajectory", choices=TRAJECTORIES,
+                   help=f"desired motion; book is another name for sinusoid, whose defaults are the book's (default {d.trajectory})")
+    g.add_argument("--amplitude", type=_vector, help=f"sinusoid amplitude per joint, rad (default {d.amplitude})")
+    g.add_argument("--period", type=float, help=f"sinusoid period, s (default {d.period})")
+    g.add_argument("--phase", type=_vector, help=f"sinusoid phase per joint, rad (default 0,pi/2)")
+    g.add_argument("--offset", type=_vector, help=f"sinusoid offset per joint, rad (default {d.offset})")
     g.add_argument("--target", type=_vector, help=f"end point of setpoint/quintic, rad (default {d.target})")
     g.add_argument("--move-time", dest="move_time", type=float, help=f"quintic move duration, s (default {d.move_time})")
     g.add_argument("--x0", type=_vector, help="initial q1,q2,qdot1,qdot2; empty string = start on the trajectory "
                    f"(default {d.x0})")
     g.add_argument("--horizon", type=float, help=f"simulated time, s (default {d.horizon})")
-    g.add_argument("--dt", type=float, help=f"RK4 step, s (default {d.dt})")
     g.add_argument("--control-period", dest="control_period", type=float,
-                   help="sample period of a digital law, a multiple of dt; 0 = dt (default 0)")
+                   help=f"T: the law runs every T s (default {d.control_period:g}: the book's 1 kHz loop)")
+    g.add_argument("--dt", type=float, help=f"RK4 step of the plant, s, a whole divisor of T (default {d.dt:g})")
     g.add_argument("--u-max", dest="u_max", type=_vector, help=f"torque limit per joint, N m; inf = none (default {d.u_max})")
     g.add_argument("--disturbance", type=_vector, help=f"constant disturbance torque tau_d, N m (default {d.disturbance})")
+    g = p.add_argument_group("plant (the book's two-link arm, Example 3.2-2)")
+    for name, unit in (("m1", "kg"), ("m2", "kg"), ("a1", "m"), ("a2", "m"), ("g", "m/s^2")):
+        g.add_argument(f"--{name}", type=float, help=f"{name}, {unit} (default {getattr(d, name):g})")
+    g.add_argument("--payload", type=float, help="mass added at the end of link 2, kg, > -m2 (default 0)")
+    g.add_argument("--fv", type=_vector, help=f"viscous friction per joint, N m s/rad (default {d.fv})")
+    g = p.add_argument_group("sensors (what the law measures)")
+    g.add_argument("--quantum", type=float, help="encoder resolution, rad; 0 = exact (default 0)")
+    g.add_argument("--noise", type=float, help="std of position measurement noise, rad (default 0)")
+    g.add_argument("--rate-noise", dest="rate_noise", type=float, help="std of measured-rate noise, rad/s (default 0)")
+    g.add_argument("--delay", type=int, help="measurement delay, whole control periods (default 0)")
+    g.add_argument("--velocity", choices=("measured", "difference"),
+                   help="rate the law sees: measured, or filtered differences of positions (default measured)")
+    g.add_argument("--rate-pole", dest="rate_pole", type=float, help="pole of the difference filter, [0, 1) (default 0)")
+    g.add_argument("--noise-seed", dest="noise_seed", type=int, help="seed of the noise's jax.random key (default 0)")
+    g = p.add_argument_group("actuator (after the clip at --u-max)")
+    g.add_argument("--rate-limit", dest="rate_limit", type=float, help="torque-rate limit, N m/s; inf = none (default inf)")
+    g.add_argument("--lag", type=float, help="first-order actuator lag time constant, s; 0 = none (default 0)")
+    g.add_argument("--chatter-jump", dest="chatter_jump", type=float,
+                   help="applied-torque jump per step counted as chatter, N m; 0 = half the limit (default 0)")
     g = p.add_argument_group("cost")
     g.add_argument("--cost", choices=ERROR_TERMS, help=f"error term (default {d.cost})")
     g.add_argument("--window", type=_vector, help="t_start,t_end of the error term, s (default 0,inf)")
@@ -103,24 +127,62 @@ def config_from_args(argv) -> tuple[TuneConfig, argparse.Namespace]:
     return cfg, argparse.Namespace(**flags)
 
 
+def _fmt_list(v, fmt):
+    return "[" + ", ".join(fmt(x) for x in v) + "]"
+
+
+def _margin(m, key, fmt):
+    if m is None:
+        return "n/a"
+    vals = [x for x in m[key] if x is not None]
+    return fmt(min(vals)) if len(vals) == len(m[key]) else "inf"
+
+
 def format_report(r: dict) -> str:
     def gains(g):
         return "  ".join(f"{k}={v:.5g}" if not isinstance(v, list) else f"{k}={[round(x, 4) for x in v]}"
                          for k, v in g.items())
 
+    c = r["config"]
+    pct = lambda x: f"{100 * x:.1f}%"
     lines = [
-        f"law {r['config']['law']}, anti-windup {r['config']['antiwindup']}, cost {r['config']['cost']}, "
-        f"limits {r['config']['u_max']} N m, horizon {r['config']['horizon']:g} s, gradient mode {r['grad_mode']}",
-        f"{'':8s}{'cost':>12s}{'worst |e|':>12s}{'peak cmd':>22s}{'peak applied':>22s}",
+        f"law {c['law']}, anti-windup {c['antiwindup']}, cost {c['cost']}, limits {c['u_max']} N m, "
+        f"horizon {c['horizon']:g} s, control period T = {1e3 * c['control_period']:g} ms, plant step dt = "
+        f"{1e3 * c['dt']:g} ms, gradient mode {r['grad_mode']}",
     ]
+    f = r["feasibility"]
+    lines.append(f"trajectory needs peak torque {_fmt_list(f['required'], lambda x: f'{x:.1f}')} N m of "
+                 f"{f['u_max']} N m" + ("" if f["feasible"] else ": INFEASIBLE, no gains can track it exactly"))
+    lines.append(f"{'':8s}{'cost':>11s}{'worst |e|':>11s}{'TV (N m/s)':>18s}{'chatter':>16s}{'at limit':>16s}"
+                 f"{'gain margin':>13s}{'delay margin':>14s}")
     for key in ("initial", "tuned"):
         x = r[key]
-        lines.append(
-            f"{key:8s}{x['cost']:12.4e}{x['worst_error']:12.4e}"
-            f"{str([round(v, 1) for v in x['peak_command']]):>22s}{str([round(v, 1) for v in x['peak_applied']]):>22s}"
-        )
-    fine = r["tuned"]["cost_at_dt_over_4"]
-    lines.append(f"tuned cost re-checked at dt/4: {fine:.4e} ({100 * (fine / r['tuned']['cost'] - 1):+.1f} %)")
+        m = x["margins"]
+        row = (f"{key:8s}{x['cost']:11.4e}{x['worst_error']:11.4e}"
+               f"{_fmt_list(x['torque_variation'], lambda v: f'{v:.0f}'):>18s}"
+               f"{_fmt_list(x['chatter'], pct):>16s}{_fmt_list(x['saturated_fraction'], pct):>16s}"
+               f"{_margin(m, 'gain_margin', lambda v: f'{v:.2f}'):>13s}"
+               f"{_margin(m, 'delay_margin', lambda v: f'{int(v)} samples'):>14s}")
+        if x["diverged"]:
+            row += f"  DIVERGED at t = {x['diverged_at']:.3f} s"
+        lines.append(row)
+    for key in ("initial", "tuned"):
+        x = r[key]
+        parts = []
+        for name, label in (("fine_dt", "dt/4 at the same T"), ("period_x2", "T x 2"), ("no_limit", "no torque limit")):
+            ch = x["checks"][name]
+            if "skipped" in ch:
+                parts.append(f"{label}: skipped ({ch['skipped']})")
+                continue
+            text = f"{label}: cost {ch['cost']:.3e}, TV {_fmt_list(ch['torque_variation'], lambda v: f'{v:.0f}')}"
+            if ch["diverged"]:
+                text += f", DIVERGED at t = {ch['diverged_at']:.3f} s"
+            parts.append(text)
+        lines.append(f"{key} checks: " + "; ".join(parts))
+    lines.append(f"peak torque commanded / applied: initial {_fmt_list(r['initial']['peak_command'], lambda v: f'{v:.1f}')}"
+                 f" / {_fmt_list(r['initial']['peak_applied'], lambda v: f'{v:.1f}')}, tuned "
+                 f"{_fmt_list(r['tuned']['peak_command'], lambda v: f'{v:.1f}')} / "
+                 f"{_fmt_list(r['tuned']['peak_applied'], lambda v: f'{v:.1f}')} N m")
     lines.append(f"initial gains: {gains(r['initial']['gains'])}")
     lines.append(f"tuned gains:   {gains(r['tuned']['gains'])}  (start {r['tuned']['start']}, iteration {r['tuned']['iteration']})")
     ratio = r["initial"]["cost"] / r["tuned"]["cost"] if r["tuned"]["cost"] > 0 else math.inf

@@ -41,34 +41,60 @@ def build_controller(cfg: TuneConfig) -> ja.Controller:
 
 
 def build_trajectory(cfg: TuneConfig):
-    if cfg.trajectory == "book":
-        return ja.Sinusoid()
+    if cfg.trajectory in ("sinusoid", "book"):
+        vec = lambda v: np.broadcast_to(np.asarray(v, float), (2,))
+        return ja.Sinusoid(amplitude=vec(cfg.amplitude), period=cfg.period, phase=vec(cfg.phase),
+                           offset=vec(cfg.offset))
     if cfg.trajectory == "setpoint":
         return ja.SetPoint(q_final=np.broadcast_to(cfg.target, (2,)), q_initial=(0.0, 0.0))
     return ja.Quintic(q0=(0.0, 0.0), qf=np.broadcast_to(cfg.target, (2,)), duration=cfg.move_time)
+
+
+def build_plant(cfg: TuneConfig) -> ja.TwoLinkArm:
+    """The book's arm with the configured masses, lengths, gravity, payload (at the end of link 2) and friction."""
+    return ja.TwoLinkArm(m1=cfg.m1, m2=cfg.m2 + cfg.payload, a1=cfg.a1, a2=cfg.a2, g=cfg.g,
+                         fv=np.broadcast_to(np.asarray(cfg.fv, float), (2,)))
+
+
+def build_sensor(cfg: TuneConfig) -> ja.Sensor:
+    return ja.Sensor(quantum=cfg.quantum or None, noise_std=cfg.noise or None, rate_noise_std=cfg.rate_noise or None,
+                     delay=cfg.delay, velocity=cfg.velocity, rate_pole=cfg.rate_pole)
+
+
+def build_actuator(cfg: TuneConfig) -> ja.Actuator:
+    return ja.Actuator(rate_limit=None if cfg.rate_limit == float("inf") else cfg.rate_limit,
+                       time_constant=cfg.lag or None)
+
+
+def build_simulation(cfg: TuneConfig, saturation: str = "hard") -> ja.Simulation:
+    """The configured closed loop: law, plant, trajectory, control period T and plant step dt, sensors, actuator."""
+    return ja.Simulation(
+        controller=build_controller(cfg),
+        plant=build_plant(cfg),
+        trajectory=build_trajectory(cfg),
+        x0=np.asarray(cfg.x0) if cfg.x0 else None,
+        dt=cfg.dt,
+        duration=cfg.horizon,
+        control_period=cfg.control_period,
+        u_max=np.broadcast_to(np.asarray(cfg.u_max, float), (2,)),
+        saturation=saturation,
+        sensor=build_sensor(cfg),
+        actuator=build_actuator(cfg),
+        key=jax.random.PRNGKey(cfg.noise_seed),
+        tau_d=np.broadcast_to(np.asarray(cfg.disturbance, float), (2,)),
+        cost_window=tuple(cfg.window),
+        chatter_jump=cfg.chatter_jump or None,
+        dtype="float64" if cfg.float64 else "float32",
+    )
 
 
 def build_problem(cfg: TuneConfig) -> Problem:
     cfg.validate()
     if cfg.float64:
         ja.enable_float64()
-    controller = build_controller(cfg)
-    plant = ja.TwoLinkArm()
-    common = dict(
-        controller=controller,
-        plant=plant,
-        trajectory=build_trajectory(cfg),
-        x0=np.asarray(cfg.x0) if cfg.x0 else None,
-        dt=cfg.dt,
-        duration=cfg.horizon,
-        control_period=cfg.control_period or None,
-        u_max=np.broadcast_to(np.asarray(cfg.u_max, float), (2,)),
-        tau_d=np.broadcast_to(np.asarray(cfg.disturbance, float), (2,)),
-        cost_window=tuple(cfg.window),
-        dtype="float64" if cfg.float64 else "float32",
-    )
-    train = ja.Simulation(saturation=cfg.train_saturation, **common)
-    final = ja.Simulation(saturation="hard", **common)
+    train = build_simulation(cfg, cfg.train_saturation)
+    final = build_simulation(cfg, "hard")
+    controller, plant = final.controller, final.plant
     joint = ja.decoupled_joint_model(plant)
     tuned = ("kp", "kv", "ki") if controller.integrating else ("kp", "kv")
     if not cfg.per_joint:

@@ -20,6 +20,7 @@ import numpy as np
 import optax
 
 import jaxarm as ja
+from jaxarm import analysis
 from jaxarm.parallel import batch_sharding
 from tuning import costs, io
 from tuning.config import TuneConfig
@@ -71,16 +72,63 @@ def _load_checkpoint(cfg: TuneConfig) -> Optional[dict]:
     return ck
 
 
+def deployability(summary: ja.Summary) -> dict:
+    """The applied-torque metrics of a rollout, for JSON."""
+    diverged = bool(summary.diverged)
+    return {
+        "torque_variation": np.asarray(summary.torque_variation).tolist(),  # N m/s, per joint
+        "saturated_fraction": np.asarray(summary.saturated_fraction).tolist(),
+        "chatter": np.asarray(summary.chatter).tolist(),  # jumps > chatter_jump per control sample
+        "peak_command": np.asarray(summary.peak_command).tolist(),
+        "peak_applied": np.asarray(summary.peak_applied).tolist(),
+        "diverged": diverged,
+        "diverged_at": float(summary.diverged_at) if diverged else None,
+    }
+
+
 def trace_report(sim: ja.Simulation, gains: ja.Gains) -> tuple[dict, ja.Trace]:
     tr = ja.rollout(sim, gains)
     s = tr.summary
     return {
         "worst_error": float(np.max(np.asarray(s.max_abs_error))),
         "rms_error": np.sqrt(np.asarray(s.ise) / max(float(s.window_time), 1e-12)).tolist(),
-        "peak_command": np.asarray(s.peak_command).tolist(),
-        "peak_applied": np.asarray(s.peak_applied).tolist(),
-        "diverged": bool(s.diverged),
+        **deployability(s),
     }, tr
+
+
+def margins_report(sim: ja.Simulation, gains: ja.Gains) -> Optional[dict]:
+    """Worst-case sampled-loop margins over the arm's inertia range (see jaxarm.analysis.loop_margins)."""
+    m = analysis.loop_margins(sim, gains)
+    if m is None:
+        return None
+    return {k: [None if not np.isfinite(x) else float(x) for x in np.asarray(v, float)] for k, v in m.items()}
+
+
+def checks_report(problem: Problem, gains: ja.Gains) -> dict:
+    """The gains again on variations of the loop: plant accuracy, sample rate, no torque limit.
+
+    fine_dt: the plant integrated at dt/4, the law still at T (a large change means
+    the plant step is too coarse, not the controller); period_x2: the law at 2T
+    (sample-rate sensitivity); no_limit: the torque clip removed (gains that are
+    stable only because the clip bounds them diverge here).
+    """
+    sim = problem.final
+    variants = {
+        "fine_dt": dict(dt=sim.dt / 4),
+        "period_x2": dict(control_period=2 * sim.period),
+        "no_limit": dict(u_max=np.inf),
+    }
+    out = {}
+    for name, change in variants.items():
+        try:
+            v = dataclasses.replace(sim, **change)
+        except ValueError as exc:  # e.g. a horizon that is not a whole number of 2T periods
+            out[name] = {"skipped": str(exc)}
+            continue
+        s = ja.evaluate(v, gains)
+        out[name] = {"dt": v.dt, "control_period": v.period,
+                     "cost": float(costs.cost(s, problem.spec, v.duration)), **deployability(s)}
+    return out
 
 
 def tune(
@@ -97,6 +145,10 @@ def tune(
     """
     t_start = time.perf_counter()
     problem = build_problem(cfg)
+    feasible = analysis.feasibility(problem.final)
+    if not feasible["feasible"]:
+        log(f"infeasible: the trajectory needs peak torques {np.round(feasible['required'], 2).tolist()} N m "
+            f"against limits {feasible['u_max']} N m; no gains can track it exactly (tuning the best effort)")
     dtype = jnp.float64 if cfg.float64 else jnp.float32
     opt = make_optimizer(cfg)
     final_cost = batched_cost(problem.final, problem.space, problem.spec)
@@ -193,18 +245,16 @@ def tune(
     best_gains = to_gains(jnp.asarray(state["best"]["theta"], dtype), problem.space)
     before, tr_before = trace_report(problem.final, init_gains)
     after, tr_after = trace_report(problem.final, best_gains)
-    # Trust check: the tuned gains again with a 4x finer RK4 step.  A large
-    # difference means the optimiser found gains the integrator cannot
-    # resolve (a stiff closed loop), not a better controller.
-    fine = dataclasses.replace(problem.final, dt=problem.final.dt / 4)
-    after["cost_at_dt_over_4"] = float(
-        costs.cost(ja.evaluate(fine, best_gains), problem.spec, fine.duration))
+    for report, gains in ((before, init_gains), (after, best_gains)):
+        report["margins"] = margins_report(problem.final, gains)
+        report["checks"] = checks_report(problem, gains)
     h0 = np.asarray(h["eval_cost"][0])
     result = {
         "config": cfg.to_dict(),
         "versions": versions(),
         "device": str(jax.devices()[0]),
         "grad_mode": state["mode"],
+        "feasibility": feasible,
         "grad_mode_timings_s": state["timings"],
         "initial": {"gains": as_dict(init_gains), "cost": float(h0[0]), **before},
         "tuned": {"gains": as_dict(best_gains), "cost": state["best"]["cost"], "start": state["best"]["start"],
