@@ -5,9 +5,11 @@ from __future__ import annotations
 import sys
 import time
 
-from experiments import digital_control, example_3_4_4, gain_grids, steady_state, theorem_3_4_2, tuning_baselines
+from experiments import (
+    digital_control, example_3_4_4, gain_grids, real_loop, steady_state, theorem_3_4_2, tuning_baselines,
+)
 
-ALL = [example_3_4_4, steady_state, theorem_3_4_2, digital_control, gain_grids, tuning_baselines]
+ALL = [example_3_4_4, steady_state, theorem_3_4_2, digital_control, gain_grids, real_loop, tuning_baselines]
 
 
 def main(argv=None) -> int:

@@ -209,58 +209,90 @@ def zoh_joint(J, B, T):
     return Ad, Bd
 
 
+def zoh_arm(M, B, T):
+    """Exact zero-order-hold discretisation of the linearised arm M q'' + B q' = u about a configuration.
+
+    M (n, n) (positive definite), B (n, n); returns Ad (2n, 2n), Bd (2n, n) with
+    x_{k+1} = Ad x_k + Bd u_k, x = (q, q'), from the matrix exponential of the
+    augmented system.  For n = 1 it equals :func:`zoh_joint`.
+    """
+    M, B = jnp.asarray(M), jnp.asarray(B)
+    n = M.shape[-1]
+    Minv = jnp.linalg.inv(M)
+    z, eye = jnp.zeros((n, n), M.dtype), jnp.eye(n, dtype=M.dtype)
+    aug = jnp.block([[z, eye, z], [z, -Minv @ B, Minv], [z, z, z]])
+    E = jax.scipy.linalg.expm(aug * T)
+    return E[: 2 * n, : 2 * n], E[: 2 * n, 2 * n:]
+
+
 VELOCITY_SOURCES = ("measured", "difference")
+
+
+def _check_loop(delay, velocity):
+    if velocity not in VELOCITY_SOURCES:
+        raise ValueError(f"velocity must be one of {VELOCITY_SOURCES} (got {velocity!r})")
+    if int(delay) != delay or delay < 0:
+        raise ValueError(f"delay must be a whole number of samples >= 0 (got {delay!r})")
+    return int(delay)
+
+
+def loop_matrix(Ad, Bd, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pole=0.0, integral=True, line=None):
+    """Closed-loop matrix z_{k+1} = A z_k of n joints under sampled PD/PID control.
+
+    Plant: x_{k+1} = Ad x_k + Bd u_k, x = (q, q') (:func:`zoh_arm`, :func:`zoh_joint`).
+    The law of the rollout, run every T on measurements delayed by ``delay``
+    samples, per joint: u_k = kp e_k + kv r_k + ki eps_k (3.4-59) with
+    eps_{k+1} = eps_k + T e_k (the rollout's forward-Euler integrator), e the
+    measured error and r the measured rate or, with ``velocity="difference"``,
+    the filtered difference v_k = p v_{k-1} + (1 - p)(e_k - e_{k-1})/T of
+    :mod:`jaxarm.sensors`.  kp, kv, ki are (n,).  State blocks of n: q, q',
+    eps (PID only), a delay line of ``line`` samples of (q, q') (static;
+    default ``delay``, which may then be traced: unused taps add only zero
+    eigenvalues), and the rate filter's (last position, last rate).
+    """
+    if line is None:
+        line = _check_loop(delay, velocity)
+    elif velocity not in VELOCITY_SOURCES:
+        raise ValueError(f"velocity must be one of {VELOCITY_SOURCES} (got {velocity!r})")
+    Ad, Bd = jnp.asarray(Ad), jnp.asarray(Bd)
+    n = Bd.shape[-1]
+    dtype = Ad.dtype
+    blocks = 2 + int(integral) + 2 * line + (2 if velocity == "difference" else 0)
+    b_eps, b_line = 2, 2 + int(integral)  # line slot j (1..line) is blocks b_line + 2(j-1), +1
+    b_filt = b_line + 2 * line
+    eye = jnp.eye(n, dtype=dtype)
+    E = lambda b: jnp.kron(jax.nn.one_hot(b, blocks, dtype=dtype)[None, :], eye)  # (n, blocks n) selector
+    th, om = E(0), E(1)
+    if line == 0:
+        m_th, m_om = th, om
+    else:
+        tap = jnp.where(delay == 0, 0, b_line + 2 * (jnp.asarray(delay) - 1))
+        m_th, m_om = E(tap), E(tap + 1)
+    if velocity == "difference":
+        r = rate_pole * E(b_filt + 1) + (1 - rate_pole) / T * (m_th - E(b_filt))
+    else:
+        r = m_om
+    kp, kv, ki = (jnp.broadcast_to(jnp.asarray(k, dtype), (n,))[:, None] for k in (kp, kv, ki))
+    u = -kp * m_th - kv * r  # regulation about 0: e = -q
+    if integral:
+        u = u + ki * E(b_eps)
+    x = jnp.concatenate([th, om])
+    rows = [Ad @ x + Bd @ u]
+    if integral:
+        rows.append(E(b_eps) - T * m_th)
+    for j in range(line):
+        rows.append(x if j == 0 else jnp.concatenate([E(b_line + 2 * (j - 1)), E(b_line + 2 * (j - 1) + 1)]))
+    if velocity == "difference":
+        rows += [m_th, r]
+    return jnp.concatenate(rows)
 
 
 def sampled_loop_matrix(J, B, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pole=0.0, integral=True,
                         line=None):
-    """Closed-loop matrix z_{k+1} = A z_k of the sampled PD/PID joint (scalars; see :func:`spectral_radius`).
-
-    The law of the rollout, run every T on measurements delayed by ``delay``
-    samples: u_k = kp e_k + kv r_k + ki eps_k (3.4-59), eps_{k+1} = eps_k + T e_k
-    (the rollout's forward-Euler integrator), with e the measured error and r
-    the measured rate or, with ``velocity="difference"``, the filtered
-    difference v_k = p v_{k-1} + (1 - p)(e_k - e_{k-1})/T of the sensors
-    module.  The plant is :func:`zoh_joint`.  State: (theta, theta'), eps (PID
-    only), a delay line of ``line`` samples (static, default ``delay``; ``delay``
-    may then be traced, and unused taps add only zero eigenvalues), and the
-    rate filter's (last position, last rate).
-    """
-    if velocity not in VELOCITY_SOURCES:
-        raise ValueError(f"velocity must be one of {VELOCITY_SOURCES} (got {velocity!r})")
-    if line is None:
-        if int(delay) != delay or delay < 0:
-            raise ValueError(f"delay must be a whole number of samples >= 0 (got {delay!r})")
-        line = int(delay)
+    """:func:`loop_matrix` of one decoupled joint J theta'' + B theta' = u (scalars)."""
     Ad, Bd = zoh_joint(J, B, T)
-    dtype = Ad.dtype
-    m = 2 + int(integral) + 2 * line + (2 if velocity == "difference" else 0)
-    i_eps = 2
-    i_line = 2 + int(integral)  # slot j (1..line) holds (theta, theta') of sample k - j
-    i_filt = i_line + 2 * line
-    unit = lambda i: jnp.zeros(m, dtype).at[i].set(1.0)
-    th, om = unit(0), unit(1)
-    if line == 0:
-        m_th, m_om = th, om
-    else:
-        tap = jnp.where(delay == 0, 0, i_line + 2 * (jnp.asarray(delay) - 1))
-        m_th, m_om = unit(tap), unit(tap + 1)
-    if velocity == "difference":
-        v = rate_pole * unit(i_filt + 1) + (1 - rate_pole) / T * (m_th - unit(i_filt))
-        r = v
-    else:
-        r = m_om
-    u = -kp * m_th - kv * r  # regulation about 0: e = -theta
-    if integral:
-        u = u + ki * unit(i_eps)
-    rows = [Ad[0, 0] * th + Ad[0, 1] * om + Bd[0] * u, Ad[1, 1] * om + Bd[1] * u]
-    if integral:
-        rows.append(unit(i_eps) - T * m_th)
-    for j in range(line):
-        rows += [th, om] if j == 0 else [unit(i_line + 2 * (j - 1)), unit(i_line + 2 * (j - 1) + 1)]
-    if velocity == "difference":
-        rows += [m_th, v]
-    return jnp.stack(rows)
+    return loop_matrix(Ad, Bd[:, None], kp, kv, ki, T, delay=delay, velocity=velocity, rate_pole=rate_pole,
+                       integral=integral, line=line)
 
 
 def _rho(A):
@@ -268,7 +300,9 @@ def _rho(A):
 
 
 def spectral_radius(J, B, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pole=0.0, integral=True):
-    """max |eig| of the sampled closed loop (< 1: stable), vectorised over broadcast J, B, gains, T."""
+    """max |eig| of the sampled joint loop (< 1: stable), vectorised over broadcast J, B, gains, T."""
+    _check_loop(delay, velocity)
+
     def one(J, B, kp, kv, ki, T, p):
         return _rho(sampled_loop_matrix(J, B, kp, kv, ki, T, delay=delay, velocity=velocity, rate_pole=p,
                                         integral=integral))
@@ -277,6 +311,7 @@ def spectral_radius(J, B, kp, kv, ki, T, *, delay=0, velocity="measured", rate_p
 
 
 GAIN_GRID = (1e-3, 1e3, 121)  # log-spaced factors searched for the gain margins (1 is a grid point)
+MARGIN_KEYS = ("spectral_radius", "gain_margin", "lower_gain_margin", "delay_margin")
 
 
 def sampled_margins(J, B, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pole=0.0, integral=True,
@@ -294,62 +329,59 @@ def sampled_margins(J, B, kp, kv, ki, T, *, delay=0, velocity="measured", rate_p
     delay_margin         extra whole samples of measurement delay the loop stays stable
                          with, up to ``max_extra_delay`` (-1 if unstable as given)
     """
-    if int(delay) != delay or delay < 0:
-        raise ValueError(f"delay must be a whole number of samples >= 0 (got {delay!r})")
-    if velocity not in VELOCITY_SOURCES:
-        raise ValueError(f"velocity must be one of {VELOCITY_SOURCES} (got {velocity!r})")
+    delay = _check_loop(delay, velocity)
     args = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.result_type(float, J, B, kp, kv, ki, T))
                                   for v in (J, B, kp, kv, ki, T, rate_pole)))
-    out = _sampled_margins(*args, delay=int(delay), velocity=velocity, integral=bool(integral),
-                           max_extra_delay=int(max_extra_delay), bisections=int(bisections))
-    return dict(zip(("spectral_radius", "gain_margin", "lower_gain_margin", "delay_margin"), out))
+    shape = args[0].shape
+    flat = [a.reshape(-1) for a in args]
+    Ad, Bd = zoh_joint(flat[0], flat[1], flat[5])
+    out = _margins(Ad, Bd[..., None], flat[2][:, None], flat[3][:, None], flat[4][:, None], flat[5], flat[6],
+                   delay=delay, velocity=velocity, integral=bool(integral), max_extra_delay=int(max_extra_delay),
+                   bisections=int(bisections))
+    return {k: o.reshape(shape) for k, o in zip(MARGIN_KEYS, out)}
 
 
 @functools.partial(jax.jit, static_argnames=("delay", "velocity", "integral", "max_extra_delay", "bisections"))
-def _sampled_margins(J, B, kp, kv, ki, T, rate_pole, *, delay, velocity, integral, max_extra_delay, bisections):
+def _margins(Ad, Bd, kp, kv, ki, T, rate_pole, *, delay, velocity, integral, max_extra_delay, bisections):
+    """:data:`MARGIN_KEYS` of loops batched along the first axis of every argument."""
     lo, hi, num = GAIN_GRID
     centre = num // 2
 
-    def rho(g, J, B, kp, kv, ki, T, p):
-        return _rho(sampled_loop_matrix(J, B, g * kp, g * kv, g * ki, T, delay=delay, velocity=velocity,
-                                        rate_pole=p, integral=integral))
+    def one(Ad, Bd, kp, kv, ki, T, p):
+        def rho(g):
+            return _rho(loop_matrix(Ad, Bd, g * kp, g * kv, g * ki, T, delay=delay, velocity=velocity,
+                                    rate_pole=p, integral=integral))
 
-    def bisect(a, b, args, stable_at_a):
-        """log-bisection between factors a and b (stability differs) for the switch point."""
-        def body(_, ab):
-            a, b = ab
-            mid = jnp.sqrt(a * b)
-            same = (rho(mid, *args) < 1) == stable_at_a
-            return jnp.where(same, mid, a), jnp.where(same, b, mid)
+        def bisect(a, b, stable_at_a):
+            """log-bisection between factors a and b (stability differs) for the switch point."""
+            def body(_, ab):
+                a, b = ab
+                mid = jnp.sqrt(a * b)
+                same = (rho(mid) < 1) == stable_at_a
+                return jnp.where(same, mid, a), jnp.where(same, b, mid)
 
-        a, b = jax.lax.fori_loop(0, bisections, body, (a, b))
-        return jnp.sqrt(a * b)
+            a, b = jax.lax.fori_loop(0, bisections, body, (a, b))
+            return jnp.sqrt(a * b)
 
-    def one(J, B, kp, kv, ki, T, p):
-        args = (J, B, kp, kv, ki, T, p)
-        g = jnp.logspace(np.log10(lo), np.log10(hi), num, dtype=J.dtype)
-        stable = jax.vmap(lambda gi: rho(gi, *args) < 1)(g)
+        g = jnp.logspace(np.log10(lo), np.log10(hi), num, dtype=Ad.dtype)
+        stable = jax.vmap(lambda gi: rho(gi) < 1)(g)
         idx = jnp.arange(num)
         nominal = stable[centre]
         up = jnp.min(jnp.where((idx > centre) & ~stable, idx, num))  # first unstable factor above 1
         down = jnp.max(jnp.where((idx < centre) & ~stable, idx, -1))  # last unstable factor below 1
         back = jnp.max(jnp.where((idx < centre) & stable, idx, -1))  # unstable nominal: last stable below 1
         at = lambda i: g[jnp.clip(i, 0, num - 1)]
-        gm_stable = jnp.where(up < num, bisect(at(up - 1), at(up), args, True), jnp.inf)
-        lgm = jnp.where(down >= 0, bisect(at(down), at(down + 1), args, False), 0.0)
-        gm_unstable = jnp.where(back >= 0, bisect(at(back), at(back + 1), args, True), 0.0)
+        gm_stable = jnp.where(up < num, bisect(at(up - 1), at(up), True), jnp.inf)
+        lgm = jnp.where(down >= 0, bisect(at(down), at(down + 1), False), 0.0)
+        gm_unstable = jnp.where(back >= 0, bisect(at(back), at(back + 1), True), 0.0)
         # one matrix size for every extra delay: a line of delay + max_extra_delay taps
-        extra = jnp.arange(max_extra_delay + 1)
-        ok = jax.vmap(lambda j: _rho(sampled_loop_matrix(
-            J, B, kp, kv, ki, T, delay=delay + j, velocity=velocity, rate_pole=p, integral=integral,
-            line=delay + max_extra_delay)) < 1)(extra)
+        ok = jax.vmap(lambda j: _rho(loop_matrix(
+            Ad, Bd, kp, kv, ki, T, delay=delay + j, velocity=velocity, rate_pole=p, integral=integral,
+            line=delay + max_extra_delay)) < 1)(jnp.arange(max_extra_delay + 1))
         dm = jnp.where(nominal, jnp.sum(jnp.cumprod(ok)) - 1, -1)
-        return rho(1.0, *args), jnp.where(nominal, gm_stable, gm_unstable), jnp.where(nominal, lgm, 0.0), dm
+        return rho(1.0), jnp.where(nominal, gm_stable, gm_unstable), jnp.where(nominal, lgm, 0.0), dm
 
-    shape = J.shape
-    flat = [a.reshape(-1) for a in (J, B, kp, kv, ki, T, rate_pole)]
-    out = jax.vmap(one)(*flat)
-    return tuple(o.reshape(shape) for o in out)
+    return jax.vmap(one)(Ad, Bd, kp, kv, ki, T, rate_pole)
 
 
 def continuous_margins(J, B, kp, kv, ki=0.0, *, bisections=80):
@@ -427,22 +459,28 @@ def _law_kind(controller):
     return None
 
 
-def loop_margins(sim, gains, *, points: int = 5, B=0.0, max_extra_delay: int = 10):
-    """Worst-case margins of ``sim``'s sampled loop with ``gains``, per joint, over its inertia range.
+def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 10):
+    """Worst-case margins of ``sim``'s sampled loop with ``gains`` over the configurations of its motion.
 
-    Each joint's loop is :func:`sampled_margins` at ``points`` inertias
-    log-spaced over :func:`inertia_range` of the configurations the motion
-    passes through (computed-torque laws: the unit-inertia outer loop), with
-    the simulation's control period, measurement delay and rate source; the
-    worst value over the range is returned.  ``B`` (default 0) is the viscous
-    damping credited to the joint: leaving friction out is the conservative
-    choice.  Not modelled: quantisation and noise (no effect on a linear loop),
-    the actuator's rate limit and lag, and saturation.  Returns ``None`` for a
+    At each of ``points`` configurations along the desired trajectory (and x0)
+    the arm is linearised to M(q) q'' + B q' = b u (gravity and Coriolis terms
+    dropped: they are compensated or slow against the loop), discretised
+    exactly under zero-order hold at the control period (:func:`zoh_arm`), and
+    closed with the per-joint PD/PID law, the sensor's delay and rate source
+    (:func:`loop_matrix`); computed-torque laws close the unit-inertia outer
+    loop instead.  The coupled n-joint loop is analysed, so per-joint gains
+    meet the arm's real modes (with equal gains it is the decoupled joint of
+    (3.4-53) at each eigenvalue of M).  ``B`` (default 0, per joint) is the
+    viscous damping credited: leaving friction out is the conservative choice.
+    Not modelled: quantisation and noise (no effect on a linear loop), the
+    actuator's rate limit and lag, and saturation.  Returns ``None`` for a
     law outside Table 3.4-1's PD/PID family (e.g. ``digital_pid``).
 
-    Keys: J_low, J_high, spectral_radius (max), gain_margin (min),
-    lower_gain_margin (max), delay_margin (min, samples), and the continuous
-    loop's phase_margin_deg, delay_margin_s (min) for comparison.
+    Keys (worst over the configurations): spectral_radius (max), gain_margin
+    (min), lower_gain_margin (max), delay_margin (min, extra samples), and for
+    comparison the continuous loop's phase_margin_deg and delay_margin_s (min,
+    per joint's gains, over the modal inertias: the eigenvalues of b^-1 M(q));
+    J_low, J_high: :func:`inertia_range`.
     """
     kind = _law_kind(sim.controller)
     if kind is None:
@@ -453,23 +491,32 @@ def loop_margins(sim, gains, *, points: int = 5, B=0.0, max_extra_delay: int = 1
     kp, kv = vec(gains.kp), vec(gains.kv)
     integral = bool(sim.controller.integrating)
     ki = vec(gains.ki) if integral else jnp.zeros(n, dtype)
+    qs = configurations(sim, points)
+    b = vec(sim.plant.input_gain())
     if kind == "independent":
-        lo, hi = inertia_range(sim.plant, configurations(sim))
+        M = jax.vmap(sim.plant.mass_matrix)(qs.astype(dtype)) / b[:, None]  # b^-1 M: input units
     else:
-        lo = hi = jnp.ones(n, dtype)
-    frac = jnp.linspace(0.0, 1.0, points)[:, None]
-    J = jnp.exp(jnp.log(lo) + frac * (jnp.log(hi) - jnp.log(lo)))  # (points, n)
+        M = jnp.broadcast_to(jnp.eye(n, dtype=dtype), (qs.shape[0], n, n))
+    Bm = jnp.broadcast_to(jnp.diag(vec(B) / b), M.shape)
+    T = jnp.asarray(sim.period, dtype)
+    Ad, Bd = jax.vmap(lambda M, B: zoh_arm(M, B, T))(M, Bm)
+    P = qs.shape[0]
+    tile = lambda a: jnp.broadcast_to(a, (P,) + a.shape)
     sensor = sim.sensor
-    d = sampled_margins(J, B, kp, kv, ki, sim.period, delay=int(np.asarray(sensor.delay)),
-                        velocity=sensor.velocity, rate_pole=float(np.asarray(sensor.rate_pole)),
-                        integral=integral, max_extra_delay=max_extra_delay)
-    c = continuous_margins(J, jnp.asarray(B, dtype) * jnp.ones_like(J), kp, kv, ki)
+    d = _margins(Ad, Bd, tile(kp), tile(kv), tile(ki), jnp.full(P, T), jnp.full(P, float(np.asarray(sensor.rate_pole)), dtype),
+                 delay=int(np.asarray(sensor.delay)), velocity=sensor.velocity, integral=integral,
+                 max_extra_delay=int(max_extra_delay), bisections=40)
+    d = dict(zip(MARGIN_KEYS, d))
+    # continuous counterpart: each joint's gains on every mode's inertia (exact for equal gains)
+    lam = jnp.linalg.eigvals(M).real.reshape(-1, 1)  # (P n, 1) modal inertias
+    c = continuous_margins(lam, jnp.broadcast_to(vec(B) / b, (lam.shape[0], n)), kp, kv, ki)
+    lo, hi = inertia_range(sim.plant, qs) if kind == "independent" else (jnp.ones(n), jnp.ones(n))
     return {
         "J_low": lo, "J_high": hi,
-        "spectral_radius": jnp.max(d["spectral_radius"], 0),
-        "gain_margin": jnp.min(d["gain_margin"], 0),
-        "lower_gain_margin": jnp.max(d["lower_gain_margin"], 0),
-        "delay_margin": jnp.min(d["delay_margin"], 0),
+        "spectral_radius": jnp.max(d["spectral_radius"]),
+        "gain_margin": jnp.min(d["gain_margin"]),
+        "lower_gain_margin": jnp.max(d["lower_gain_margin"]),
+        "delay_margin": jnp.min(d["delay_margin"]),
         "phase_margin_deg": jnp.min(c["phase_margin_deg"], 0),
         "delay_margin_s": jnp.min(c["delay_margin_s"], 0),
     }

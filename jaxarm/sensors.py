@@ -28,6 +28,7 @@ identity).  Noise is additive, so its gradient is exact for a fixed key.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, NamedTuple, Optional
 
 import jax
@@ -39,7 +40,7 @@ from jaxarm._pytree import check_positive, check_shape, pytree_dataclass
 VELOCITY_SOURCES = ("measured", "difference")
 
 
-@pytree_dataclass(static=("max_delay", "velocity"))
+@pytree_dataclass(static=("max_delay", "velocity", "line"))
 class Sensor:
     """Joint sensing of the control loop; the default is ideal (exact q and q', no delay).
 
@@ -51,6 +52,8 @@ class Sensor:
                     when ``delay`` is to be traced or vmapped
     velocity        ``"measured"`` or ``"difference"`` (rate estimated from positions)
     rate_pole       pole p of the rate estimator's filter, in [0, 1)
+
+    ``line`` (not an argument) is the delay line's length: ``max_delay``, or ``delay``.
     """
 
     quantum: Any = None
@@ -60,6 +63,7 @@ class Sensor:
     max_delay: Optional[int] = None
     velocity: str = "measured"
     rate_pole: Any = 0.0
+    line: int = dataclasses.field(default=0, init=False)
 
     def __post_init__(self):
         if self.quantum is not None:
@@ -79,12 +83,14 @@ class Sensor:
         if self.max_delay is None:
             if not concrete:
                 raise ValueError("sensor.max_delay must be given when sensor.delay is traced")
-            object.__setattr__(self, "max_delay", int(np.asarray(self.delay)))
-        if isinstance(self.max_delay, bool) or not isinstance(self.max_delay, (int, np.integer)) or self.max_delay < 0:
-            raise ValueError(f"sensor.max_delay must be an integer >= 0 (got {self.max_delay!r})")
-        object.__setattr__(self, "max_delay", int(self.max_delay))
-        if concrete and int(np.asarray(self.delay)) > self.max_delay:
-            raise ValueError(f"sensor.delay must be in [0, max_delay={self.max_delay}] (got {self.delay!r})")
+            line = int(np.asarray(self.delay))
+        else:
+            if isinstance(self.max_delay, bool) or not isinstance(self.max_delay, (int, np.integer)) or self.max_delay < 0:
+                raise ValueError(f"sensor.max_delay must be an integer >= 0 (got {self.max_delay!r})")
+            line = int(self.max_delay)
+            if concrete and int(np.asarray(self.delay)) > line:
+                raise ValueError(f"sensor.delay must be in [0, max_delay={line}] (got {self.delay!r})")
+        object.__setattr__(self, "line", line)
         if not isinstance(self.rate_pole, jax.core.Tracer):
             p = np.asarray(self.rate_pole, float)
             if p.shape != () or not (0.0 <= p < 1.0):
@@ -99,7 +105,7 @@ class Sensor:
     def ideal(self) -> bool:
         """True when the law sees the exact state (nothing to compute)."""
         return (self.quantum is None and self.noise_std is None and self.rate_noise_std is None
-                and self.max_delay == 0 and self.velocity == "measured")
+                and self.line == 0 and self.velocity == "measured")
 
     @property
     def noisy(self) -> bool:
@@ -107,7 +113,7 @@ class Sensor:
 
 
 class SensorState(NamedTuple):
-    q_line: Any  # (max_delay + 1, n): measured q of samples k - max_delay ... k - 1, k (newest last)
+    q_line: Any  # (line + 1, n): measured q of samples k - line ... k - 1, k (newest last)
     qdot_line: Any
     q_prev: Any  # last position the rate estimator saw
     qdot_hat: Any  # last rate estimate
@@ -138,8 +144,8 @@ def _encoder(sensor, q):
 def init(sensor: Sensor, q0, qdot0) -> SensorState:
     """Before the first sample the arm is taken to have rested at x0: the delay line holds its reading."""
     q_enc = _encoder(sensor, q0)
-    line = lambda x: jnp.broadcast_to(x, (sensor.max_delay + 1,) + x.shape)
-    return SensorState(line(q_enc), line(qdot0), q_enc, qdot0)
+    fill = lambda x: jnp.broadcast_to(x, (sensor.line + 1,) + x.shape)
+    return SensorState(fill(q_enc), fill(qdot0), q_enc, qdot0)
 
 
 def measure(sensor: Sensor, state: SensorState, q, qdot, key, k, T):
@@ -153,10 +159,10 @@ def measure(sensor: Sensor, state: SensorState, q, qdot, key, k, T):
         if sensor.rate_noise_std is not None:
             qdot_m = qdot_m + sensor.rate_noise_std * jax.random.normal(kr, qdot.shape, qdot.dtype)
     q_line, qdot_line = state.q_line, state.qdot_line
-    if sensor.max_delay:
+    if sensor.line:
         q_line = jnp.concatenate([q_line[1:], q_m[None]])
         qdot_line = jnp.concatenate([qdot_line[1:], qdot_m[None]])
-        idx = sensor.max_delay - sensor.delay
+        idx = sensor.line - sensor.delay
         q_m, qdot_m = q_line[idx], qdot_line[idx]
     q_prev, qdot_hat = state.q_prev, state.qdot_hat
     if sensor.velocity == "difference":

@@ -8,6 +8,7 @@ from experiments import (
     digital_control,
     example_3_4_4,
     gain_grids,
+    real_loop,
     steady_state,
     theorem_3_4_2,
     tuning_baselines,
@@ -49,6 +50,18 @@ def test_steady_state(tmp_path):
 def test_digital_control(tmp_path):
     files = run(digital_control, tmp_path)
     assert {"digital_computed_torque.png", "digital_pid_antiwindup.png", "results.json"} <= files
+
+
+def test_real_loop(tmp_path):
+    files = run(real_loop, tmp_path)
+    assert {"torque_zoom.png", "table.md", "results.json"} <= files
+    res = json.loads((tmp_path / "results.json").read_text())["results"]
+    old, book = res["old default tuned"], res["book"]
+    # the old default's gains chatter on the ideal loop and diverge without the clip; the book's do neither
+    assert max(old["ideal 1 kHz"]["chatter"]) > 0.5 and old["no torque limit"]["diverged"]
+    assert max(book["ideal 1 kHz"]["chatter"]) == 0 and not book["no torque limit"]["diverged"]
+    assert old["ideal 1 kHz"]["gain_margin"] < 1 < book["ideal 1 kHz"]["gain_margin"]
+    assert not res["book"]["payload +20 % (m2 = 1.2 kg): infeasible"]["feasibility"]["feasible"]
 
 
 @pytest.mark.slow

@@ -96,6 +96,32 @@ def test_spectral_radius_matches_polynomial_roots_on_random_and_near_unstable_ga
             assert gm < 1 and int(m["delay_margin"][i]) == -1
 
 
+def test_coupled_arm_loop_against_scipy_and_the_modal_decomposition(rng):
+    T = 1e-3
+    M = np.array([[4.2, 1.3], [1.3, 0.9]])
+    Bv = np.diag([0.4, 0.1])
+    Ad, Bd = an.zoh_arm(M, Bv, T)
+    Minv = np.linalg.inv(M)
+    A = np.block([[np.zeros((2, 2)), np.eye(2)], [np.zeros((2, 2)), -Minv @ Bv]])
+    Ad_s, Bd_s, *_ = sig.cont2discrete((A, np.vstack([np.zeros((2, 2)), Minv]), np.eye(4), np.zeros((4, 2))), T)
+    np.testing.assert_allclose(Ad, Ad_s, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(Bd, Bd_s, rtol=1e-10, atol=1e-16)
+    # one joint: the closed form
+    np.testing.assert_allclose(an.zoh_arm(np.array([[0.3]]), np.array([[0.2]]), T)[1].ravel(),
+                               an.zoh_joint(0.3, 0.2, T)[1], rtol=1e-12)
+    # equal gains on a coupled, undamped arm: the loop splits into the modes of M (eigenvalues as J)
+    lam = np.linalg.eigvalsh(M)
+    Ad0, Bd0 = an.zoh_arm(M, np.zeros((2, 2)), T)
+    for case in CASES[:4]:
+        case = dict(case)
+        p = case.pop("p", 0.0)
+        kp, kv, ki = 2000.0, 300.0, 1500.0
+        A_cl = an.loop_matrix(Ad0, Bd0, kp, kv, ki, T, rate_pole=p, **case)
+        rho = np.max(np.abs(np.linalg.eigvals(np.asarray(A_cl))))
+        modal = max(rho_independent(j, 0.0, kp, kv, ki, T, p=p, **case) for j in lam)
+        np.testing.assert_allclose(rho, modal, rtol=1e-9)
+
+
 def test_kv_limit_of_the_sampled_loop():
     # roughly kv T / J < 2 for the PD double integrator; the old default's kv=469 on J=0.17 is past it
     m = an.sampled_margins(0.1716, 0.0, 4323.4, 468.61, 2957.0, 1e-3)
@@ -108,18 +134,21 @@ def test_kv_limit_of_the_sampled_loop():
 
 
 @pytest.mark.parametrize("factor, stable", [(0.9, True), (1.1, False)])
-def test_margin_predicts_the_nonlinear_rollout(factor, stable):
+@pytest.mark.parametrize("kp, kv", [(3000.0, 150.0), ((6000.0, 1500.0), (300.0, 60.0))])
+def test_margin_predicts_the_nonlinear_rollout(kp, kv, factor, stable):
     # PD-gravity holding the arm at q*: the linearised loop is M(q*) q'' = u, sampled at 1 ms
     q_star = np.array([0.3, 0.6])
-    plant = ja.TwoLinkArm()
-    lam = np.linalg.eigvalsh(np.asarray(plant.mass_matrix(jnp.asarray(q_star))))
-    kp, kv = 3000.0, 150.0
-    gm = min(float(an.sampled_margins(j, 0.0, kp, kv, 0.0, 1e-3, integral=False)["gain_margin"]) for j in lam)
-    g = factor * gm
     sim = ja.Simulation(controller=ja.pd_gravity, trajectory=ja.SetPoint(q_final=q_star, q_initial=q_star),
                         x0=np.concatenate([q_star + 0.002, [0.0, 0.0]]), dt=2.5e-4, control_period=1e-3,
                         duration=2.0, dtype="float64")
-    tr = ja.rollout(sim, ja.Gains(g * kp, g * kv))
+    gains = ja.Gains(np.asarray(kp), np.asarray(kv))
+    gm = float(an.loop_margins(sim, gains)["gain_margin"])
+    if np.ndim(kp) == 0:  # equal gains: the decoupled joint at the smallest eigenvalue of M(q*)
+        lam = np.linalg.eigvalsh(np.asarray(ja.TwoLinkArm().mass_matrix(jnp.asarray(q_star))))
+        np.testing.assert_allclose(gm, float(an.sampled_margins(lam[0], 0.0, kp, kv, 0.0, 1e-3,
+                                                                integral=False)["gain_margin"]), rtol=1e-9)
+    g = factor * gm
+    tr = ja.rollout(sim, ja.Gains(g * np.asarray(kp), g * np.asarray(kv)))
     tail = float(np.max(np.abs(np.asarray(tr.e)[-200:])))
     if stable:
         assert tail < 1e-4 and not bool(tr.summary.diverged)
@@ -132,7 +161,7 @@ def test_loop_margins_of_the_book_arm():
     m = an.loop_margins(sim, ja.Gains(2500.0, 100.0, 1000.0))
     np.testing.assert_allclose(m["J_low"], 3 - np.sqrt(8), rtol=1e-3)  # lambda_min of M at q2 ~ 0
     np.testing.assert_allclose(m["J_high"], [5.0, 1.0], rtol=1e-3)
-    assert np.all(np.asarray(m["gain_margin"]) > 3) and np.all(np.asarray(m["delay_margin"]) == 2)
+    assert float(m["gain_margin"]) > 3 and int(m["delay_margin"]) == 2
     bad = an.loop_margins(sim, ja.Gains(4323.4, 468.61, 2957.0))
     assert np.all(np.asarray(bad["spectral_radius"]) > 1.5) and np.all(np.asarray(bad["delay_margin"]) == -1)
     # a delay in the sensor is part of the loop

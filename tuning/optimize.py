@@ -134,8 +134,7 @@ def _fmt_list(v, fmt):
 def _margin(m, key, fmt):
     if m is None:
         return "n/a"
-    vals = [x for x in m[key] if x is not None]
-    return fmt(min(vals)) if len(vals) == len(m[key]) else "inf"
+    return "inf" if m[key] is None else fmt(m[key])
 
 
 def format_report(r: dict) -> str:

@@ -41,9 +41,17 @@ def _label(gains):
     return f"kp={fmt(gains['kp'])}, kv={fmt(gains['kv'])}, ki={fmt(gains['ki'])}"
 
 
+ZOOM_S = 0.05  # length of the zoomed torque window
+
+
 def tracking(result: dict, traces, path: str) -> None:
-    """Tracking errors and torques before and after, in the manner of Figs 3.4-13 ... 3.4-17."""
-    fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), sharex=True)
+    """Tracking errors and torques before and after, in the manner of Figs 3.4-13 ... 3.4-17.
+
+    The bottom row zooms into 50 ms of the applied torque, sample by sample,
+    where chatter at the loop's Nyquist rate (a torque flipping every sample)
+    is visible; its title gives the torque variation and chatter share.
+    """
+    fig, axes = plt.subplots(3, 2, figsize=(11, 9), gridspec_kw={"height_ratios": [1, 1, 0.8]})
     u_max = np.broadcast_to(np.asarray(result["config"]["u_max"], float), (2,))
     for col, (tr, key) in enumerate(zip(traces, ("initial", "tuned"))):
         t = np.asarray(tr.t)
@@ -54,6 +62,7 @@ def tracking(result: dict, traces, path: str) -> None:
         ax.set_title(f"{key}: {_label(result[key]['gains'])}", fontsize=9)
         ax.legend(loc="upper right")
         ax.grid(alpha=0.3)
+        ax.sharex(axes[1, col])
         ax = axes[1, col]
         for j in range(2):
             ax.plot(t, np.asarray(tr.u_applied)[:, j], color=f"C{j}", label=f"tau{j + 1} applied")
@@ -66,7 +75,24 @@ def tracking(result: dict, traces, path: str) -> None:
         ax.set_ylabel("torque (N m)")
         ax.legend(loc="upper right", fontsize=7, ncol=2)
         ax.grid(alpha=0.3)
-    fig.suptitle(f"{result['config']['law']} ({result['config']['antiwindup']} anti-windup), "
-                 f"limits +-{u_max[0]:g} N m: before and after tuning")
+        ax = axes[2, col]
+        t0 = 0.5 * float(t[-1])
+        w = (t >= t0) & (t < t0 + ZOOM_S)
+        for j in range(2):
+            ax.step(t[w], np.asarray(tr.u_applied)[w, j], where="post", color=f"C{j}", lw=0.9, marker=".", ms=3,
+                    label=f"tau{j + 1} applied")
+        for s in (1, -1):
+            ax.axhline(s * u_max[0], color="k", lw=0.6, ls="--")
+        r = result[key]
+        tv = ", ".join(f"{v:.0f}" for v in r["torque_variation"])
+        ch = ", ".join(f"{100 * v:.1f}%" for v in r["chatter"])
+        ax.set_title(f"zoom {1e3 * ZOOM_S:.0f} ms: torque variation [{tv}] N m/s, chatter [{ch}]", fontsize=8)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("torque (N m)")
+        ax.legend(loc="upper right", fontsize=7)
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{result['config']['law']}, anti-windup {result['config']['antiwindup']}, "
+                 f"limits +-{u_max[0]:g} N m, T = {1e3 * result['config']['control_period']:g} ms: "
+                 "before and after tuning")
     fig.tight_layout()
     _save(fig, path)

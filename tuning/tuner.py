@@ -101,7 +101,9 @@ def margins_report(sim: ja.Simulation, gains: ja.Gains) -> Optional[dict]:
     m = analysis.loop_margins(sim, gains)
     if m is None:
         return None
-    return {k: [None if not np.isfinite(x) else float(x) for x in np.asarray(v, float)] for k, v in m.items()}
+    finite = lambda x: float(x) if np.isfinite(x) else None  # strict JSON: an infinite margin is null
+    return {k: (finite(v) if np.ndim(v) == 0 else [finite(x) for x in np.asarray(v, float)])
+            for k, v in ((k, np.asarray(v, float)) for k, v in m.items())}
 
 
 def checks_report(problem: Problem, gains: ja.Gains) -> dict:
