@@ -150,6 +150,20 @@ def test_cli_writes_json_plots_and_a_repeatable_config(tmp_path, capsys):
         (["--law", "classical_pd", "--antiwindup", "clamping"], "integrating"),
         (["--iterations", "0"], "iterations"),
         (["--frobnicate"], "unrecognized"),
+        (["--dt", "0.0003"], "dt"),
+        (["--control-period", "0"], "control_period"),
+        (["--delay", "-1"], "delay"),
+        (["--delay", "1.5"], "--delay"),
+        (["--quantum", "-1e-4"], "quantum"),
+        (["--noise", "-1"], "noise"),
+        (["--rate-limit", "0"], "rate_limit"),
+        (["--lag", "-0.001"], "lag"),
+        (["--rate-pole", "1"], "rate_pole"),
+        (["--velocity", "difference", "--rate-noise", "0.1"], "rate_noise"),
+        (["--payload", "-1"], "payload"),
+        (["--m1", "0"], "m1"),
+        (["--fv", "-1"], "fv"),
+        (["--period", "0"], "period"),
     ],
 )
 def test_cli_bad_input_exits_2_with_one_line(argv, needle, tmp_path, capsys):
@@ -174,3 +188,38 @@ def test_toml_round_trip():
     import tomllib
 
     assert TuneConfig.from_dict(tomllib.loads(path_text)) == cfg
+
+
+def test_plant_sensor_and_actuator_keys_reach_the_simulation():
+    cfg = TuneConfig(payload=0.25, m1=1.5, fv=[0.1, 0.2], quantum=1e-4, noise=2e-5, delay=2, velocity="difference",
+                     rate_pole=0.3, noise_seed=7, rate_limit=5000.0, lag=2e-3, control_period=2e-3, dt=5e-4,
+                     amplitude=[0.2, 0.05], period=4.0)
+    sim = build_problem(cfg).final
+    assert (sim.plant.m1, sim.plant.m2) == (1.5, 1.25) and np.allclose(sim.plant.fv, [0.1, 0.2])
+    assert sim.period == 2e-3 and sim.dt == 5e-4 and sim.substeps == 4
+    assert sim.sensor.quantum == 1e-4 and sim.sensor.noise_std == 2e-5 and int(sim.sensor.delay) == 2
+    assert sim.sensor.velocity == "difference" and sim.sensor.rate_pole == 0.3
+    np.testing.assert_array_equal(sim.key, jax.random.PRNGKey(7))
+    assert sim.actuator.rate_limit == 5000.0 and sim.actuator.time_constant == 2e-3
+    assert np.allclose(sim.trajectory.amplitude, [0.2, 0.05]) and sim.trajectory.period == 4.0
+    ideal = build_problem(TuneConfig()).final
+    assert ideal.sensor.ideal and not ideal.actuator.dynamic and ideal.period == 1e-3
+
+
+def test_result_reports_deployability_margins_and_loop_checks(tmp_path):
+    from tuning.optimize import format_report
+
+    # the old default's chattering gains as the start: the report must say what is wrong with them
+    cfg = TuneConfig(out=str(tmp_path), horizon=0.3, iterations=1, starts=1, eval_every=1, grad_mode="forward",
+                     kp=[4323.4], kv=[468.61], ki=[2957.0])
+    r = tune(cfg, log=quiet)
+    x = r["initial"]
+    assert r["feasibility"]["feasible"] and len(r["feasibility"]["required"]) == 2
+    assert max(x["chatter"]) > 0.5 and max(x["torque_variation"]) > 1e4
+    assert x["margins"]["gain_margin"] < 1 and x["margins"]["delay_margin"] == -1
+    assert x["checks"]["fine_dt"]["dt"] == 2.5e-4 and x["checks"]["fine_dt"]["control_period"] == 1e-3
+    assert x["checks"]["period_x2"]["control_period"] == 2e-3
+    assert x["checks"]["no_limit"]["diverged"] and not x["diverged"]
+    text = format_report(r)
+    assert "DIVERGED at t =" in text and "gain margin" in text and "T = 1 ms" in text and "dt = 1 ms" in text
+    json.dumps(r["initial"], allow_nan=False)  # margins and checks are strict JSON
