@@ -117,7 +117,11 @@ def test_cli_writes_json_plots_and_a_repeatable_config(tmp_path, capsys):
     rc = main(["--horizon", "0.5", "--iterations", "4", "--starts", "2", "--grad-mode", "reverse",
                "--out", str(out), "--quiet"])
     assert rc == 0
-    r = json.loads((out / "result.json").read_text())
+    def no_constants(name):
+        raise AssertionError(f"result.json is not strict JSON: {name}")
+
+    r = json.loads((out / "result.json").read_text(), parse_constant=no_constants)
+    assert r["config"]["window"] == [0.0, "inf"] and r["config"]["rate_limit"] == "inf"
     for key in ("config", "versions", "initial", "tuned", "history", "time_s", "grad_mode"):
         assert key in r
     assert r["config"]["horizon"] == 0.5 and r["versions"]["jax"] == jax.__version__

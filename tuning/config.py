@@ -204,8 +204,13 @@ class TuneConfig:
             raise ValueError(f"{source}: unknown key(s) {unknown}; known keys are {sorted(known)}")
         base = cls()
         vals = {}
+        unbounded = {"inf": math.inf, "-inf": -math.inf}  # how result.json writes them (strict JSON)
         for k, v in d.items():
             default = getattr(base, k)
+            if isinstance(default, float) and v in unbounded:
+                v = unbounded[v]
+            if isinstance(default, list) and isinstance(v, list):
+                v = [unbounded.get(x, x) if isinstance(x, str) else x for x in v]
             if isinstance(default, list) and isinstance(v, (int, float)) and not isinstance(v, bool):
                 v = [v]
             if isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):

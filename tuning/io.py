@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import pickle
 import tempfile
@@ -24,8 +25,20 @@ def write_atomic(path: str, data: bytes) -> None:
         raise
 
 
+def strict(obj):
+    """``obj`` with every non-finite float written as the string "inf", "-inf" or "nan" (strict JSON)."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return "nan" if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
+    if isinstance(obj, dict):
+        return {k: strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict(v) for v in obj]
+    return obj
+
+
 def write_json(path: str, obj) -> None:
-    write_atomic(path, (json.dumps(obj, indent=2, allow_nan=True) + "\n").encode())
+    """Strict JSON (RFC 8259): unbounded values such as an infinite limit are the string "inf"."""
+    write_atomic(path, (json.dumps(strict(obj), indent=2, allow_nan=False) + "\n").encode())
 
 
 def write_text(path: str, text: str) -> None:

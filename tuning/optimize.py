@@ -161,7 +161,7 @@ def format_report(r: dict) -> str:
                f"{_fmt_list(x['torque_variation'], lambda v: f'{v:.0f}'):>18s}"
                f"{_fmt_list(x['chatter'], pct):>16s}{_fmt_list(x['saturated_fraction'], pct):>16s}"
                f"{_margin(m, 'gain_margin', lambda v: f'{v:.2f}'):>13s}"
-               f"{_margin(m, 'delay_margin', lambda v: f'{int(v)} samples'):>14s}")
+               f"{_margin(m, 'delay_margin', lambda v: 'unstable' if v < 0 else f'{int(v)} samples'):>14s}")
         if x["diverged"]:
             row += f"  DIVERGED at t = {x['diverged_at']:.3f} s"
         lines.append(row)
