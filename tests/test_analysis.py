@@ -121,3 +121,107 @@ def test_pd_steady_state_bound_and_disturbance_path():
 def test_degree_checks():
     with pytest.raises(ValueError, match="degree"):
         an.poles(jnp.ones(5))
+
+
+# --- adversarial cases for the poles, the disturbance path and the step response ---------------------
+
+
+def poly_from_roots(roots):
+    return np.real(np.poly(roots))
+
+
+def assert_roots_close(got, poly, rel):
+    ref = np.roots(poly)
+    got = sort_roots(np.asarray(got))
+    ref = sort_roots(ref)
+    assert np.all(np.abs(got - ref) <= rel * np.abs(ref)), (got, ref)
+
+
+def test_poles_of_the_reported_failure():
+    # a stable loop was reported with a positive, non-existent pole (+6.137)
+    p = np.asarray(an.pid_characteristic(0.05, 0.0, 4.0, 400.0, 0.01))
+    r = np.asarray(an.poles(p))
+    assert np.all(r.real < 0)
+    assert_roots_close(r, p, 1e-9)
+
+
+@pytest.mark.parametrize("family", ["near_double_far_fast", "triple", "spread_6_orders", "nearly_marginal"])
+def test_poles_on_adversarial_families(family, rng):
+    for _ in range(200):
+        if family == "near_double_far_fast":
+            slow = 10 ** rng.uniform(-4, -1)
+            split = 10 ** rng.uniform(-8, -2)
+            roots = [-slow * (1 + split), -slow * (1 - split), -10 ** rng.uniform(3, 5)]
+            tol = 1e-4  # a near-double pair is conditioned like sqrt(eps / split)
+        elif family == "triple":
+            roots = [-10 ** rng.uniform(-2, 3)] * 3
+            tol = 1e-4  # a triple root is determined to eps^(1/3)
+        elif family == "spread_6_orders":
+            roots = -np.sort(10 ** rng.uniform(-3, 3, 3))
+            tol = 1e-9
+        else:
+            w = 10 ** rng.uniform(-1, 3)
+            delta = w * 10 ** rng.uniform(-8, -4)
+            roots = [-delta + 1j * w, -delta - 1j * w, -10 ** rng.uniform(-1, 3)]
+            tol = 1e-9
+        J = 10 ** rng.uniform(-2, 1)
+        poly = J * poly_from_roots(roots)
+        got = np.asarray(an.poles(poly))
+        # every root is stable: the verdict may not flip, and the roots are where numpy puts them
+        assert np.all(got.real < 0), (family, roots, got)
+        if family not in ("near_double_far_fast", "triple"):
+            assert_roots_close(got, poly, tol)
+        else:
+            np.testing.assert_allclose(np.sort(np.abs(got)), np.sort(np.abs(roots)), rtol=tol)
+        # each root is a root: residual at rounding level of the polynomial's terms
+        for z in got:
+            terms = np.abs(poly) * np.abs(z) ** np.arange(3, -1, -1)
+            assert np.abs(np.polyval(poly, z)) <= 1e-12 * terms.sum()
+
+
+def test_pid_disturbance_path_is_minus_r_s_over_delta1():
+    J, B, kp, kv, ki, r = 3.0, 0.5, 400.0, 40.0, 300.0, 0.5
+    _, (num, den) = an.pid_transfer(J, B, kp, kv, ki, r)
+    np.testing.assert_allclose(num, [0.0, -r, 0.0])  # (3.4-60)
+    w = np.logspace(-2, 3, 20)
+    s = 1j * w
+    np.testing.assert_allclose(an.frequency_response(num, den, w),
+                               -r * s / (J * s**3 + (B + kv) * s**2 + kp * s + ki), rtol=1e-12)
+    # the rollout of the same linear joint under a unit step disturbance d (tau_d = r d)
+    sim = ja.Simulation(ja.classical_pid, plant=ja.JointModel(J=(J,), B=(B,), r=(r,)),
+                        trajectory=ja.SetPoint(q_final=(0.0,), q_initial=(0.0,)), x0=np.zeros(2),
+                        dt=1e-4, duration=3.0, tau_d=r * 1.0, dtype="float64")
+    tr = ja.rollout(sim, ja.Gains(kp, kv, ki))
+    y = np.asarray(an.step_response(num, den, np.asarray(tr.t)))
+    np.testing.assert_allclose(np.asarray(tr.q)[:, 0], y, atol=2e-3 * np.max(np.abs(y)))
+
+
+def test_step_response_against_high_precision_partial_fractions():
+    mp = pytest.importorskip("mpmath")
+    mp.mp.dps = 50
+
+    def reference(num, den, t):
+        def horner(c, z):  # descending coefficients
+            acc = mp.mpf(0)
+            for x in c:
+                acc = acc * z + x
+            return acc
+
+        num = [mp.mpf(float(x)) for x in np.trim_zeros(np.asarray(num, float), "f")]
+        dd = [mp.mpf(float(x)) for x in np.asarray(den, float)] + [mp.mpf(0)]  # H(s)/s
+        try:
+            roots = mp.polyroots(dd[::-1], maxsteps=200, extraprec=200, asc=True)
+        except TypeError:  # mpmath before 1.4 takes descending coefficients only
+            roots = mp.polyroots(dd, maxsteps=200, extraprec=200)
+        deriv = [c * (len(dd) - 1 - i) for i, c in enumerate(dd[:-1])]
+        return np.array([float(mp.re(sum(horner(num, p) / horner(deriv, p) * mp.exp(p * mp.mpf(float(ti)))
+                                          for p in roots))) for ti in t])
+
+    for (J, B, kp, kv, ki, horizon), tol in [((3.0, 0.5, 2500.0, 100.0, 1000.0, 2.0), 1e-13),
+                                             ((1.0, 0.0, 2e6, 3e3, 1e6, 0.05), 1e-13),
+                                             ((0.05, 0.0, 4.0, 400.0, 0.01, 2000.0), 5e-11)]:
+        (num, den), _ = an.pid_transfer(J, B, kp, kv, ki)
+        t = np.linspace(0.0, horizon, 101)
+        ref = reference(num, den, t)
+        got = np.asarray(an.step_response(num, den, t))
+        assert np.max(np.abs(got - ref)) <= tol * np.max(np.abs(ref))
