@@ -34,12 +34,11 @@ def parser(name: str, doc: str) -> Parser:
 
 
 def save_figure(fig, folder: str, name: str) -> str:
-    os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, name)
-    tmp = os.path.join(folder, ".tmp-" + name)
-    fig.savefig(tmp, dpi=120, format="png")
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        io.write_figure(fig, path)
+    finally:
+        plt.close(fig)
     return path
 
 

@@ -61,10 +61,36 @@ def is_concrete(x: Any) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
+def check_number(name: str, value: Any) -> None:
+    """TypeError unless a concrete value is a real number or an array of them (``None``, strings,
+    booleans and objects are refused where the object is made, not deep inside tracing)."""
+    if not is_concrete(value) or isinstance(value, jax.Array):
+        if isinstance(value, jax.Array) and not jax.numpy.issubdtype(value.dtype, jax.numpy.number):
+            raise TypeError(f"{name} must be a number or an array of numbers (got dtype {value.dtype})")
+        return
+    if value is None or isinstance(value, (str, bytes, bool, np.bool_)):
+        raise TypeError(f"{name} must be a number or an array of numbers (got {type(value).__name__} {value!r})")
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a number or an array of numbers (got {type(value).__name__})") from None
+    if arr.dtype.kind not in "iuf":
+        raise TypeError(f"{name} must be a number or an array of numbers (got {type(value).__name__} {value!r})")
+
+
+def check_scalar(name: str, value: Any) -> None:
+    """A real scalar (TypeError for a wrong type, ValueError for an array)."""
+    check_number(name, value)
+    if np.ndim(value) != 0:
+        raise ValueError(f"{name} must be a scalar (got shape {np.shape(value)})")
+
+
 def check_finite(name: str, value: Any) -> None:
-    """Raise if a concrete value holds NaN or inf; tracers are left alone."""
+    """Raise if a concrete value holds NaN or inf, TypeError if it is not numeric; ``None``
+    (an optional value left out) and tracers are left alone."""
     if value is None or not is_concrete(value) or callable(value):
         return
+    check_number(name, value)
     arr = np.asarray(value)
     if arr.dtype.kind in "fc" and not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite (got {arr.tolist()})")
@@ -74,6 +100,7 @@ def check_positive(name: str, value: Any, *, allow_zero: bool = False) -> None:
     """Raise unless every element of a concrete value is > 0 (or >= 0)."""
     if not is_concrete(value):
         return
+    check_number(name, value)
     check_finite(name, value)
     arr = np.asarray(value)
     bad = arr < 0 if allow_zero else arr <= 0

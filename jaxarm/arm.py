@@ -18,7 +18,7 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from jaxarm._pytree import check_finite, check_positive, check_shape, pytree_dataclass
+from jaxarm._pytree import check_finite, check_positive, check_scalar, check_shape, pytree_dataclass
 from jaxarm.trig import cos, sin, sincos
 
 Array = Any
@@ -104,6 +104,8 @@ class TwoLinkArm(RigidArm):
     n_joints = 2
 
     def __post_init__(self):
+        for name in ("m1", "m2", "a1", "a2", "fc_width", "g"):
+            check_scalar(name, getattr(self, name))
         for name in ("m1", "m2", "a1", "a2", "fc_width"):
             check_positive(name, getattr(self, name))
         check_finite("g", self.g)

@@ -26,7 +26,7 @@ from typing import Any, Callable, NamedTuple
 
 import jax.numpy as jnp
 
-from jaxarm._pytree import check_finite, pytree_dataclass
+from jaxarm._pytree import check_finite, check_number, pytree_dataclass
 
 __all__ = [
     "Controller",
@@ -75,7 +75,8 @@ class Gains:
 
     def __post_init__(self):
         for k in ("kp", "kv", "ki"):
-            check_finite(k, getattr(self, k))
+            check_number(f"gains.{k}", getattr(self, k))
+            check_finite(f"gains.{k}", getattr(self, k))
 
     @classmethod
     def critical(cls, wn, ki=0.0):

@@ -31,9 +31,9 @@ import numpy as np
 
 from jaxarm import actuator as act
 from jaxarm import sensors
-from jaxarm._pytree import check_finite, check_period, check_positive, check_shape, pytree_dataclass
+from jaxarm._pytree import check_finite, check_number, check_period, check_positive, check_scalar, check_shape, pytree_dataclass
 from jaxarm.actuator import SATURATIONS, SMOOTH_WIDTH, Actuator, saturate  # noqa: F401  (re-exported)
-from jaxarm.arm import TwoLinkArm
+from jaxarm.arm import RigidArm, TwoLinkArm
 from jaxarm.controllers import Controller, Gains, Observation
 from jaxarm.integrate import rk4_step
 from jaxarm.parallel import batch_sharding
@@ -93,7 +93,14 @@ class Simulation:
 
     def __post_init__(self):
         if not isinstance(self.controller, Controller):
-            raise ValueError(f"controller must be a jaxarm Controller (got {type(self.controller).__name__})")
+            raise TypeError(f"controller must be a jaxarm Controller (got {type(self.controller).__name__})")
+        if not isinstance(self.plant, RigidArm):
+            raise TypeError(f"plant must be a jaxarm RigidArm (got {type(self.plant).__name__})")
+        if not callable(self.trajectory) or not hasattr(self.trajectory, "n_joints"):
+            raise TypeError("trajectory must be callable as trajectory(t) -> Reference and have n_joints "
+                            f"(got {type(self.trajectory).__name__})")
+        for name in ("dt", "duration", "state_bound") + (() if self.control_period is None else ("control_period",)):
+            check_scalar(name, getattr(self, name))
         check_positive("dt", self.dt)
         check_positive("duration", self.duration)
         period = self.dt if self.control_period is None else self.control_period
@@ -122,6 +129,12 @@ class Simulation:
         check_finite("tau_d", self.tau_d)
         if np.shape(self.cost_window) != (2,):
             raise ValueError("cost_window must be a pair (t_start, t_end)")
+        check_number("cost_window", self.cost_window)
+        w0, w1 = (float(w) for w in np.asarray(self.cost_window, float))
+        first = math.ceil(w0 / self.dt - 1e-9) if math.isfinite(w0) else math.inf  # first step in the window
+        if not (0.0 <= w0 < w1) or first >= self.steps or first * self.dt >= w1:
+            raise ValueError(f"cost_window must satisfy 0 <= t_start < t_end and hold at least one step of the "
+                             f"horizon [0, {self.duration:g}) (got {tuple(np.asarray(self.cost_window).tolist())})")
         check_positive("state_bound", self.state_bound)
         if self.chatter_jump is not None:
             check_shape("chatter_jump", self.chatter_jump, n)
@@ -168,7 +181,7 @@ def _cast(tree, dtype):
 
 def _check_gains(gains, n):
     if not isinstance(gains, Gains):
-        raise ValueError(f"gains must be a jaxarm Gains (got {type(gains).__name__})")
+        raise TypeError(f"gains must be a jaxarm Gains (got {type(gains).__name__})")
     for k in ("kp", "kv", "ki"):
         check_shape(f"gains.{k}", getattr(gains, k), n)
         check_finite(f"gains.{k}", getattr(gains, k))
@@ -361,7 +374,7 @@ _run_jit = jax.jit(_run, static_argnames=("record",))
 
 def _validated(sim, gains):
     if not isinstance(sim, Simulation):
-        raise ValueError(f"sim must be a jaxarm Simulation (got {type(sim).__name__})")
+        raise TypeError(f"sim must be a jaxarm Simulation (got {type(sim).__name__})")
     _check_gains(gains, sim.plant.n_joints)
 
 
@@ -430,12 +443,14 @@ def evaluate_batch(
 def batch_gains(gains: Gains) -> Gains:
     """Give every gain leaf the common leading batch axis (scalars are broadcast)."""
     if not isinstance(gains, Gains):
-        raise ValueError(f"gains must be a jaxarm Gains (got {type(gains).__name__})")
+        raise TypeError(f"gains must be a jaxarm Gains (got {type(gains).__name__})")
     leaves = {k: jnp.asarray(getattr(gains, k)) for k in ("kp", "kv", "ki")}
     sizes = sorted({a.shape[0] for a in leaves.values() if a.ndim > 0})
     if len(sizes) != 1:
         raise ValueError(f"batched gains need one common leading batch size (got sizes {sizes})")
     (b,) = sizes
+    if b == 0:
+        raise ValueError("gains: the batch is empty (leading axis of length 0)")
     return Gains(**{k: a if a.ndim > 0 else jnp.full((b,), a) for k, a in leaves.items()})
 
 

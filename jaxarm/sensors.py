@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxarm._pytree import check_positive, check_shape, pytree_dataclass
+from jaxarm._pytree import check_number, check_positive, check_shape, pytree_dataclass
 
 VELOCITY_SOURCES = ("measured", "difference")
 
@@ -76,6 +76,7 @@ class Sensor:
         if self.velocity == "difference" and self.rate_noise_std is not None:
             raise ValueError("sensor.rate_noise_std applies to a measured rate; velocity='difference' has none")
         concrete = not isinstance(self.delay, jax.core.Tracer)
+        check_number("sensor.delay", self.delay)
         if concrete:
             d = np.asarray(self.delay)
             if d.shape != () or d.dtype.kind not in "iuf" or d != np.round(d) or d < 0:

@@ -101,7 +101,7 @@ def test_resume_gives_the_same_gains_as_an_uninterrupted_run(tmp_path):
     cfg = TuneConfig(out=str(tmp_path / "split"), **SHORT)
     with pytest.raises(Interrupted):
         tune(cfg, log=quiet, stop_after=4)
-    assert os.path.exists(tmp_path / "split" / "checkpoint.pkl")
+    assert os.path.exists(tmp_path / "split" / "checkpoint.npz")
     lines = []
     resumed = tune(cfg, log=lines.append)
     assert any("resuming from iteration 4" in s for s in lines)
@@ -134,7 +134,7 @@ def test_cli_writes_json_plots_and_a_repeatable_config(tmp_path, capsys):
     # the written config repeats the run
     again = tmp_path / "again"
     cfg = TuneConfig.from_toml(str(out / "config.toml"))
-    assert cfg == TuneConfig.from_dict({**r["config"]})
+    assert cfg == TuneConfig.from_dict({k: v for k, v in r["config"].items() if k != "out"})
     assert main(["--config", str(out / "config.toml"), "--out", str(again), "--quiet"]) == 0
     r2 = json.loads((again / "result.json").read_text())
     assert r2["tuned"]["gains"] == r["tuned"]["gains"]

@@ -22,6 +22,16 @@ OPTIMIZERS = ("adam", "adamw", "sgd", "rmsprop")
 SCHEDULES = ("constant", "cosine", "exponential")
 GRAD_MODES = ("auto", "forward", "reverse")
 SATURATION_MODELS = ("smooth", "hard")
+LR_MAX = 10.0
+SPREAD_MAX = 5.0
+MAX_DELAY = 1000
+MAX_ITERATIONS = 10**6
+MAX_STARTS = 65536
+MAX_STEPS = 10**7  # plant steps per rollout
+FLOAT32_MAX = 3.4028234663852886e38
+FLOAT32_CHECKED = ("kp", "kv", "ki", "u_max", "disturbance", "target", "x0", "amplitude", "offset", "phase",
+                   "m1", "m2", "a1", "a2", "g", "payload", "fv", "rate_limit", "chatter_jump", "effort_weight",
+                   "torque_weight", "quantum", "noise", "rate_noise")
 
 
 @dataclass
@@ -92,18 +102,31 @@ class TuneConfig:
     out: str = "runs/tune"
 
     def validate(self) -> "TuneConfig":
-        def one_of(name, options):
-            if getattr(self, name) not in options:
-                raise ValueError(f"{name} must be one of {sorted(options)} (got {getattr(self, name)!r})")
-
-        def positive(name, allow_zero=False, upper=math.inf):
+        """Check every field; raises ValueError naming the field and its accepted range."""
+        def number(name):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
                 raise ValueError(f"{name} must be a number (got {v!r})")
+            return v
+
+        def one_of(name, options):
+            v = getattr(self, name)
+            if not isinstance(v, str) or v not in options:
+                raise ValueError(f"{name} must be one of {sorted(options)} (got {v!r})")
+
+        def positive(name, allow_zero=False, upper=math.inf, allow_inf=False):
+            v = number(name)
             lo_ok = v >= 0 if allow_zero else v > 0
-            if not (lo_ok and v <= upper) or math.isnan(v):
+            hi_ok = v <= upper and (allow_inf or math.isfinite(v))
+            if not (lo_ok and hi_ok):
                 lo = "[0" if allow_zero else "(0"
-                raise ValueError(f"{name} must be in {lo}, {upper:g}] (got {v})")
+                hi = "inf]" if allow_inf else (f"{upper:g}]" if math.isfinite(upper) else "inf)")
+                raise ValueError(f"{name} must be in {lo}, {hi} (got {v})")
+
+        def integer(name, lo, hi):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ValueError(f"{name} must be an integer in [{lo}, {hi}] (got {v!r})")
 
         def vector(name, lengths, check=None):
             v = getattr(self, name)
@@ -115,34 +138,39 @@ class TuneConfig:
                 if check is not None and not check(x):
                     raise ValueError(f"{name} {check.__doc__} (got {v!r})")
 
-        one_of("law", LAWS)
-        one_of("antiwindup", SCHEMES)
-        one_of("trajectory", TRAJECTORIES)
-        one_of("cost", ERROR_TERMS)
-        one_of("optimizer", OPTIMIZERS)
-        one_of("schedule", SCHEDULES)
-        one_of("grad_mode", GRAD_MODES)
-        one_of("train_saturation", SATURATION_MODELS)
-        one_of("velocity", VELOCITY_SOURCES)
-        for name in ("horizon", "dt", "move_time", "lr", "clip", "tracking_time", "control_period", "period",
-                     "m1", "m2", "a1", "a2", "rate_limit"):
+        for name, options in (("law", LAWS), ("antiwindup", SCHEMES), ("trajectory", TRAJECTORIES),
+                              ("cost", ERROR_TERMS), ("optimizer", OPTIMIZERS), ("schedule", SCHEDULES),
+                              ("grad_mode", GRAD_MODES), ("train_saturation", SATURATION_MODELS),
+                              ("velocity", VELOCITY_SOURCES)):
+            one_of(name, options)
+        for name in ("per_joint", "routh", "float64"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false (got {getattr(self, name)!r})")
+        for name in ("horizon", "dt", "move_time", "tracking_time", "control_period", "period",
+                     "m1", "m2", "a1", "a2"):
             positive(name)
-        for name in ("quantum", "noise", "rate_noise", "lag", "chatter_jump"):
+        positive("rate_limit", allow_inf=True)
+        positive("lr", upper=LR_MAX)  # a step on log-gains: e^10 is already a factor of 22,000
+        positive("clip", upper=1e6)
+        positive("spread", allow_zero=True, upper=SPREAD_MAX)
+        positive("alpha", allow_zero=True, upper=1.0)
+        for name in ("quantum", "noise", "rate_noise", "lag", "chatter_jump", "effort_weight", "torque_weight"):
             positive(name, allow_zero=True)
-        if not (isinstance(self.g, (int, float)) and not isinstance(self.g, bool) and math.isfinite(self.g)):
+        if not math.isfinite(number("g")):
             raise ValueError(f"g must be a finite number (got {self.g!r})")
-        if isinstance(self.payload, bool) or not isinstance(self.payload, (int, float)) or not (
-                -self.m2 < self.payload < math.inf):
+        if not -self.m2 < number("payload") < math.inf:
             raise ValueError(f"payload must be in (-m2, inf) = ({-self.m2:g}, inf) kg (got {self.payload!r})")
-        if isinstance(self.rate_pole, bool) or not isinstance(self.rate_pole, (int, float)) or not (
-                0 <= self.rate_pole < 1):
+        if not 0 <= number("rate_pole") < 1:
             raise ValueError(f"rate_pole must be in [0, 1) (got {self.rate_pole!r})")
         if self.rate_noise > 0 and self.velocity == "difference":
             raise ValueError("rate_noise applies to a measured rate; velocity 'difference' has none")
-        for name in ("delay", "noise_seed"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"{name} must be an integer >= 0 (got {v!r})")
+        integer("delay", 0, MAX_DELAY)
+        integer("noise_seed", 0, 2**32 - 1)
+        integer("seed", 0, 2**32 - 1)
+        integer("iterations", 1, MAX_ITERATIONS)
+        integer("starts", 1, MAX_STARTS)
+        integer("eval_every", 1, MAX_ITERATIONS)
+        integer("checkpoint_every", 1, MAX_ITERATIONS)
         ratio = self.control_period / self.dt
         if abs(ratio - round(ratio)) > 1e-9 * max(ratio, 1) or round(ratio) < 1:
             raise ValueError(f"dt must divide control_period a whole number of times (>= 1) "
@@ -151,15 +179,9 @@ class TuneConfig:
         if abs(samples - round(samples)) > 1e-9 * max(samples, 1) or round(samples) < 1:
             raise ValueError(f"horizon must be a whole number (>= 1) of control periods "
                              f"(got horizon={self.horizon:g}, control_period={self.control_period:g})")
-        positive("alpha", allow_zero=True, upper=1.0)
-        for name in ("effort_weight", "torque_weight", "spread"):
-            positive(name, allow_zero=True)
-        for name in ("iterations", "starts", "eval_every", "checkpoint_every"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1 (got {v!r})")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
-            raise ValueError(f"seed must be an integer (got {self.seed!r})")
+        if self.horizon / self.dt > MAX_STEPS:
+            raise ValueError(f"dt must leave at most {MAX_STEPS:.0e} plant steps per rollout "
+                             f"(got horizon/dt = {self.horizon / self.dt:.3g}); use dt >= {self.horizon / MAX_STEPS:g}")
 
         def pos(x):
             """must be in (0, inf]"""
@@ -183,12 +205,23 @@ class TuneConfig:
         vector("window", (2,))
         if not (0 <= self.window[0] < self.window[1]):
             raise ValueError(f"window must satisfy 0 <= start < end (got {self.window})")
+        first_step = math.ceil(self.window[0] / self.dt - 1e-9)
+        if self.window[0] >= self.horizon or first_step * self.dt >= self.window[1]:
+            raise ValueError(f"window must hold at least one plant step of the horizon [0, {self.horizon:g}) s "
+                             f"(got {self.window})")
         vector("x0", (0, 4), finite)
         for name in ("kp", "kv", "ki"):
             vector(name, (1, 2), gain)
-        for name in ("per_joint", "routh", "float64"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name} must be true or false (got {getattr(self, name)!r})")
+        if self.routh and not LAWS[self.law].integrating:
+            raise ValueError(f"routh bounds ki, and law {self.law!r} has no integral term: drop routh or "
+                             "choose an integrating law")
+        if not self.float64:  # what float32 cannot hold would become inf only after the whole run
+            for name in FLOAT32_CHECKED:
+                v = getattr(self, name)
+                for x in (v if isinstance(v, list) else [v]):
+                    if math.isfinite(x) and abs(x) > FLOAT32_MAX:
+                        raise ValueError(f"{name} = {x:g} overflows float32 (|x| <= {FLOAT32_MAX:.3g}); "
+                                         "use float64 or a smaller value")
         if not isinstance(self.out, str) or not self.out:
             raise ValueError("out must be a folder path")
         return self
@@ -207,7 +240,7 @@ class TuneConfig:
         unbounded = {"inf": math.inf, "-inf": -math.inf}  # how result.json writes them (strict JSON)
         for k, v in d.items():
             default = getattr(base, k)
-            if isinstance(default, float) and v in unbounded:
+            if isinstance(default, float) and isinstance(v, str) and v in unbounded:
                 v = unbounded[v]
             if isinstance(default, list) and isinstance(v, list):
                 v = [unbounded.get(x, x) if isinstance(x, str) else x for x in v]
@@ -215,7 +248,7 @@ class TuneConfig:
                 v = [v]
             if isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):
                 v = float(v)
-            if isinstance(default, list):
+            if isinstance(default, list) and isinstance(v, list):
                 v = [float(x) if isinstance(x, int) and not isinstance(x, bool) else x for x in v]
             vals[k] = v
         return cls(**vals)
@@ -227,6 +260,12 @@ class TuneConfig:
                 d = tomllib.load(f)
         except FileNotFoundError:
             raise ValueError(f"config file {path!r} does not exist") from None
+        except IsADirectoryError:
+            raise ValueError(f"config file {path!r} is a directory, not a TOML file") from None
+        except OSError as exc:
+            raise ValueError(f"config file {path!r} cannot be read: {exc.strerror or exc}") from None
+        except UnicodeDecodeError:
+            raise ValueError(f"config file {path!r} is not valid TOML: not UTF-8 text") from None
         except tomllib.TOMLDecodeError as exc:
             raise ValueError(f"config file {path!r} is not valid TOML: {exc}") from None
         return cls.from_dict(d, source=f"config file {path!r}")
@@ -248,5 +287,8 @@ def _toml_value(v: Any) -> str:
     raise TypeError(f"cannot write {v!r} as TOML")
 
 
-def to_toml(cfg: TuneConfig) -> str:
-    return "".join(f"{k} = {_toml_value(v)}\n" for k, v in cfg.to_dict().items())
+def to_toml(cfg: TuneConfig, **overrides) -> str:
+    """The configuration as TOML, without ``out`` (so a repeat names its own folder), with ``overrides``."""
+    d = {**cfg.to_dict(), **overrides}
+    d.pop("out")
+    return "".join(f"{k} = {_toml_value(v)}\n" for k, v in d.items())

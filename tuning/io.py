@@ -1,18 +1,35 @@
-"""Atomic file writes: a killed run never leaves a half-written file."""
+"""Files of a tuning run: atomic writes, strict JSON, a folder lock, checkpoints that cannot run code.
+
+A killed run never leaves a half-written file (every write goes to a unique
+temporary name in the same folder and is renamed into place); a second run on
+a folder in use is refused (a lock holding the owner's pid, taken over when
+that process no longer exists, so a killed run does not leave it stuck); a
+checkpoint is an ``.npz`` of plain arrays read with ``allow_pickle=False``,
+with the run's state as JSON inside it, so a checkpoint from an untrusted
+folder cannot execute anything, and a damaged one is reported as such.
+"""
 
 from __future__ import annotations
 
+import glob
+import hashlib
+import io
 import json
 import math
 import os
-import pickle
 import tempfile
+
+import numpy as np
+
+TMP_PREFIX = ".tmp-"
+LOCK = ".lock"
+CHECKPOINT_FORMAT = 1
 
 
 def write_atomic(path: str, data: bytes) -> None:
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=TMP_PREFIX, suffix=os.path.basename(path))
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
@@ -45,10 +62,122 @@ def write_text(path: str, text: str) -> None:
     write_atomic(path, text.encode())
 
 
-def write_pickle(path: str, obj) -> None:
-    write_atomic(path, pickle.dumps(obj))
+def write_figure(fig, path: str, dpi: int = 120) -> None:
+    """Render a matplotlib figure in memory and write it atomically as PNG."""
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=dpi, format="png")
+    write_atomic(path, buf.getvalue())
 
 
-def read_pickle(path: str):
-    with open(path, "rb") as f:
-        return pickle.load(f)
+def prepare_folder(path: str) -> None:
+    """Create ``path`` if needed and check it can be written, before anything is computed."""
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise ValueError(f"out: {path!r} exists and is not a folder")
+    try:
+        os.makedirs(path, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=path, prefix=TMP_PREFIX, suffix="probe")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ValueError(f"out: cannot write to folder {path!r}: {exc.strerror or exc}") from None
+
+
+def remove_leftovers(path: str) -> list:
+    """Delete temporary files a killed run left in ``path``; returns their names."""
+    gone = []
+    for p in glob.glob(os.path.join(glob.escape(path), TMP_PREFIX + "*")):
+        try:
+            os.unlink(p)
+            gone.append(os.path.basename(p))
+        except OSError:
+            pass
+    return gone
+
+
+_held: dict = {}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+class FolderLock:
+    """Exclusive use of a run folder by this process (re-entrant within it).
+
+    The lock file holds the owner's pid; a lock whose process is gone (a
+    killed run) is taken over.
+    """
+
+    def __init__(self, folder: str):
+        self.path = os.path.join(os.path.abspath(folder), LOCK)
+
+    def __enter__(self):
+        if self.path in _held:
+            _held[self.path] += 1
+            return self
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                try:
+                    with open(self.path) as f:
+                        pid = int(f.read().strip() or 0)
+                except (OSError, ValueError):
+                    pid = 0
+                if pid and pid != os.getpid() and _alive(pid):
+                    raise ValueError(f"out: {os.path.dirname(self.path)!r} is in use by another run (pid {pid}); "
+                                     "wait for it to finish or choose another --out") from None
+                try:
+                    os.unlink(self.path)  # stale: its run was killed
+                except FileNotFoundError:
+                    pass
+                continue
+            with os.fdopen(fd, "w") as f:
+                f.write(str(os.getpid()))
+            _held[self.path] = 1
+            return self
+        raise ValueError(f"out: could not take the lock {self.path!r}")
+
+    def __exit__(self, *exc):
+        _held[self.path] -= 1
+        if not _held[self.path]:
+            del _held[self.path]
+            try:
+                os.unlink(self.path)
+            except FileNotFoundError:
+                pass
+        return False
+
+
+def config_hash(key: dict) -> str:
+    return hashlib.sha256(json.dumps(strict(key), sort_keys=True).encode()).hexdigest()
+
+
+def write_checkpoint(path: str, meta: dict, arrays: dict) -> None:
+    """One ``.npz``: the arrays, and ``meta`` (with the format version) as UTF-8 JSON."""
+    meta = {"format": CHECKPOINT_FORMAT, **meta}
+    blob = np.frombuffer(json.dumps(strict(meta), allow_nan=False).encode(), dtype=np.uint8)
+    buf = io.BytesIO()
+    np.savez(buf, __meta__=blob, **{k: np.asarray(v) for k, v in arrays.items()})
+    write_atomic(path, buf.getvalue())
+
+
+def read_checkpoint(path: str) -> tuple[dict, dict]:
+    """(meta, arrays) of a checkpoint; ValueError naming the file and pointing at --fresh if it is damaged."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        meta = json.loads(arrays.pop("__meta__").tobytes().decode())
+        if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"unknown checkpoint format {meta.get('format') if isinstance(meta, dict) else meta!r}")
+    except Exception as exc:  # truncated, empty, garbage, a pickle, another format
+        reason = str(exc) or type(exc).__name__
+        raise ValueError(f"out: the checkpoint {path!r} is damaged or not a checkpoint of this version ({reason}); "
+                         "rerun with --fresh to start over") from None
+    return meta, arrays

@@ -7,15 +7,15 @@ starting from the book's kp = 2500, kv = 100, ki = 1000.
 
 from __future__ import annotations
 
+# Only the standard library at import: JAX starts inside main(), where a Ctrl-C
+# during start-up is held back and answered with exit code 130.
 import argparse
 import math
 import os
+import signal
 import sys
 
-from tuning.config import (
-    GRAD_MODES, OPTIMIZERS, SATURATION_MODELS, SCHEDULES, TRAJECTORIES, TuneConfig, to_toml,
-)
-from tuning.costs import ERROR_TERMS
+PROG = "python -m tuning.optimize"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -34,10 +34,12 @@ def _vector(text):
 def build_parser() -> argparse.ArgumentParser:
     from jaxarm.antiwindup import SCHEMES
     from jaxarm.controllers import LAWS
+    from tuning.config import GRAD_MODES, OPTIMIZERS, SATURATION_MODELS, SCHEDULES, TRAJECTORIES, TuneConfig
+    from tuning.costs import ERROR_TERMS
 
     d = TuneConfig()
     p = _Parser(
-        prog="python -m tuning.optimize",
+        prog=PROG,
         description=__doc__.split("\n\n", 1)[1].strip(),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         argument_default=argparse.SUPPRESS,
@@ -117,7 +119,10 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def config_from_args(argv) -> tuple[TuneConfig, argparse.Namespace]:
+def config_from_args(argv):
+    """(TuneConfig, flags) from the command line and an optional --config file."""
+    from tuning.config import TuneConfig
+
     args = build_parser().parse_args(argv)
     given = vars(args).copy()
     flags = {k: given.pop(k, False) for k in ("fresh", "quiet")}
@@ -190,40 +195,75 @@ def format_report(r: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
-    try:
-        cfg, flags = config_from_args(argv)
-    except SystemExit as exc:  # --help, or an argparse error already printed
-        return int(exc.code or 0)
-    except ValueError as exc:
-        sys.stderr.write(f"python -m tuning.optimize: error: {exc}\n")
-        return 2
-    from jaxarm.parallel import use_host_cores
-    from tuning import io, plots
-    from tuning.tuner import tune
+def _error(message) -> int:
+    sys.stderr.write(f"{PROG}: error: {message}\n")
+    return 2
 
-    use_host_cores()  # one CPU device per core: the starts run in parallel
+
+def _hold_sigint(seen: list):
+    """Note a Ctrl-C instead of raising it (while JAX starts); returns the function that restores it."""
+    try:
+        previous = signal.signal(signal.SIGINT, lambda *_: seen.append(True))
+    except ValueError:  # not the main thread: nothing to hold
+        return lambda: None
+    return lambda: signal.signal(signal.SIGINT, previous)
+
+
+def main(argv=None) -> int:
+    seen: list = []
+    restore = _hold_sigint(seen)
+    try:
+        try:
+            cfg, flags = config_from_args(argv)
+        except SystemExit as exc:  # --help, or an argparse error already printed
+            return int(exc.code or 0)
+        except ValueError as exc:
+            return _error(exc)
+        import jax
+
+        from jaxarm.parallel import use_host_cores
+
+        use_host_cores()  # one CPU device per core: the starts run in parallel
+        jax.devices()  # start the backend now, with Ctrl-C held
+    finally:
+        restore()
+    if seen:
+        sys.stderr.write("interrupted before the run started; nothing was written\n")
+        return 130
+    try:
+        return _run(cfg, flags)
+    except ValueError as exc:
+        return _error(exc)
+    except KeyboardInterrupt:
+        from tuning.tuner import CHECKPOINT
+
+        if os.path.exists(os.path.join(cfg.out, CHECKPOINT)):
+            sys.stderr.write(f"interrupted: rerun the same command to resume from the checkpoint in {cfg.out}\n")
+        else:
+            sys.stderr.write("interrupted before the first checkpoint; nothing to resume\n")
+        return 130
+
+
+def _run(cfg, flags) -> int:
+    from tuning import io, plots
+    from tuning.config import to_toml
+    from tuning.tuner import OUTPUTS, tune
 
     log = (lambda s: None) if flags.quiet else (lambda s: print(s, flush=True))
-    try:
-        result = tune(cfg, fresh=flags.fresh, log=log)
-    except ValueError as exc:
-        sys.stderr.write(f"python -m tuning.optimize: error: {exc}\n")
-        return 2
-    except KeyboardInterrupt:
-        sys.stderr.write(f"interrupted: rerun the same command to resume from the last checkpoint in {cfg.out}\n")
-        return 130
-    traces = result.pop("_traces")
-    os.makedirs(cfg.out, exist_ok=True)
-    files = {"result": "result.json", "config": "config.toml", "cost_plot": "cost_history.png",
-             "tracking_plot": "tracking.png"}
-    result["files"] = files
-    plots.cost_history(result, os.path.join(cfg.out, files["cost_plot"]))
-    plots.tracking(result, traces, os.path.join(cfg.out, files["tracking_plot"]))
-    io.write_text(os.path.join(cfg.out, files["config"]), to_toml(cfg))
-    io.write_json(os.path.join(cfg.out, files["result"]), result)
+    notice = lambda s: sys.stderr.write(s + "\n") if flags.quiet else print(s, flush=True)  # noqa: E731
+    io.prepare_folder(cfg.out)
+    with io.FolderLock(cfg.out):  # held through the final writes, not only the optimisation
+        result = tune(cfg, fresh=flags.fresh, log=log, notice=notice)
+        traces = result.pop("_traces")
+        result["files"] = dict(OUTPUTS)
+        path = lambda key: os.path.join(cfg.out, OUTPUTS[key])  # noqa: E731
+        plots.cost_history(result, path("cost_plot"))
+        plots.tracking(result, traces, path("tracking_plot"))
+        # the mode that ran, and no folder: `--config config.toml --out elsewhere` repeats the run elsewhere
+        io.write_text(path("config"), to_toml(cfg, grad_mode=result["grad_mode"]))
+        io.write_json(path("result"), result)
     print(format_report(result))
-    print(f"wrote {', '.join(os.path.join(cfg.out, f) for f in files.values())}")
+    print(f"wrote {', '.join(path(k) for k in OUTPUTS)}")
     return 0
 
 

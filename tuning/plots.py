@@ -2,20 +2,20 @@
 
 from __future__ import annotations
 
-import os
-
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from tuning import io  # noqa: E402
+
 
 def _save(fig, path):
-    tmp = os.path.join(os.path.dirname(path), ".tmp-" + os.path.basename(path))
-    fig.savefig(tmp, dpi=120, format="png")
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        io.write_figure(fig, path)
+    finally:
+        plt.close(fig)
 
 
 def cost_history(result: dict, path: str) -> None:

@@ -27,7 +27,10 @@ from tuning.config import TuneConfig
 from tuning.params import as_dict, to_gains
 from tuning.problem import Problem, batched_cost, batched_value_and_grad, build_problem, choose_grad_mode
 
-CHECKPOINT = "checkpoint.pkl"
+CHECKPOINT = "checkpoint.npz"
+LEGACY_CHECKPOINT = "checkpoint.pkl"  # older versions pickled; never loaded
+OUTPUTS = {"result": "result.json", "config": "config.toml", "cost_plot": "cost_history.png",
+           "tracking_plot": "tracking.png"}
 
 
 class Interrupted(Exception):
@@ -54,22 +57,57 @@ def initial_thetas(problem: Problem, cfg: TuneConfig) -> np.ndarray:
 
 
 def _resume_key(cfg: TuneConfig) -> dict:
+    """What must match for a checkpoint to be resumed: everything but the folder and the gradient mode
+    (a resumed run keeps the mode it was started with)."""
     d = cfg.to_dict()
     d.pop("out")
+    d.pop("grad_mode")
     return d
 
 
-def _load_checkpoint(cfg: TuneConfig) -> Optional[dict]:
+def _load_checkpoint(cfg: TuneConfig, opt_state_like) -> Optional[dict]:
+    """The saved state of a run of ``cfg`` in ``cfg.out``, or None; ValueError if it is damaged or foreign."""
     path = os.path.join(cfg.out, CHECKPOINT)
     if not os.path.exists(path):
         return None
-    ck = io.read_pickle(path)
-    if ck.get("key") != _resume_key(cfg):
+    meta, arrays = io.read_checkpoint(path)
+    if meta.get("config_hash") != io.config_hash(_resume_key(cfg)):
         raise ValueError(
             f"out: {cfg.out!r} holds a checkpoint of a different configuration; "
             "use --fresh to discard it or choose another --out"
         )
-    return ck
+    leaves, treedef = jax.tree.flatten(opt_state_like)
+    try:
+        opt_leaves = [arrays[f"opt_state_{i}"] for i in range(len(leaves))]
+        if [a.shape for a in opt_leaves] != [np.shape(x) for x in leaves]:
+            raise KeyError("optimiser state of another shape")
+        state = {k: meta[k] for k in ("iteration", "mode", "timings", "history", "elapsed")}
+        state["best"] = {**meta["best"], "theta": arrays["best_theta"]}
+        state["thetas"] = arrays["thetas"]
+        state["opt_state"] = jax.tree.unflatten(treedef, opt_leaves)
+    except KeyError as exc:
+        raise ValueError(f"out: the checkpoint {path!r} is damaged ({exc}); rerun with --fresh to start over") from None
+    return state
+
+
+def _save_checkpoint(cfg: TuneConfig, state: dict) -> None:
+    leaves = jax.tree.leaves(state["opt_state"])
+    meta = {k: state[k] for k in ("iteration", "mode", "timings", "history", "elapsed")}
+    meta["best"] = {k: v for k, v in state["best"].items() if k != "theta"}
+    meta["config_hash"] = io.config_hash(_resume_key(cfg))
+    arrays = {"thetas": np.asarray(state["thetas"]), "best_theta": np.asarray(state["best"]["theta"]),
+              **{f"opt_state_{i}": np.asarray(x) for i, x in enumerate(leaves)}}
+    io.write_checkpoint(os.path.join(cfg.out, CHECKPOINT), meta, arrays)
+
+
+def _clear_outputs(out: str) -> None:
+    """Remove a previous run's results and state, so the folder never shows results of one
+    configuration beside the state of another."""
+    for name in (*OUTPUTS.values(), CHECKPOINT):
+        try:
+            os.unlink(os.path.join(out, name))
+        except FileNotFoundError:
+            pass
 
 
 def deployability(summary: ja.Summary) -> dict:
@@ -138,26 +176,38 @@ def tune(
     *,
     fresh: bool = False,
     log: Callable[[str], None] = print,
+    notice: Optional[Callable[[str], None]] = None,
     stop_after: Optional[int] = None,
 ) -> dict:
-    """Run the tuning job of ``cfg``; returns the result dict (also written to ``cfg.out``).
+    """Run the tuning job of ``cfg``; returns the result dict (checkpoints go to ``cfg.out``).
 
     ``stop_after`` (for tests) raises :class:`Interrupted` once that many
     iterations have run and been checkpointed, as a killed run would stop.
+    The folder is checked and locked before anything is computed.  ``notice``
+    (default ``log``) gets the lines a quiet run still shows: resuming,
+    infeasible, leftovers removed.
     """
+    cfg.validate()
+    io.prepare_folder(cfg.out)
+    with io.FolderLock(cfg.out):
+        return _tune(cfg, fresh=fresh, log=log, notice=notice or log, stop_after=stop_after)
+
+
+def _tune(cfg, *, fresh, log, notice, stop_after):
     t_start = time.perf_counter()
+    leftovers = io.remove_leftovers(cfg.out)
+    if leftovers:
+        notice(f"removed {len(leftovers)} temporary file(s) an interrupted run left in {cfg.out}")
+    if os.path.exists(os.path.join(cfg.out, LEGACY_CHECKPOINT)):
+        notice(f"ignoring {LEGACY_CHECKPOINT} in {cfg.out}: an older version's pickle, never loaded (it could run code)")
     problem = build_problem(cfg)
     feasible = analysis.feasibility(problem.final)
     if not feasible["feasible"]:
-        log(f"infeasible: the trajectory needs peak torques {np.round(feasible['required'], 2).tolist()} N m "
+        notice(f"infeasible: the trajectory needs peak torques {np.round(feasible['required'], 2).tolist()} N m "
             f"against limits {feasible['u_max']} N m; no gains can track it exactly (tuning the best effort)")
     dtype = jnp.float64 if cfg.float64 else jnp.float32
     opt = make_optimizer(cfg)
     final_cost = batched_cost(problem.final, problem.space, problem.spec)
-    ck = None if fresh else _load_checkpoint(cfg)
-    if fresh and os.path.exists(os.path.join(cfg.out, CHECKPOINT)):
-        os.unlink(os.path.join(cfg.out, CHECKPOINT))
-
     sharding = batch_sharding(cfg.starts)  # the starts split over all devices (cores)
     place = (lambda tree: tree) if sharding is None else (lambda tree: jax.device_put(tree, sharding))
 
@@ -171,9 +221,11 @@ def tune(
         return step.lower(thetas, opt_state).compile()
 
     t_compile = time.perf_counter()
+    thetas = place(jnp.asarray(initial_thetas(problem, cfg), dtype))
+    opt_state = place(jax.vmap(opt.init)(thetas))
+    ck = None if fresh else _load_checkpoint(cfg, opt_state)
     if ck is None:
-        thetas = place(jnp.asarray(initial_thetas(problem, cfg), dtype))
-        opt_state = place(jax.vmap(opt.init)(thetas))
+        _clear_outputs(cfg.out)
         if cfg.grad_mode == "auto":
             # each mode's whole optimiser step is compiled and timed; the faster is kept as compiled
             mode, step, timings = choose_grad_mode(
@@ -191,21 +243,20 @@ def tune(
             "elapsed": 0.0,
         }
     else:
-        state = ck["state"]
+        state = ck
         state["thetas"] = place(jnp.asarray(state["thetas"], dtype))
-        state["opt_state"] = place(jax.tree.map(jnp.asarray, state["opt_state"]))
+        state["opt_state"] = place(jax.tree.map(lambda a, like: jnp.asarray(a, like.dtype), state["opt_state"],
+                                                opt_state))
         mode = state["mode"]
         step = compiled_step(batched_value_and_grad(problem, mode), state["thetas"], state["opt_state"])
         final_cost(state["thetas"]).block_until_ready()
-        log(f"resuming from iteration {state['iteration']} in {cfg.out} (gradient mode {mode})")
+        notice(f"resuming from iteration {state['iteration']} in {cfg.out} (gradient mode {mode}; "
+               "--fresh starts over)")
     # compiling (and, with --grad-mode auto, timing both modes' steps)
     compile_s = time.perf_counter() - t_compile
 
     def save():
-        snap = dict(state)
-        snap["thetas"] = np.asarray(state["thetas"])
-        snap["opt_state"] = jax.tree.map(np.asarray, state["opt_state"])
-        io.write_pickle(os.path.join(cfg.out, CHECKPOINT), {"key": _resume_key(cfg), "state": snap})
+        _save_checkpoint(cfg, state)
 
     # Rollout accounting: a forward-mode value-and-gradient propagates the
     # primal and one tangent per parameter, so it counts as 1 + P rollouts.
@@ -252,7 +303,7 @@ def tune(
         report["checks"] = checks_report(problem, gains)
     h0 = np.asarray(h["eval_cost"][0])
     result = {
-        "config": cfg.to_dict(),
+        "config": {**cfg.to_dict(), "grad_mode": state["mode"]},  # the mode that ran
         "versions": versions(),
         "device": str(jax.devices()[0]),
         "grad_mode": state["mode"],
@@ -271,5 +322,10 @@ def tune(
 def versions() -> dict:
     import matplotlib
 
-    return {"jaxarm": ja.__version__, "jax": jax.__version__, "optax": optax.__version__,
-            "numpy": np.__version__, "matplotlib": matplotlib.__version__}
+    import platform
+
+    import jaxlib
+
+    return {"jaxarm": ja.__version__, "jax": jax.__version__, "jaxlib": jaxlib.__version__,
+            "optax": optax.__version__, "numpy": np.__version__, "matplotlib": matplotlib.__version__,
+            "python": platform.python_version()}
