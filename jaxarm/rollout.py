@@ -31,7 +31,9 @@ import numpy as np
 
 from jaxarm import actuator as act
 from jaxarm import sensors
-from jaxarm._pytree import check_finite, check_number, check_period, check_positive, check_scalar, check_shape, pytree_dataclass
+from jaxarm._pytree import (
+    check_finite, check_number, check_period, check_positive, check_scalar, check_shape, pytree_dataclass,
+)
 from jaxarm.actuator import SATURATIONS, SMOOTH_WIDTH, Actuator, saturate  # noqa: F401  (re-exported)
 from jaxarm.arm import RigidArm, TwoLinkArm
 from jaxarm.controllers import Controller, Gains, Observation
@@ -120,10 +122,10 @@ class Simulation:
         if self.saturation not in SATURATIONS:
             raise ValueError(f"saturation must be one of {SATURATIONS} (got {self.saturation!r})")
         if not isinstance(self.sensor, Sensor):
-            raise ValueError(f"sensor must be a jaxarm Sensor (got {type(self.sensor).__name__})")
+            raise TypeError(f"sensor must be a jaxarm Sensor (got {type(self.sensor).__name__})")
         self.sensor.check_joints(n)
         if not isinstance(self.actuator, Actuator):
-            raise ValueError(f"actuator must be a jaxarm Actuator (got {type(self.actuator).__name__})")
+            raise TypeError(f"actuator must be a jaxarm Actuator (got {type(self.actuator).__name__})")
         self.actuator.check_joints(n)
         check_shape("tau_d", self.tau_d, n)
         check_finite("tau_d", self.tau_d)
@@ -142,7 +144,7 @@ class Simulation:
         accs = dict(self.accumulators)
         for name, a in accs.items():
             if not isinstance(name, str) or not isinstance(a, Accumulator):
-                raise ValueError(f"accumulators must map names to jaxarm Accumulators (got {name!r}: {type(a).__name__})")
+                raise TypeError(f"accumulators must map names to jaxarm Accumulators (got {name!r}: {type(a).__name__})")
         object.__setattr__(self, "accumulators", tuple(sorted(accs.items())))
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"dtype must be 'float32' or 'float64' (got {self.dtype!r})")

@@ -172,9 +172,14 @@ def test_extra_accumulator_without_editing_the_loop():
         (lambda: sim_with(control_period=1.5e-3), "control_period"),
         (lambda: sim_with(sensor=ja.Sensor(noise_std=[1e-3, 1e-3, 1e-3])), "sensor.noise_std"),
         (lambda: sim_with(chatter_jump=0.0), "chatter_jump"),
-        (lambda: sim_with(accumulators={"x": 1}), "accumulators"),
     ],
 )
 def test_bad_sensor_and_actuator_settings_name_the_parameter(make, message):
     with pytest.raises(ValueError, match=message):
         make()
+
+
+@pytest.mark.parametrize("field, value", [("accumulators", {"x": 1}), ("sensor", 0.1), ("actuator", "fast")])
+def test_wrong_types_for_the_loop_parts_are_type_errors(field, value):
+    with pytest.raises(TypeError, match=field):
+        sim_with(**{field: value})

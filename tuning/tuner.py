@@ -135,13 +135,16 @@ def trace_report(sim: ja.Simulation, gains: ja.Gains) -> tuple[dict, ja.Trace]:
 
 
 def margins_report(sim: ja.Simulation, gains: ja.Gains) -> Optional[dict]:
-    """Worst-case sampled-loop margins over the arm's inertia range (see jaxarm.analysis.loop_margins)."""
+    """Worst-case sampled-loop margins over the motion's configurations (jaxarm.analysis.loop_margins)."""
     m = analysis.loop_margins(sim, gains)
     if m is None:
         return None
-    finite = lambda x: float(x) if np.isfinite(x) else None  # strict JSON: an infinite margin is null
-    return {k: (finite(v) if np.ndim(v) == 0 else [finite(x) for x in np.asarray(v, float)])
-            for k, v in ((k, np.asarray(v, float)) for k, v in m.items())}
+    finite = lambda x: float(x) if np.isfinite(x) else None  # an infinite margin is null  # noqa: E731
+    out = {}
+    for k, v in m.items():
+        v = np.asarray(v, float)
+        out[k] = finite(v) if v.ndim == 0 else [finite(x) for x in v]
+    return out
 
 
 def checks_report(problem: Problem, gains: ja.Gains) -> dict:
@@ -204,7 +207,7 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     feasible = analysis.feasibility(problem.final)
     if not feasible["feasible"]:
         notice(f"infeasible: the trajectory needs peak torques {np.round(feasible['required'], 2).tolist()} N m "
-            f"against limits {feasible['u_max']} N m; no gains can track it exactly (tuning the best effort)")
+               f"against limits {feasible['u_max']} N m; no gains can track it exactly (tuning the best effort)")
     dtype = jnp.float64 if cfg.float64 else jnp.float32
     opt = make_optimizer(cfg)
     final_cost = batched_cost(problem.final, problem.space, problem.spec)
