@@ -28,8 +28,12 @@ PROBLEMS = {
 }
 
 
+NOMINAL = dict(scenario_set="nominal", min_gain_margin=0.0, min_delay_margin=0, tv_weight=0.0, max_chatter=1.0)
+
+
 def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log):
-    base = dict(eval_every=1, out=f"{scratch}/tuner_{name}", grad_mode="forward")
+    # the plain tracking problems: one loop, no margin constraints (the robust default is compared elsewhere)
+    base = dict(eval_every=1, out=f"{scratch}/tuner_{name}", grad_mode="forward", **NOMINAL)
     if quick:
         base.update(horizon=1.0, iterations=6, starts=2)
     cfg = TuneConfig(**{**base, **overrides})

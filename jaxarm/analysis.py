@@ -8,6 +8,7 @@ coefficient arrays in descending powers along the last axis.
 from __future__ import annotations
 
 import functools
+from typing import Any, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -322,6 +323,26 @@ def _rho(A):
     return jnp.max(jnp.abs(jnp.linalg.eigvals(A)))
 
 
+def power_radius(A, squarings: int = 24):
+    """Spectral radius as lim ||A^N||^(1/N), N = 2^squarings, by normalised repeated squaring.
+
+    Matrix products only (no eigensolver call), so it runs wherever XLA runs,
+    inside sharded computations too, and is smooth to differentiate.  With
+    s_k = ||A_k||_F, A_{k+1} = (A_k / s_k)^2: log rho ~ sum_k 2^-k log s_k; the
+    bias is the transient factor C^(1/N) of a non-normal A (about 1e-6 relative
+    for N = 2^24 and C up to 1e7, e.g. a Jordan block's N^(m-1)).
+    """
+    def body(k, carry):
+        A, log_r = carry
+        s = jnp.sqrt(jnp.sum(A * A, axis=(-2, -1)))
+        s = jnp.where(s > 0, s, 1.0)
+        A = A / s[..., None, None]
+        return A @ A, log_r + jnp.log(s) * 2.0 ** (-k.astype(A.dtype))
+
+    _, log_r = jax.lax.fori_loop(0, squarings + 1, body, (A, jnp.zeros(A.shape[:-2], A.dtype)))
+    return jnp.exp(log_r)
+
+
 def spectral_radius(J, B, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pole=0.0, integral=True):
     """max |eig| of the sampled joint loop (< 1: stable), vectorised over broadcast J, B, gains, T."""
     _check_loop(delay, velocity)
@@ -482,6 +503,92 @@ def _law_kind(controller):
     return None
 
 
+class _Linear(NamedTuple):
+    Ad: Any  # (P, 2n, 2n) per configuration
+    Bd: Any  # (P, 2n, n)
+    T: Any
+    M: Any  # (P, n, n), b^-1 M(q) or I
+    qs: Any  # (P, n) configurations
+    B: Any  # (n,) damping credited, input units
+    kind: str
+    integral: bool
+
+
+def _gains(gains, n, integral, dtype):
+    vec = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (n,))  # noqa: E731
+    return vec(gains.kp), vec(gains.kv), (vec(gains.ki) if integral else jnp.zeros(n, dtype))
+
+
+def _linearised(sim, points, B) -> Optional[_Linear]:
+    """The ZOH-discretised linearised arm of ``sim`` at ``points`` configurations of its motion."""
+    kind = _law_kind(sim.controller)
+    if kind is None:
+        return None
+    n = sim.plant.n_joints
+    dtype = jnp.result_type(float)
+    vec = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (n,))  # noqa: E731
+    integral = bool(sim.controller.integrating)
+    qs = configurations(sim, points)
+    b = vec(sim.plant.input_gain())
+    if kind == "independent":
+        M = jax.vmap(sim.plant.mass_matrix)(qs.astype(dtype)) / b[:, None]  # b^-1 M: input units
+    else:
+        M = jnp.broadcast_to(jnp.eye(n, dtype=dtype), (qs.shape[0], n, n))
+    Bm = jnp.broadcast_to(jnp.diag(vec(B) / b), M.shape)
+    T = jnp.asarray(sim.period, dtype)
+    Ad, Bd = jax.vmap(lambda M, B: zoh_arm(M, B, T))(M, Bm)
+    return _Linear(Ad, Bd, T, M, qs, vec(B) / b, kind, integral)
+
+
+class SampledArm(NamedTuple):
+    """The linearised arm of a Simulation under ZOH at its control period, at configurations of its motion,
+    with its sensor's delay and rate source: what :func:`sampled_radius` closes with gains."""
+
+    Ad: Any  # (P, 2n, 2n)
+    Bd: Any  # (P, 2n, n)
+    T: float
+    delay: int
+    velocity: str
+    rate_pole: float
+    integral: bool
+
+
+def sampled_arm(sim, *, points: int = 16, B=0.0) -> Optional[SampledArm]:
+    """:class:`SampledArm` of ``sim`` (``None`` for a law outside the PD/PID family)."""
+    lin = _linearised(sim, points, B)
+    if lin is None:
+        return None
+    s = sim.sensor
+    return SampledArm(lin.Ad, lin.Bd, float(sim.period), int(np.asarray(s.delay)), s.velocity,
+                      float(np.asarray(s.rate_pole)), lin.integral)
+
+
+def sampled_radius(arm: SampledArm, gains, *, gain_factor=1.0, extra_delay: int = 0):
+    """Largest spectral radius of the closed sampled loop over the configurations (:func:`power_radius`)."""
+    kp, kv, ki = (gain_factor * k for k in _gains(gains, arm.Bd.shape[-1], arm.integral, arm.Ad.dtype))
+
+    def one(Ad, Bd):
+        A = loop_matrix(Ad, Bd, kp, kv, ki, arm.T, delay=arm.delay + int(extra_delay),
+                        velocity=arm.velocity, rate_pole=arm.rate_pole, integral=arm.integral)
+        return power_radius(A)
+
+    return jnp.max(jax.vmap(one)(arm.Ad, arm.Bd))
+
+
+def loop_radius(sim, gains, *, gain_factor=1.0, extra_delay: int = 0, points: int = 16, B=0.0):
+    """Largest spectral radius of ``sim``'s sampled loop over the motion's configurations, differentiable.
+
+    With ``gain_factor`` g the gains are scaled by g, with ``extra_delay`` the
+    sensor's delay grows by that many samples: ``loop_radius(sim, gains, gain_factor=2) < 1``
+    and ``loop_radius(sim, gains, extra_delay=1) < 1`` are the constraints "gain
+    margin >= 2" and "delay margin >= 1 sample" in a form a gradient can follow
+    (:func:`power_radius`: matrix products only, so it also runs on sharded
+    batches).  ``None`` for a law outside the PD/PID family.
+    """
+    arm = sampled_arm(sim, points=points, B=B)
+    return None if arm is None else sampled_radius(arm, gains, gain_factor=gain_factor, extra_delay=extra_delay)
+
+
 def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 10):
     """Worst-case margins of ``sim``'s sampled loop with ``gains`` over the configurations of its motion.
 
@@ -505,35 +612,22 @@ def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 
     per joint's gains, over the modal inertias: the eigenvalues of b^-1 M(q));
     J_low, J_high: :func:`inertia_range`.
     """
-    kind = _law_kind(sim.controller)
-    if kind is None:
+    lin = _linearised(sim, points, B)
+    if lin is None:
         return None
     n = sim.plant.n_joints
-    dtype = jnp.result_type(float)
-    vec = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (n,))
-    kp, kv = vec(gains.kp), vec(gains.kv)
-    integral = bool(sim.controller.integrating)
-    ki = vec(gains.ki) if integral else jnp.zeros(n, dtype)
-    qs = configurations(sim, points)
-    b = vec(sim.plant.input_gain())
-    if kind == "independent":
-        M = jax.vmap(sim.plant.mass_matrix)(qs.astype(dtype)) / b[:, None]  # b^-1 M: input units
-    else:
-        M = jnp.broadcast_to(jnp.eye(n, dtype=dtype), (qs.shape[0], n, n))
-    Bm = jnp.broadcast_to(jnp.diag(vec(B) / b), M.shape)
-    T = jnp.asarray(sim.period, dtype)
-    Ad, Bd = jax.vmap(lambda M, B: zoh_arm(M, B, T))(M, Bm)
-    P = qs.shape[0]
-    tile = lambda a: jnp.broadcast_to(a, (P,) + a.shape)
+    kp, kv, ki = _gains(gains, n, lin.integral, lin.Ad.dtype)
+    P = lin.qs.shape[0]
+    tile = lambda a: jnp.broadcast_to(a, (P,) + a.shape)  # noqa: E731
     sensor = sim.sensor
-    d = _margins(Ad, Bd, tile(kp), tile(kv), tile(ki), jnp.full(P, T), jnp.full(P, float(np.asarray(sensor.rate_pole)), dtype),
-                 delay=int(np.asarray(sensor.delay)), velocity=sensor.velocity, integral=integral,
-                 max_extra_delay=int(max_extra_delay), bisections=40)
+    d = _margins(lin.Ad, lin.Bd, tile(kp), tile(kv), tile(ki), jnp.full(P, lin.T),
+                 jnp.full(P, float(np.asarray(sensor.rate_pole)), lin.Ad.dtype), delay=int(np.asarray(sensor.delay)),
+                 velocity=sensor.velocity, integral=lin.integral, max_extra_delay=int(max_extra_delay), bisections=40)
     d = dict(zip(MARGIN_KEYS, d))
     # continuous counterpart: each joint's gains on every mode's inertia (exact for equal gains)
-    lam = jnp.linalg.eigvals(M).real.reshape(-1, 1)  # (P n, 1) modal inertias
-    c = continuous_margins(lam, jnp.broadcast_to(vec(B) / b, (lam.shape[0], n)), kp, kv, ki)
-    lo, hi = inertia_range(sim.plant, qs) if kind == "independent" else (jnp.ones(n), jnp.ones(n))
+    lam = jnp.linalg.eigvals(lin.M).real.reshape(-1, 1)  # (P n, 1) modal inertias
+    c = continuous_margins(lam, jnp.broadcast_to(lin.B, (lam.shape[0], n)), kp, kv, ki)
+    lo, hi = inertia_range(sim.plant, lin.qs) if lin.kind == "independent" else (jnp.ones(n), jnp.ones(n))
     return {
         "J_low": lo, "J_high": hi,
         "spectral_radius": jnp.max(d["spectral_radius"]),

@@ -269,14 +269,15 @@ def _run(sim: Simulation, gains: Gains, record: bool):
         out = (t, x[0], x[1], ref.q, ref.qdot, e, u_app) if record else None
         return x_new, astate, u_app, (s, comp), out
 
-    def sample(carry, k):
+    def sample(carry, xs):
+        k, noise = xs
         x, cstate, sstate, astate, u_prev, sc = carry  # sc: (Summary, compensation terms)
         t = k * T
         ref = traj(t)
         if sensor.ideal:
             q_m, qd_m = x
         else:
-            q_m, qd_m, sstate = sensors.measure(sensor, sstate, x[0], x[1], key, k, T)
+            q_m, qd_m, sstate = sensors.measure(sensor, sstate, x[0], x[1], noise, T)
         obs = Observation(t, q_m, qd_m, u_max)
         u_cmd, cstate_new = ctrl.step(gains, cstate, plant, obs, ref, T)
         u_sat = saturate(u_cmd, u_max, sim.saturation)
@@ -297,7 +298,9 @@ def _run(sim: Simulation, gains: Gains, record: bool):
     sstate0 = () if sensor.ideal else sensors.init(sensor, q0, qd0)
     astate0 = act.init(n, dtype) if actuator.dynamic else ()
     carry0 = ((q0, qd0), ctrl.init(n, dtype), sstate0, astate0, zeros, (summary0, comp0))
-    (x, _, _, _, _, (s, _)), rec = _scan(sample, carry0, jnp.arange(sim.samples), checkpoint=True)
+    # the noise depends on the key and the sample only: drawn once, before the scan
+    noise = sensors.noise_sequence(key, sim.samples, n, dtype) if sensor.noisy else jnp.zeros((sim.samples, 0), dtype)
+    (x, _, _, _, _, (s, _)), rec = _scan(sample, carry0, (jnp.arange(sim.samples), noise), checkpoint=True)
     t_end = jnp.asarray(sim.duration, dtype)
     ts = jnp.arange(sim.steps) * dt  # the step start times, computed as in the loop
     window_steps = jnp.sum((ts >= w0) & (ts < w1))

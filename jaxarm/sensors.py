@@ -12,7 +12,8 @@ The chain, per joint, at sample k:
 2. noise:   q_m = q_enc + noise_std n_k,  q'_m = q' + rate_noise_std n'_k, with
    n, n' standard normal drawn from ``jax.random.fold_in(key, k)`` -- one key
    makes the whole sequence, so a rollout is reproducible for a key and
-   ``vmap`` over keys gives independent realisations;
+   ``vmap`` over keys gives independent realisations (the rollout draws the
+   sequence before its scan, once per key, see :func:`noise_sequence`);
 3. delay:   the law sees (q_m, q'_m) of sample k - delay;
 4. rate:    ``velocity="measured"`` passes q'_m on (a tachometer or the
    drive's own estimate); ``"difference"`` replaces it by a backward
@@ -149,16 +150,35 @@ def init(sensor: Sensor, q0, qdot0) -> SensorState:
     return SensorState(fill(q_enc), fill(qdot0), q_enc, qdot0)
 
 
-def measure(sensor: Sensor, state: SensorState, q, qdot, key, k, T):
-    """(q, q') as the law sees them at sample k, and the new sensor state."""
+def standard_noise(key, k, n, dtype):
+    """The standard-normal draws (position, rate) of sample k: ``normal(split(fold_in(key, k)))``."""
+    kq, kr = jax.random.split(jax.random.fold_in(key, k))
+    return jax.random.normal(kq, (n,), dtype), jax.random.normal(kr, (n,), dtype)
+
+
+def noise_sequence(key, samples: int, n: int, dtype):
+    """:func:`standard_noise` of samples 0 .. samples-1 at once, shape (samples, 2, n).
+
+    The draws depend on the key and the sample only, not on the gains, so the
+    rollout makes them before its scan: once per key, not once per rollout of
+    a batch of gains.
+    """
+    return jax.vmap(lambda k: jnp.stack(standard_noise(key, k, n, dtype)))(jnp.arange(samples))
+
+
+def measure(sensor: Sensor, state: SensorState, q, qdot, noise=None, T=None):
+    """(q, q') as the law sees them at a sample, and the new sensor state.
+
+    ``noise``: that sample's standard-normal draws, shape (2, n) (:func:`noise_sequence`), when the
+    sensor is noisy.
+    """
     q_m = _encoder(sensor, q)
     qdot_m = qdot
     if sensor.noisy:
-        kq, kr = jax.random.split(jax.random.fold_in(key, k))
         if sensor.noise_std is not None:
-            q_m = q_m + sensor.noise_std * jax.random.normal(kq, q.shape, q.dtype)
+            q_m = q_m + sensor.noise_std * noise[0]
         if sensor.rate_noise_std is not None:
-            qdot_m = qdot_m + sensor.rate_noise_std * jax.random.normal(kr, qdot.shape, qdot.dtype)
+            qdot_m = qdot_m + sensor.rate_noise_std * noise[1]
     q_line, qdot_line = state.q_line, state.qdot_line
     if sensor.line:
         q_line = jnp.concatenate([q_line[1:], q_m[None]])

@@ -18,7 +18,8 @@ from tuning.optimize import main
 from tuning.tuner import Interrupted, tune
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TINY = dict(horizon=0.2, iterations=2, starts=2, eval_every=1, checkpoint_every=1, grad_mode="forward")
+TINY = dict(horizon=0.2, iterations=2, starts=2, eval_every=1, checkpoint_every=1, grad_mode="forward",
+            scenario_set="nominal")
 
 
 def quiet(_):
@@ -172,12 +173,13 @@ def test_a_second_run_on_a_folder_in_use_is_refused_and_a_dead_owner_does_not_bl
 def test_leftover_temporary_files_are_cleaned_and_fresh_leaves_no_stale_results(tmp_path):
     out = tmp_path / "run"
     assert main(["--out", str(out), "--quiet", "--horizon", "0.2", "--iterations", "1", "--starts", "2",
-                 "--grad-mode", "forward"]) == 0
+                 "--grad-mode", "forward", "--scenario-set", "nominal"]) == 0
     assert (out / "result.json").exists()
     (out / ".tmp-abc123checkpoint.npz").write_bytes(b"half")
     # a --fresh run killed after its first checkpoint: the old results must be gone, not shown beside it
     with pytest.raises(Interrupted):
-        tune(TuneConfig(out=str(out), **{**TINY, "iterations": 3, "lr": 0.05}), fresh=True, log=quiet, stop_after=1)
+        tune(TuneConfig(out=str(out), **{**TINY, "iterations": 3, "lr": 0.05, "min_gain_margin": 0.0}), fresh=True,
+             log=quiet, stop_after=1)
     assert not [p for p in os.listdir(out) if p.startswith(".tmp-")]
     assert not (out / "result.json").exists() and not (out / "tracking.png").exists()
     assert (out / "checkpoint.npz").exists()

@@ -17,7 +17,9 @@ from tuning.params import from_gains, to_gains
 from tuning.problem import batched_value_and_grad, build_problem, objective, value_and_grad
 from tuning.tuner import Interrupted, tune
 
-SHORT = dict(horizon=1.0, iterations=8, starts=2, eval_every=2, checkpoint_every=2, grad_mode="forward")
+# the plain problem (one loop, no constraints) unless a test is about the robust objective
+NOMINAL = dict(scenario_set="nominal", min_gain_margin=0.0, min_delay_margin=0, tv_weight=0.0, max_chatter=1.0)
+SHORT = dict(horizon=1.0, iterations=8, starts=2, eval_every=2, checkpoint_every=2, grad_mode="forward", **NOMINAL)
 
 
 def quiet(_):

@@ -15,6 +15,9 @@ from typing import Any
 from jaxarm.antiwindup import SCHEMES
 from jaxarm.controllers import LAWS
 from tuning.costs import ERROR_TERMS
+from tuning.scenarios import AGGREGATES
+
+SCENARIO_SETS = ("default", "nominal")
 
 TRAJECTORIES = ("sinusoid", "book", "setpoint", "quintic")  # "book" = the sinusoid with the book's parameters
 VELOCITY_SOURCES = ("measured", "difference")
@@ -74,6 +77,16 @@ class TuneConfig:
     rate_limit: float = math.inf  # |du/dt| bound, N m/s; inf = none
     lag: float = 0.0  # first-order lag time constant, s; 0 = none
     chatter_jump: float = 0.0  # jump of the applied torque counted as chatter, N m; 0 = half the limit
+    # robust, constrained tuning
+    scenario_set: str = "default"  # "default": the book problem's robust set; "nominal": the configured loop only
+    scenarios: list = field(default_factory=list)  # tables replacing scenario_set (TOML [[scenarios]])
+    aggregate: str = "mean"  # over the scenarios: mean, worst or cvar
+    cvar_alpha: float = 0.5
+    min_gain_margin: float = 2.0  # every scenario's sampled loop; 0 = no constraint
+    min_delay_margin: int = 1  # extra samples of delay every scenario's loop tolerates; 0 = stable only
+    margin_weight: float = 10.0  # weight of the margin penalty in the training objective
+    tv_weight: float = 1e-8  # times the applied torque's variation (N m/s, summed over joints)
+    max_chatter: float = 0.01  # a result may have at most this share of chattering samples in any scenario
     # cost
     cost: str = "mse"
     window: list = field(default_factory=lambda: [0.0, math.inf])
@@ -95,7 +108,7 @@ class TuneConfig:
     spread: float = 0.5  # std of log-gain perturbation of the extra starts
     seed: int = 0
     train_saturation: str = "smooth"
-    grad_mode: str = "auto"
+    grad_mode: str = "forward"
     eval_every: int = 5
     checkpoint_every: int = 10
     float64: bool = False
@@ -141,7 +154,8 @@ class TuneConfig:
         for name, options in (("law", LAWS), ("antiwindup", SCHEMES), ("trajectory", TRAJECTORIES),
                               ("cost", ERROR_TERMS), ("optimizer", OPTIMIZERS), ("schedule", SCHEDULES),
                               ("grad_mode", GRAD_MODES), ("train_saturation", SATURATION_MODELS),
-                              ("velocity", VELOCITY_SOURCES)):
+                              ("velocity", VELOCITY_SOURCES), ("scenario_set", SCENARIO_SETS),
+                              ("aggregate", AGGREGATES)):
             one_of(name, options)
         for name in ("per_joint", "routh", "float64"):
             if not isinstance(getattr(self, name), bool):
@@ -154,8 +168,14 @@ class TuneConfig:
         positive("clip", upper=1e6)
         positive("spread", allow_zero=True, upper=SPREAD_MAX)
         positive("alpha", allow_zero=True, upper=1.0)
-        for name in ("quantum", "noise", "rate_noise", "lag", "chatter_jump", "effort_weight", "torque_weight"):
+        for name in ("quantum", "noise", "rate_noise", "lag", "chatter_jump", "effort_weight", "torque_weight",
+                     "margin_weight", "tv_weight"):
             positive(name, allow_zero=True)
+        positive("cvar_alpha", allow_zero=True, upper=0.999)
+        positive("max_chatter", allow_zero=True, upper=1.0)
+        if number("min_gain_margin") != 0 and not 1 <= self.min_gain_margin <= 100:
+            raise ValueError(f"min_gain_margin must be 0 (none) or in [1, 100] (got {self.min_gain_margin})")
+        integer("min_delay_margin", 0, 10)
         if not math.isfinite(number("g")):
             raise ValueError(f"g must be a finite number (got {self.g!r})")
         if not -self.m2 < number("payload") < math.inf:
@@ -224,6 +244,10 @@ class TuneConfig:
                                          "use float64 or a smaller value")
         if not isinstance(self.out, str) or not self.out:
             raise ValueError("out must be a folder path")
+        if self.scenarios:
+            from tuning.scenarios import validate_scenarios
+
+            validate_scenarios(self.scenarios, self)
         return self
 
     def to_dict(self) -> dict:
@@ -284,7 +308,13 @@ def _toml_value(v: Any) -> str:
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, list):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
     raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def _toml_key(k: str) -> str:
+    return k if k.replace("_", "").isalnum() else _toml_value(k)
 
 
 def to_toml(cfg: TuneConfig, **overrides) -> str:

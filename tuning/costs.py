@@ -22,12 +22,13 @@ class CostSpec(NamedTuple):
     kind: str = "mse"
     effort_weight: float = 0.0  # times mean u_applied^2 (per joint, summed)
     torque_weight: float = 0.0  # times mean (|u_cmd| - u_max)_+^2: commanding past the limit
+    tv_weight: float = 0.0  # times the applied torque's variation per second (summed over joints)
 
 
 def validate(spec: CostSpec) -> CostSpec:
     if spec.kind not in ERROR_TERMS:
         raise ValueError(f"cost must be one of {ERROR_TERMS} (got {spec.kind!r})")
-    for k in ("effort_weight", "torque_weight"):
+    for k in ("effort_weight", "torque_weight", "tv_weight"):
         v = getattr(spec, k)
         if not (v >= 0 and v < float("inf")):
             raise ValueError(f"{k} must be in [0, inf) (got {v})")
@@ -54,5 +55,7 @@ def cost(summary, spec: CostSpec, duration: float):
         c = c + spec.effort_weight * jnp.sum(summary.effort) / duration
     if spec.torque_weight:
         c = c + spec.torque_weight * jnp.sum(summary.excess) / duration
+    if spec.tv_weight:
+        c = c + spec.tv_weight * jnp.sum(summary.torque_variation)
     c = jnp.where(jnp.isfinite(c), c, DIVERGED_COST)
     return c + jnp.where(summary.diverged, DIVERGED_COST, 0.0)

@@ -88,6 +88,22 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--lag", type=float, help="first-order actuator lag time constant, s; 0 = none (default 0)")
     g.add_argument("--chatter-jump", dest="chatter_jump", type=float,
                    help="applied-torque jump per step counted as chatter, N m; 0 = half the limit (default 0)")
+    g = p.add_argument_group("robust, constrained tuning (scenario tables: TOML [[scenarios]])")
+    g.add_argument("--scenario-set", dest="scenario_set", choices=("default", "nominal"),
+                   help="default: nominal, payload -20 %%, 16-bit encoder with noise, 1-sample delay; "
+                        f"nominal: the configured loop only (default {d.scenario_set})")
+    g.add_argument("--aggregate", choices=("mean", "worst", "cvar"), help=f"over the scenarios (default {d.aggregate})")
+    g.add_argument("--cvar-alpha", dest="cvar_alpha", type=float, help=f"CVaR level in [0, 1) (default {d.cvar_alpha})")
+    g.add_argument("--min-gain-margin", dest="min_gain_margin", type=float,
+                   help=f"sampled-loop gain margin every scenario's loop must keep; 0 = none (default {d.min_gain_margin:g})")
+    g.add_argument("--min-delay-margin", dest="min_delay_margin", type=int,
+                   help=f"extra samples of delay it must tolerate (default {d.min_delay_margin})")
+    g.add_argument("--margin-weight", dest="margin_weight", type=float,
+                   help=f"weight of the margin penalty in training (default {d.margin_weight:g})")
+    g.add_argument("--tv-weight", dest="tv_weight", type=float,
+                   help=f"weight of the applied torque's variation, per N m/s (default {d.tv_weight:g})")
+    g.add_argument("--max-chatter", dest="max_chatter", type=float,
+                   help=f"share of chattering samples a result may have in any scenario (default {d.max_chatter:g})")
     g = p.add_argument_group("cost")
     g.add_argument("--cost", choices=ERROR_TERMS, help=f"error term (default {d.cost})")
     g.add_argument("--window", type=_vector, help="t_start,t_end of the error term, s (default 0,inf)")
@@ -157,7 +173,7 @@ def format_report(r: dict) -> str:
     f = r["feasibility"]
     lines.append(f"trajectory needs peak torque {_fmt_list(f['required'], lambda x: f'{x:.1f}')} N m of "
                  f"{f['u_max']} N m" + ("" if f["feasible"] else ": INFEASIBLE, no gains can track it exactly"))
-    lines.append(f"{'':8s}{'cost':>11s}{'worst |e|':>11s}{'TV (N m/s)':>18s}{'chatter':>16s}{'at limit':>16s}"
+    lines.append(f"{'':8s}{'set cost':>11s}{'worst |e|':>11s}{'TV (N m/s)':>18s}{'chatter':>16s}{'at limit':>16s}"
                  f"{'gain margin':>13s}{'delay margin':>14s}")
     for key in ("initial", "tuned"):
         x = r[key]
@@ -183,6 +199,24 @@ def format_report(r: dict) -> str:
                 text += f", DIVERGED at t = {ch['diverged_at']:.3f} s"
             parts.append(text)
         lines.append(f"{key} checks: " + "; ".join(parts))
+    names = [x["name"] for x in r["initial"].get("scenarios", [])]
+    if len(names) > 1:
+        lines.append(f"scenarios ({r['aggregate']} over {len(names)}; margins at the configured delay are the "
+                     "constraint, in the delay scenario they include its delay):")
+        for i, name in enumerate(names):
+            a, b = r["initial"]["scenarios"][i], r["tuned"]["scenarios"][i]
+            gm = lambda x: "n/a" if x["gain_margin"] is None else f"{x['gain_margin']:.2f}"  # noqa: E731
+            div = lambda x: " DIVERGED" if x["diverged"] else ""  # noqa: E731
+            lines.append(f"  {name:24s} cost {a['cost']:.3e} -> {b['cost']:.3e}{div(b)}   TV "
+                         f"{sum(a['torque_variation']):.0f} -> {sum(b['torque_variation']):.0f} N m/s   chatter "
+                         f"{100 * max(a['chatter']):.1f}% -> {100 * max(b['chatter']):.1f}%   gain margin {gm(a)} -> {gm(b)}")
+    c = r.get("constraints")
+    if c:
+        lines.append(f"constraints (gain margin >= {c['min_gain_margin']:g}, delay margin >= {c['min_delay_margin']} "
+                     f"samples, chatter <= {100 * c['max_chatter']:g}% in every scenario): "
+                     + ("met by the tuned gains" if c["met"] else "NOT MET by the tuned gains: no start satisfied them")
+                     + ("" if c["margins_enforced"] else " (this law has no sampled-loop model: margins not enforced)"))
+        lines.append(f"nominal cost: initial {r['initial']['nominal_cost']:.4e}, tuned {r['tuned']['nominal_cost']:.4e}")
     lines.append(f"peak torque commanded / applied: initial {_fmt_list(r['initial']['peak_command'], lambda v: f'{v:.1f}')}"
                  f" / {_fmt_list(r['initial']['peak_applied'], lambda v: f'{v:.1f}')}, tuned "
                  f"{_fmt_list(r['tuned']['peak_command'], lambda v: f'{v:.1f}')} / "
@@ -259,6 +293,7 @@ def _run(cfg, flags) -> int:
         path = lambda key: os.path.join(cfg.out, OUTPUTS[key])  # noqa: E731
         plots.cost_history(result, path("cost_plot"))
         plots.tracking(result, traces, path("tracking_plot"))
+        plots.scenarios(result, path("scenario_plot"))
         # the mode that ran, and no folder: `--config config.toml --out elsewhere` repeats the run elsewhere
         io.write_text(path("config"), to_toml(cfg, grad_mode=result["grad_mode"]))
         io.write_json(path("result"), result)

@@ -96,3 +96,28 @@ def tracking(result: dict, traces, path: str) -> None:
                  "before and after tuning")
     fig.tight_layout()
     _save(fig, path)
+
+
+def scenarios(result: dict, path: str) -> None:
+    """Cost and applied-torque variation in every scenario of the set, initial against tuned gains."""
+    names = [s["name"] for s in result["initial"]["scenarios"]]
+    x = np.arange(len(names))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, key, label in ((axes[0], "cost", "cost (log scale)"), (axes[1], "torque_variation", "torque variation (N m/s)")):
+        for k, (which, color) in enumerate((("initial", "0.6"), ("tuned", "C0"))):
+            vals = [s[key] if key == "cost" else sum(s[key]) for s in result[which]["scenarios"]]
+            bars = ax.bar(x + (k - 0.5) * 0.38, vals, width=0.38, color=color, label=which)
+            for b, s in zip(bars, result[which]["scenarios"]):
+                if s["diverged"]:
+                    ax.annotate("diverged", (b.get_x() + b.get_width() / 2, b.get_height()), ha="center", fontsize=7)
+        ax.set_xticks(x, names, rotation=15, fontsize=8)
+        ax.set_ylabel(label)
+        if key == "cost":
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3, axis="y")
+        ax.legend(fontsize=8)
+    c = result["constraints"]
+    fig.suptitle(f"Scenarios ({result['aggregate']}): constraints "
+                 f"{'met' if c['met'] else 'NOT met'} by the tuned gains", fontsize=10)
+    fig.tight_layout()
+    _save(fig, path)

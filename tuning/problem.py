@@ -12,6 +12,7 @@ so memory is about 2 sqrt(N) carries for N samples).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Callable, NamedTuple
 
@@ -20,17 +21,35 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxarm as ja
-from tuning import costs
+from jaxarm import analysis
+from tuning import costs, scenarios
 from tuning.config import TuneConfig
 from tuning.params import GainSpace, from_gains, to_gains
 
 
+CONSTRAINT_POINTS = 8  # configurations along the motion at which each scenario's loop is linearised
+
+
+class Constraints(NamedTuple):
+    """Deployability constraints on every scenario's sampled loop (see :func:`constraint_radii`)."""
+
+    min_gain_margin: float  # 0: none
+    min_delay_margin: int  # 0: stable only
+    weight: float  # of the penalty in the training objective
+    max_chatter: float  # share of chattering samples a result may have in any scenario
+    arms: tuple  # each scenario's linearised sampled loop (jaxarm.analysis.SampledArm), None: no model
+    delta: float = 2e-6  # radius that counts as stable: < 1 - delta (power_radius is within ~1e-6)
+
+
 class Problem(NamedTuple):
-    train: ja.Simulation
-    final: ja.Simulation
+    train: ja.Simulation  # the configured (nominal) loop, training saturation model
+    final: ja.Simulation  # the same with hard clipping: every reported number
     space: GainSpace
     spec: costs.CostSpec
     theta0: np.ndarray  # the configured initial gains
+    train_set: scenarios.Scenarios = None  # the objective's scenarios, training model
+    final_set: scenarios.Scenarios = None  # the same, hard clipping
+    constraints: Constraints = None
 
 
 def build_controller(cfg: TuneConfig) -> ja.Controller:
@@ -110,17 +129,85 @@ def build_problem(cfg: TuneConfig) -> Problem:
         tuned=tuned, n_joints=2, per_joint=cfg.per_joint, fixed=fixed, routh=cfg.routh,
         J=tuple(np.asarray(joint.J, float).tolist()), B=tuple(np.asarray(joint.B, float).tolist()),
     )
-    spec = costs.validate(costs.CostSpec(cfg.cost, cfg.effort_weight, cfg.torque_weight))
-    return Problem(train, final, space, spec, from_gains(fixed, space))
+    spec = costs.validate(costs.CostSpec(cfg.cost, cfg.effort_weight, cfg.torque_weight, cfg.tv_weight))
+    train_set = scenarios.build(cfg, cfg.train_saturation)
+    final_set = scenarios.build(cfg, "hard")
+    # margins on every scenario's plant, control period and rate source, at the configured delay: a
+    # delay scenario is a test of the delay margin, not a second delay to keep margins on top of
+    arms = []
+    for sim in final_set.sims:
+        arm = analysis.sampled_arm(dataclasses.replace(sim, sensor=dataclasses.replace(sim.sensor, delay=cfg.delay)),
+                                   points=CONSTRAINT_POINTS)
+        if arm is None or not any(_same_arm(arm, a) for a in arms):
+            arms.append(arm)
+    constraints = Constraints(cfg.min_gain_margin, cfg.min_delay_margin, cfg.margin_weight, cfg.max_chatter,
+                              None if any(a is None for a in arms) else arms)
+    return Problem(train, final, space, spec, from_gains(fixed, space), train_set, final_set, constraints)
 
 
-def objective(sim: ja.Simulation, space: GainSpace, spec: costs.CostSpec) -> Callable:
-    """theta -> scalar cost through the rollout."""
+def _same_arm(a, b) -> bool:
+    return (a.T, a.delay, a.velocity, a.rate_pole, a.integral) == (b.T, b.delay, b.velocity, b.rate_pole, b.integral) \
+        and np.array_equal(np.asarray(a.Ad), np.asarray(b.Ad)) and np.array_equal(np.asarray(a.Bd), np.asarray(b.Bd))
+
+
+def constraint_radii(c: Constraints, gains):
+    """Spectral radii whose being < 1 - delta makes the constraints hold, one per (scenario, condition).
+
+    Conditions: the loop as it is (stable), with every gain times min_gain_margin
+    (gain margin), and with min_delay_margin more samples of delay (delay margin),
+    each the worst over the motion's configurations (:func:`jaxarm.analysis.loop_radius`).
+    ``None`` when the law has no sampled-loop model.
+    """
+    if c.arms is None:
+        return None
+    conds = [dict()]
+    if c.min_gain_margin:
+        conds.append(dict(gain_factor=c.min_gain_margin))
+    if c.min_delay_margin:
+        conds.append(dict(extra_delay=c.min_delay_margin))
+    return jnp.stack([analysis.sampled_radius(arm, gains, **kw) for arm in c.arms for kw in conds])
+
+
+def penalty(c: Constraints, gains):
+    """weight * sum (rho - (1 - delta))_+^2 over the constraint radii (0 where they hold)."""
+    r = constraint_radii(c, gains)
+    if r is None or not c.weight:
+        return 0.0
+    r = jnp.where(jnp.isfinite(r), r, 10.0)
+    return c.weight * jnp.sum(jnp.maximum(r - (1 - c.delta), 0.0) ** 2)
+
+
+def scenario_costs(target: scenarios.Scenarios, gains, spec: costs.CostSpec):
+    """(per-scenario costs (S,), per-scenario Summary) of ``gains``."""
+    s = scenarios.evaluate(target, gains, ja.evaluate)
+    duration = target.sims[0].duration
+    return jax.vmap(lambda one: costs.cost(one, spec, duration))(s), s
+
+
+def objective(target, space: GainSpace, spec: costs.CostSpec, constraints: Constraints = None) -> Callable:
+    """theta -> scalar cost through the rollout: of one Simulation, or the aggregate over a scenario set,
+    plus the constraint penalty when ``constraints`` are given."""
 
     def f(theta):
-        return costs.cost(ja.evaluate(sim, to_gains(theta, space)), spec, sim.duration)
+        gains = to_gains(theta, space)
+        if isinstance(target, ja.Simulation):
+            c = costs.cost(ja.evaluate(target, gains), spec, target.duration)
+        else:
+            c = scenarios.aggregate(scenario_costs(target, gains, spec)[0], target)
+        if constraints is not None:  # the linearisation may be float64 while the rollout is float32
+            c = c + jnp.asarray(penalty(constraints, gains), c.dtype)
+        return c
 
     return f
+
+
+def feasible(problem: Problem, gains, summaries) -> jnp.ndarray:
+    """True where the constraints hold on the hard-limit model: every scenario's loop within its
+    margins, none diverged, chatter at most max_chatter."""
+    c = problem.constraints
+    ok = ~jnp.any(summaries.diverged) & (jnp.max(summaries.chatter) <= c.max_chatter)
+    r = constraint_radii(c, gains)
+    return ok if r is None else ok & jnp.all(r < 1 - c.delta)
 
 
 def value_and_grad(f: Callable, mode: str) -> Callable:
@@ -143,12 +230,26 @@ def sanitize(value, grad):
 
 
 def batched_value_and_grad(problem: Problem, mode: str) -> Callable:
-    vg = value_and_grad(objective(problem.train, problem.space, problem.spec), mode)
+    """thetas -> (costs, gradients) of the training objective: the scenario set and the constraint penalty."""
+    f = objective(problem.train_set, problem.space, problem.spec, problem.constraints)
+    vg = value_and_grad(f, mode)
     return jax.jit(jax.vmap(lambda th: sanitize(*vg(th))))
 
 
 def batched_cost(sim: ja.Simulation, space: GainSpace, spec: costs.CostSpec) -> Callable:
+    """thetas -> costs of one Simulation (no scenarios, no constraints)."""
     return jax.jit(jax.vmap(objective(sim, space, spec)))
+
+
+def batched_judge(problem: Problem) -> Callable:
+    """thetas -> (aggregate cost, feasible) on the hard-limit scenario set: how results are chosen."""
+    def one(theta):
+        gains = to_gains(theta, problem.space)
+        c, s = scenario_costs(problem.final_set, gains, problem.spec)
+        agg = scenarios.aggregate(c, problem.final_set)
+        return jnp.where(jnp.isfinite(agg), agg, costs.DIVERGED_COST), feasible(problem, gains, s)
+
+    return jax.jit(jax.vmap(one))
 
 
 def choose_grad_mode(problem: Problem, thetas, repeats: int = 2, wrap=None, args=None):

@@ -24,13 +24,15 @@ from jaxarm import analysis
 from jaxarm.parallel import batch_sharding
 from tuning import costs, io
 from tuning.config import TuneConfig
-from tuning.params import as_dict, to_gains
-from tuning.problem import Problem, batched_cost, batched_value_and_grad, build_problem, choose_grad_mode
+from tuning.params import as_dict, from_gains, to_gains
+from tuning.problem import (
+    Problem, batched_judge, batched_value_and_grad, build_problem, choose_grad_mode, scenario_costs,
+)
 
 CHECKPOINT = "checkpoint.npz"
 LEGACY_CHECKPOINT = "checkpoint.pkl"  # older versions pickled; never loaded
 OUTPUTS = {"result": "result.json", "config": "config.toml", "cost_plot": "cost_history.png",
-           "tracking_plot": "tracking.png"}
+           "tracking_plot": "tracking.png", "scenario_plot": "scenarios.png"}
 
 
 class Interrupted(Exception):
@@ -147,6 +149,21 @@ def margins_report(sim: ja.Simulation, gains: ja.Gains) -> Optional[dict]:
     return out
 
 
+def scenarios_report(problem: Problem, gains: ja.Gains) -> list:
+    """Cost, torque metrics and margins of ``gains`` in every scenario of the set (hard-limit model)."""
+    c, s = scenario_costs(problem.final_set, gains, problem.spec)
+    out = []
+    for i, (name, sim) in enumerate(zip(problem.final_set.names, problem.final_set.sims)):
+        one = jax.tree.map(lambda a: a[i], s)
+        m = margins_report(sim, gains)
+        out.append({"name": name, "cost": float(c[i]),
+                    "mse": float(np.sum(np.asarray(one.ise)) / max(float(one.window_time), 1e-12)),
+                    **deployability(one),
+                    "gain_margin": None if m is None else m["gain_margin"],
+                    "delay_margin": None if m is None else m["delay_margin"]})
+    return out
+
+
 def checks_report(problem: Problem, gains: ja.Gains) -> dict:
     """The gains again on variations of the loop: plant accuracy, sample rate, no torque limit.
 
@@ -204,13 +221,23 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     if os.path.exists(os.path.join(cfg.out, LEGACY_CHECKPOINT)):
         notice(f"ignoring {LEGACY_CHECKPOINT} in {cfg.out}: an older version's pickle, never loaded (it could run code)")
     problem = build_problem(cfg)
-    feasible = analysis.feasibility(problem.final)
-    if not feasible["feasible"]:
-        notice(f"infeasible: the trajectory needs peak torques {np.round(feasible['required'], 2).tolist()} N m "
-               f"against limits {feasible['u_max']} N m; no gains can track it exactly (tuning the best effort)")
+    torque = {name: analysis.feasibility(sim) for name, sim in zip(problem.final_set.names, problem.final_set.sims)}
+    torque = {"nominal": analysis.feasibility(problem.final), "scenarios": torque}
+    for name, f in [("the configured loop", torque["nominal"]), *torque["scenarios"].items()]:
+        if not f["feasible"]:
+            notice(f"infeasible ({name}): the trajectory needs peak torques {np.round(f['required'], 2).tolist()} "
+                   f"N m against limits {f['u_max']} N m; no gains can track it exactly (tuning the best effort)")
     dtype = jnp.float64 if cfg.float64 else jnp.float32
     opt = make_optimizer(cfg)
-    final_cost = batched_cost(problem.final, problem.space, problem.spec)
+    judge = batched_judge(problem)  # (aggregate cost, constraints met) on the hard-limit scenario set
+
+    def pick(best, c, ok, thetas, it):
+        """The best result so far: one that meets the constraints before any that does not, then the lowest cost."""
+        i = max(range(len(c)), key=lambda j: (bool(ok[j]), -float(c[j])))
+        if best is not None and (best["feasible"], -best["cost"]) >= (bool(ok[i]), -float(c[i])):
+            return best
+        return {"cost": float(c[i]), "theta": np.asarray(thetas[i]), "start": i, "iteration": it,
+                "feasible": bool(ok[i])}
     sharding = batch_sharding(cfg.starts)  # the starts split over all devices (cores)
     place = (lambda tree: tree) if sharding is None else (lambda tree: jax.device_put(tree, sharding))
 
@@ -237,12 +264,12 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
         else:
             mode, timings = cfg.grad_mode, {}
             step = compiled_step(batched_value_and_grad(problem, mode), thetas, opt_state)
-        c0 = np.asarray(final_cost(thetas))
-        best_i = int(np.argmin(c0))
+        c0, ok0 = (np.asarray(x) for x in judge(thetas))
         state = {
             "iteration": 0, "thetas": thetas, "opt_state": opt_state, "mode": mode, "timings": timings,
-            "history": {"iteration": [], "train_cost": [], "eval_iteration": [0], "eval_cost": [c0.tolist()]},
-            "best": {"cost": float(c0[best_i]), "theta": np.asarray(thetas[best_i]), "start": best_i, "iteration": 0},
+            "history": {"iteration": [], "train_cost": [], "eval_iteration": [0], "eval_cost": [c0.tolist()],
+                        "eval_feasible": [ok0.tolist()]},
+            "best": pick(None, c0, ok0, thetas, 0),
             "elapsed": 0.0,
         }
     else:
@@ -252,7 +279,7 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
                                                 opt_state))
         mode = state["mode"]
         step = compiled_step(batched_value_and_grad(problem, mode), state["thetas"], state["opt_state"])
-        final_cost(state["thetas"]).block_until_ready()
+        jax.block_until_ready(judge(state["thetas"]))
         notice(f"resuming from iteration {state['iteration']} in {cfg.out} (gradient mode {mode}; "
                "--fresh starts over)")
     # compiling (and, with --grad-mode auto, timing both modes' steps)
@@ -279,12 +306,11 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
         done = h["rollouts"][-1] if h["rollouts"] else cfg.starts
         h["rollouts"].append(done + cfg.starts * (per_grad + int(evaluate_now)))
         if evaluate_now:
-            c = np.asarray(final_cost(thetas))
+            c, ok = (np.asarray(x) for x in judge(thetas))
             h["eval_iteration"].append(it)
             h["eval_cost"].append(c.tolist())
-            i = int(np.argmin(c))
-            if c[i] < state["best"]["cost"]:
-                state["best"] = {"cost": float(c[i]), "theta": np.asarray(thetas[i]), "start": i, "iteration": it}
+            h.setdefault("eval_feasible", []).append(ok.tolist())
+            state["best"] = pick(state["best"], c, ok, thetas, it)
         state["elapsed"] = elapsed0 + time.perf_counter() - t_run
         log(
             f"iter {it:4d}/{cfg.iterations}  train cost {values.min():.4e} (best start)  "
@@ -304,17 +330,27 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     for report, gains in ((before, init_gains), (after, best_gains)):
         report["margins"] = margins_report(problem.final, gains)
         report["checks"] = checks_report(problem, gains)
+        report["scenarios"] = scenarios_report(problem, gains)
+        report["nominal_cost"] = float(costs.cost(ja.evaluate(problem.final, gains), problem.spec, cfg.horizon))
+        report["constraints_met"] = bool(judge(jnp.asarray(from_gains(gains, problem.space), dtype)[None])[1][0])
     h0 = np.asarray(h["eval_cost"][0])
+    c = problem.constraints
+    enforced = c.arms is not None
     result = {
         "config": {**cfg.to_dict(), "grad_mode": state["mode"]},  # the mode that ran
         "versions": versions(),
         "device": str(jax.devices()[0]),
         "grad_mode": state["mode"],
-        "feasibility": feasible,
+        "feasibility": torque["nominal"],
+        "scenario_feasibility": torque["scenarios"],
+        "constraints": {"min_gain_margin": c.min_gain_margin, "min_delay_margin": c.min_delay_margin,
+                        "max_chatter": c.max_chatter, "margins_enforced": enforced,
+                        "met": after["constraints_met"]},
         "grad_mode_timings_s": state["timings"],
         "initial": {"gains": as_dict(init_gains), "cost": float(h0[0]), **before},
         "tuned": {"gains": as_dict(best_gains), "cost": state["best"]["cost"], "start": state["best"]["start"],
                   "iteration": state["best"]["iteration"], **after},
+        "aggregate": cfg.aggregate,
         "history": h,
         "time_s": {"total": time.perf_counter() - t_start, "compile": compile_s, "optimisation": state["elapsed"]},
     }
