@@ -214,7 +214,7 @@ def test_ctrl_c_at_start_up_exits_130_and_writes_nothing(tmp_path):
 
 def test_ctrl_c_during_the_run_exits_130_with_a_resume_hint_and_no_debris(tmp_path):
     out = tmp_path / "run"
-    p = _spawn(out, "--horizon", "0.5", "--iterations", "100000", "--starts", "2", "--grad-mode", "forward",
+    p = _spawn(out, "--horizon", "0.5", "--iterations", "100000", "--starts", "2", "--scenario-set", "nominal",
                "--checkpoint-every", "1")
     seen = 0
     for line in p.stdout:  # the second progress line: iteration 1's checkpoint is on disk

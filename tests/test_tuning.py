@@ -117,7 +117,7 @@ def test_resume_gives_the_same_gains_as_an_uninterrupted_run(tmp_path):
 def test_cli_writes_json_plots_and_a_repeatable_config(tmp_path, capsys):
     out = tmp_path / "run"
     rc = main(["--horizon", "0.5", "--iterations", "4", "--starts", "2", "--grad-mode", "reverse",
-               "--out", str(out), "--quiet"])
+               "--scenario-set", "nominal", "--out", str(out), "--quiet"])
     assert rc == 0
     def no_constants(name):
         raise AssertionError(f"result.json is not strict JSON: {name}")
@@ -216,7 +216,7 @@ def test_result_reports_deployability_margins_and_loop_checks(tmp_path):
     from tuning.optimize import format_report
 
     # the old default's chattering gains as the start: the report must say what is wrong with them
-    cfg = TuneConfig(out=str(tmp_path), horizon=0.3, iterations=1, starts=1, eval_every=1, grad_mode="forward",
+    cfg = TuneConfig(out=str(tmp_path), horizon=0.3, iterations=1, starts=1, eval_every=1, scenario_set="nominal",
                      kp=[4323.4], kv=[468.61], ki=[2957.0])
     r = tune(cfg, log=quiet)
     x = r["initial"]

@@ -148,7 +148,11 @@ def scenario_items(cfg) -> list:
     if cfg.scenarios:
         return [dict(x) for x in cfg.scenarios]
     if cfg.scenario_set == "default":
-        return [dict(x) for x in DEFAULT_SET]
+        items = [dict(x) for x in DEFAULT_SET]
+        if cfg.velocity == "difference":  # a differenced rate has no noise of its own: it inherits the position's
+            for it in items:
+                it.pop("rate_noise", None)
+        return items
     return [{"name": "nominal"}]
 
 
