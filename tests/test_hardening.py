@@ -187,7 +187,8 @@ def test_leftover_temporary_files_are_cleaned_and_fresh_leaves_no_stale_results(
 
 def test_written_config_records_the_mode_that_ran_and_no_folder(tmp_path):
     out = tmp_path / "run"
-    assert main(["--out", str(out), "--quiet", "--horizon", "0.2", "--iterations", "1", "--starts", "2"]) == 0
+    assert main(["--out", str(out), "--quiet", "--horizon", "0.2", "--iterations", "1", "--starts", "2",
+                 "--scenario-set", "nominal", "--grad-mode", "auto"]) == 0
     cfg = TuneConfig.from_toml(str(out / "config.toml"))
     r = json.loads((out / "result.json").read_text())
     assert cfg.grad_mode in ("forward", "reverse") and cfg.grad_mode == r["grad_mode"]

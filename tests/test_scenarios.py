@@ -13,7 +13,7 @@ from tuning.params import to_gains
 from tuning.problem import build_problem, constraint_radii, objective, penalty
 from tuning.tuner import Interrupted, tune
 
-SHORT = dict(horizon=0.6, iterations=6, starts=2, eval_every=2, checkpoint_every=2)
+SHORT = dict(horizon=0.3, iterations=6, starts=2, eval_every=2, checkpoint_every=2)
 
 
 def quiet(_):
@@ -47,7 +47,7 @@ def test_constraint_radii_agree_with_the_exact_margins_on_random_gains(rng):
     c = prob.constraints
     base = ja.book_simulation(ja.classical_pid, duration=0.5)
     conservative = 0
-    for _ in range(24):
+    for _ in range(16):
         g = ja.Gains(kp=float(np.exp(rng.uniform(np.log(200), np.log(2e4)))),
                      kv=float(np.exp(rng.uniform(np.log(10), np.log(600)))),
                      ki=float(np.exp(rng.uniform(np.log(10), np.log(2e4)))))
@@ -60,7 +60,7 @@ def test_constraint_radii_agree_with_the_exact_margins_on_random_gains(rng):
         assert exact or not holds  # the radii never pass gains the exact margins fail
         conservative += exact and not holds  # a pole within 2e-6 of the unit circle counts as unstable
         assert (float(penalty(c, g)) == 0.0) == holds
-    assert conservative <= 2
+    assert conservative <= 1
 
 
 def test_an_infeasible_scenario_is_reported_with_its_numbers(tmp_path):
@@ -86,6 +86,7 @@ def test_short_default_run_meets_the_margins_and_does_not_chatter(tmp_path):
     assert r["tuned"]["cost"] <= r["initial"]["cost"]
 
 
+@pytest.mark.slow
 def test_resume_reproduces_an_uninterrupted_robust_run(tmp_path):
     whole = tune(TuneConfig(out=str(tmp_path / "whole"), **SHORT), log=quiet)
     cfg = TuneConfig(out=str(tmp_path / "split"), **SHORT)

@@ -64,7 +64,7 @@ def test_forward_and_reverse_gradients_match_finite_differences():
 
 @pytest.mark.parametrize("u_max", [35.0, math.inf])
 def test_gradients_finite_and_cost_large_for_unstable_gains(u_max):
-    prob = build_problem(TuneConfig(horizon=1.0, u_max=[u_max]))
+    prob = build_problem(TuneConfig(horizon=1.0, u_max=[u_max], **NOMINAL))
     # log-gains: kv = e^-10 (almost no damping), ki far past the Routh bound; then the book's gains
     thetas = jnp.asarray([[np.log(2500), -10.0, np.log(1e7)], [np.log(1e6), np.log(1e-3), np.log(1e8)],
                           list(prob.theta0)], jnp.float32)
