@@ -15,7 +15,7 @@ import numpy as np
 
 from experiments._common import parser, plt, report, save_figure, save_json
 from tuning import baselines
-from tuning.config import TuneConfig
+from tuning.config import PLAIN, TuneConfig
 from tuning.problem import build_problem
 from tuning.tuner import tune
 
@@ -28,12 +28,9 @@ PROBLEMS = {
 }
 
 
-NOMINAL = dict(scenario_set="nominal", min_gain_margin=0.0, min_delay_margin=0, tv_weight=0.0, max_chatter=1.0)
-
-
 def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log):
-    # the plain tracking problems: one loop, no margin constraints (the robust default is compared elsewhere)
-    base = dict(eval_every=1, out=f"{scratch}/tuner_{name}", grad_mode="forward", **NOMINAL)
+    # the plain tracking problems: one loop, no margin constraints (the robust default is not compared yet)
+    base = dict(eval_every=1, out=f"{scratch}/tuner_{name}", grad_mode="forward", **PLAIN)
     if quick:
         base.update(horizon=1.0, iterations=6, starts=2)
     cfg = TuneConfig(**{**base, **overrides})

@@ -11,15 +11,14 @@ import pytest
 
 import jaxarm as ja
 from tuning import costs
-from tuning.config import TuneConfig, to_toml
+from tuning.config import PLAIN, TuneConfig, to_toml
 from tuning.optimize import main
 from tuning.params import from_gains, to_gains
 from tuning.problem import batched_value_and_grad, build_problem, objective, value_and_grad
 from tuning.tuner import Interrupted, tune
 
 # the plain problem (one loop, no constraints) unless a test is about the robust objective
-NOMINAL = dict(scenario_set="nominal", min_gain_margin=0.0, min_delay_margin=0, tv_weight=0.0, max_chatter=1.0)
-SHORT = dict(horizon=1.0, iterations=8, starts=2, eval_every=2, checkpoint_every=2, grad_mode="forward", **NOMINAL)
+SHORT = dict(horizon=1.0, iterations=8, starts=2, eval_every=2, checkpoint_every=2, grad_mode="forward", **PLAIN)
 
 
 def quiet(_):
@@ -64,7 +63,7 @@ def test_forward_and_reverse_gradients_match_finite_differences():
 
 @pytest.mark.parametrize("u_max", [35.0, math.inf])
 def test_gradients_finite_and_cost_large_for_unstable_gains(u_max):
-    prob = build_problem(TuneConfig(horizon=1.0, u_max=[u_max], **NOMINAL))
+    prob = build_problem(TuneConfig(horizon=1.0, u_max=[u_max], **PLAIN))
     # log-gains: kv = e^-10 (almost no damping), ki far past the Routh bound; then the book's gains
     thetas = jnp.asarray([[np.log(2500), -10.0, np.log(1e7)], [np.log(1e6), np.log(1e-3), np.log(1e8)],
                           list(prob.theta0)], jnp.float32)

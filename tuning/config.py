@@ -18,6 +18,8 @@ from tuning.costs import ERROR_TERMS
 from tuning.scenarios import AGGREGATES
 
 SCENARIO_SETS = ("default", "nominal")
+# the plain tracking problem: the configured loop only, no margin constraints, no torque-variation term
+PLAIN = dict(scenario_set="nominal", min_gain_margin=0.0, min_delay_margin=0, tv_weight=0.0, max_chatter=1.0)
 
 TRAJECTORIES = ("sinusoid", "book", "setpoint", "quintic")  # "book" = the sinusoid with the book's parameters
 VELOCITY_SOURCES = ("measured", "difference")

@@ -24,7 +24,7 @@ from jaxarm import analysis
 from jaxarm.parallel import batch_sharding
 from tuning import costs, io
 from tuning.config import TuneConfig
-from tuning.params import as_dict, from_gains, to_gains
+from tuning.params import as_dict, to_gains
 from tuning.problem import (
     Problem, batched_judge, batched_value_and_grad, build_problem, choose_grad_mode, scenario_costs,
 )
@@ -327,12 +327,14 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     best_gains = to_gains(jnp.asarray(state["best"]["theta"], dtype), problem.space)
     before, tr_before = trace_report(problem.final, init_gains)
     after, tr_after = trace_report(problem.final, best_gains)
-    for report, gains in ((before, init_gains), (after, best_gains)):
+    # start 0 is the configured gains: its judgement at iteration 0 is the initial one
+    met = (bool(h["eval_feasible"][0][0]), bool(state["best"]["feasible"]))
+    for report, gains, tr, ok in ((before, init_gains, tr_before, met[0]), (after, best_gains, tr_after, met[1])):
         report["margins"] = margins_report(problem.final, gains)
         report["checks"] = checks_report(problem, gains)
         report["scenarios"] = scenarios_report(problem, gains)
-        report["nominal_cost"] = float(costs.cost(ja.evaluate(problem.final, gains), problem.spec, cfg.horizon))
-        report["constraints_met"] = bool(judge(jnp.asarray(from_gains(gains, problem.space), dtype)[None])[1][0])
+        report["nominal_cost"] = float(costs.cost(tr.summary, problem.spec, cfg.horizon))
+        report["constraints_met"] = ok
     h0 = np.asarray(h["eval_cost"][0])
     c = problem.constraints
     enforced = c.arms is not None
