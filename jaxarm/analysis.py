@@ -428,6 +428,7 @@ def _margins(Ad, Bd, kp, kv, ki, T, rate_pole, *, delay, velocity, integral, max
     return jax.vmap(one)(Ad, Bd, kp, kv, ki, T, rate_pole)
 
 
+@functools.partial(jax.jit, static_argnames="bisections")
 def continuous_margins(J, B, kp, kv, ki=0.0, *, bisections=80):
     """Phase margin (deg), crossover frequency (rad/s) and delay margin (s) of the continuous loop.
 
@@ -469,6 +470,7 @@ INDEPENDENT_JOINT_LAWS = ("classical_pd", "classical_pid", "pd_gravity", "accele
 COMPUTED_TORQUE_LAWS = ("pd_computed_torque", "pid_computed_torque")
 
 
+@functools.partial(jax.jit, static_argnames="points")
 def configurations(sim, points: int = 256):
     """Joint configurations the loop passes through: q_d on a grid over the horizon, and x0."""
     t = jnp.linspace(0.0, sim.duration, points)
@@ -479,6 +481,7 @@ def configurations(sim, points: int = 256):
     return qs
 
 
+@jax.jit
 def inertia_range(plant, qs):
     """(J_low, J_high) per joint, in plant-input units (M / input gain), over configurations ``qs``.
 
@@ -536,8 +539,11 @@ def _linearised(sim, points, B) -> Optional[_Linear]:
         M = jnp.broadcast_to(jnp.eye(n, dtype=dtype), (qs.shape[0], n, n))
     Bm = jnp.broadcast_to(jnp.diag(vec(B) / b), M.shape)
     T = jnp.asarray(sim.period, dtype)
-    Ad, Bd = jax.vmap(lambda M, B: zoh_arm(M, B, T))(M, Bm)
+    Ad, Bd = _zoh_arms(M, Bm, T)
     return _Linear(Ad, Bd, T, M, qs, vec(B) / b, kind, integral)
+
+
+_zoh_arms = jax.jit(jax.vmap(zoh_arm, in_axes=(0, 0, None)))  # one compiled program per shape, not eager ops
 
 
 class SampledArm(NamedTuple):

@@ -45,7 +45,8 @@ VELOCITY_SOURCES = ("measured", "difference")
 class Sensor:
     """Joint sensing of the control loop; the default is ideal (exact q and q', no delay).
 
-    quantum         encoder resolution (rad), scalar or per joint, > 0; ``None`` = exact
+    quantum         encoder resolution (rad), scalar or per joint, >= 0; ``None`` = exact (0 is exact
+                    too, as a number, so exact and quantised sensors stack and vmap together)
     noise_std       std of additive noise on q (rad), >= 0; ``None`` = none
     rate_noise_std  std of additive noise on a measured q' (rad/s), >= 0; ``None`` = none
     delay           measurement delay in whole control samples, 0 <= delay <= max_delay
@@ -68,7 +69,7 @@ class Sensor:
 
     def __post_init__(self):
         if self.quantum is not None:
-            check_positive("sensor.quantum", self.quantum)
+            check_positive("sensor.quantum", self.quantum, allow_zero=True)
         for name in ("noise_std", "rate_noise_std"):
             if getattr(self, name) is not None:
                 check_positive(f"sensor.{name}", getattr(self, name), allow_zero=True)
@@ -122,8 +123,11 @@ class SensorState(NamedTuple):
 
 
 def quantise(q, quantum):
-    """Encoder reading quantum * round(q / quantum), with the identity's derivative (straight-through)."""
-    return q + jax.lax.stop_gradient(quantum * jnp.round(q / quantum) - q)
+    """Encoder reading quantum * round(q / quantum), with the identity's derivative (straight-through);
+    q itself where quantum is 0."""
+    safe = jnp.where(quantum > 0, quantum, 1.0)
+    reading = jnp.where(quantum > 0, safe * jnp.round(q / safe), q)
+    return q + jax.lax.stop_gradient(reading - q)
 
 
 def difference_rate(q, q_prev, qdot_hat_prev, pole, T):

@@ -29,6 +29,21 @@ def test_quantisation_is_the_rounded_position():
     assert float(jax.grad(lambda x: ja.sensors.quantise(x, 0.1))(0.123)) == 1.0
 
 
+def test_quantum_zero_is_exact_and_stacks_with_a_quantised_sensor():
+    q = 2 * np.pi / 4096
+    exact = ja.rollout(sim_with(), GAINS)
+    zero = ja.rollout(sim_with(sensor=ja.Sensor(quantum=0.0)), GAINS)
+    np.testing.assert_array_equal(zero.q_measured, exact.q_measured)
+    np.testing.assert_array_equal(zero.summary.ise, exact.summary.ise)
+    coarse = ja.evaluate(sim_with(sensor=ja.Sensor(quantum=q)), GAINS)
+    stacked = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(a) for a in x]),
+                           sim_with(sensor=ja.Sensor(quantum=0.0)), sim_with(sensor=ja.Sensor(quantum=q)))
+    both = jax.vmap(lambda sim: ja.evaluate(sim, GAINS))(stacked)
+    np.testing.assert_allclose(both.ise[0], exact.summary.ise, rtol=1e-12)
+    np.testing.assert_allclose(both.ise[1], coarse.ise, rtol=1e-12)
+    assert float(jax.grad(lambda x: ja.sensors.quantise(x, 0.0))(0.123)) == 1.0
+
+
 @pytest.mark.parametrize("substeps", [1, 2])
 def test_delay_shifts_the_measurement_by_whole_samples(substeps):
     d = 3
@@ -162,7 +177,6 @@ def test_extra_accumulator_without_editing_the_loop():
         (lambda: ja.Sensor(delay=1.5), "sensor.delay"),
         (lambda: ja.Sensor(delay=-1), "sensor.delay"),
         (lambda: ja.Sensor(noise_std=-1e-3), "sensor.noise_std"),
-        (lambda: ja.Sensor(quantum=0.0), "sensor.quantum"),
         (lambda: ja.Sensor(quantum=-1e-3), "sensor.quantum"),
         (lambda: ja.Sensor(velocity="tacho"), "sensor.velocity"),
         (lambda: ja.Sensor(rate_pole=1.0), "sensor.rate_pole"),

@@ -123,15 +123,18 @@ def build(cfg, saturation: str, items: Optional[list] = None) -> Scenarios:
     if items is None:
         items = scenario_items(cfg)
     cfgs = [scenario_config(cfg, it) for it in items]
-    # one structure for as many as possible: the longest delay line, noise 0 rather than absent
+    # one structure for as many as possible: the longest delay line, noise and quantum 0 rather than absent
     line = max(c.delay for c in cfgs)
     noisy = {k for k in ("noise", "rate_noise") if any(getattr(c, k) > 0 for c in cfgs)}
+    quantised = any(c.quantum > 0 for c in cfgs)  # then quantum 0 (exact) for the others: one program
     sims = []
     for c in cfgs:
         sim = build_simulation(c, saturation)
         sensor = sim.sensor
         fill = {f"{k}_std": 0.0 for k in noisy
                 if getattr(sensor, f"{k}_std") is None and not (k == "rate_noise" and sensor.velocity == "difference")}
+        if quantised and sensor.quantum is None:
+            fill["quantum"] = 0.0
         sensor = dataclasses.replace(sensor, max_delay=line, **fill)
         sims.append(dataclasses.replace(sim, sensor=sensor))
     groups = {}
