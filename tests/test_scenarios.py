@@ -59,7 +59,8 @@ def test_constraint_radii_agree_with_the_exact_margins_on_random_gains(rng):
         exact = exact and float(light["gain_margin"]) >= 2 and int(light["delay_margin"]) >= 1
         assert exact or not holds  # the radii never pass gains the exact margins fail
         conservative += exact and not holds  # a pole within 2e-6 of the unit circle counts as unstable
-        assert (float(penalty(c, g)) == 0.0) == holds
+        assert (float(penalty(c._replace(cushion=0.0), g)) == 0.0) == holds
+        assert float(penalty(c, g)) > 0.0 or holds  # the cushion only ever adds penalty inside the region
     assert conservative <= 1
 
 

@@ -63,7 +63,7 @@ def test_forward_and_reverse_gradients_match_finite_differences():
 
 @pytest.mark.parametrize("u_max", [35.0, math.inf])
 def test_gradients_finite_and_cost_large_for_unstable_gains(u_max):
-    prob = build_problem(TuneConfig(horizon=1.0, u_max=[u_max], **PLAIN))
+    prob = build_problem(TuneConfig(horizon=1.0, u_max=[u_max], per_joint=False, **PLAIN))
     # log-gains: kv = e^-10 (almost no damping), ki far past the Routh bound; then the book's gains
     thetas = jnp.asarray([[np.log(2500), -10.0, np.log(1e7)], [np.log(1e6), np.log(1e-3), np.log(1e8)],
                           list(prob.theta0)], jnp.float32)
@@ -115,7 +115,7 @@ def test_resume_gives_the_same_gains_as_an_uninterrupted_run(tmp_path):
 
 def test_cli_writes_json_plots_and_a_repeatable_config(tmp_path, capsys):
     out = tmp_path / "run"
-    rc = main(["--horizon", "0.5", "--iterations", "4", "--starts", "2", "--grad-mode", "reverse",
+    rc = main(["--horizon", "0.5", "--iterations", "4", "--starts", "2", "--optimizer", "adam", "--grad-mode", "reverse",
                "--scenario-set", "nominal", "--out", str(out), "--quiet"])
     assert rc == 0
     def no_constants(name):

@@ -23,7 +23,7 @@ PLAIN = dict(scenario_set="nominal", min_gain_margin=0.0, min_delay_margin=0, tv
 
 TRAJECTORIES = ("sinusoid", "book", "setpoint", "quintic")  # "book" = the sinusoid with the book's parameters
 VELOCITY_SOURCES = ("measured", "difference")
-OPTIMIZERS = ("adam", "adamw", "sgd", "rmsprop")
+OPTIMIZERS = ("lm", "adam", "adamw", "sgd", "rmsprop")  # lm: tuning.lm (Levenberg-Marquardt)
 SCHEDULES = ("constant", "cosine", "exponential")
 GRAD_MODES = ("auto", "forward", "reverse")
 SATURATION_MODELS = ("smooth", "hard")
@@ -32,6 +32,7 @@ SPREAD_MAX = 5.0
 MAX_DELAY = 1000
 MAX_ITERATIONS = 10**6
 MAX_STARTS = 65536
+MAX_EXPLORE = 10**6
 MAX_STEPS = 10**7  # plant steps per rollout
 FLOAT32_MAX = 3.4028234663852886e38
 FLOAT32_CHECKED = ("kp", "kv", "ki", "u_max", "disturbance", "target", "x0", "amplitude", "offset", "phase",
@@ -98,19 +99,21 @@ class TuneConfig:
     kp: list = field(default_factory=lambda: [2500.0])
     kv: list = field(default_factory=lambda: [100.0])
     ki: list = field(default_factory=lambda: [1000.0])
-    per_joint: bool = False
+    per_joint: bool = True  # each joint its own gains (False: one kp, kv, ki for both)
     routh: bool = False
     # optimiser
-    optimizer: str = "adam"
-    lr: float = 0.1
-    iterations: int = 60
-    clip: float = 1.0
-    schedule: str = "cosine"
-    starts: int = 8
-    spread: float = 0.5  # std of log-gain perturbation of the extra starts
+    optimizer: str = "lm"  # Levenberg-Marquardt on the residuals; or an optax first-order method
+    lr: float = 0.1  # optax methods only
+    iterations: int = 20
+    clip: float = 1.0  # optax methods: gradient-norm clip; lm: longest step (log-gain units)
+    schedule: str = "cosine"  # optax methods only
+    starts: int = 4
+    explore: int = 64  # gain sets sampled in the box (theta0 +- explore_span) to pick the starts; 0 = none
+    explore_span: float = 3.0  # half-width of that box in log-gain units (3: a factor of 20 either way)
+    spread: float = 0.5  # std of log-gain perturbation of the extra starts when explore = 0
     seed: int = 0
-    train_saturation: str = "smooth"
-    grad_mode: str = "forward"
+    train_saturation: str = "hard"  # the saturation model the optimiser sees ("smooth": a differentiable one)
+    grad_mode: str = "forward"  # optax methods; lm is always forward
     eval_every: int = 5
     checkpoint_every: int = 10
     float64: bool = False
@@ -191,6 +194,17 @@ class TuneConfig:
         integer("seed", 0, 2**32 - 1)
         integer("iterations", 1, MAX_ITERATIONS)
         integer("starts", 1, MAX_STARTS)
+        integer("explore", 0, MAX_EXPLORE)
+        positive("explore_span", upper=SPREAD_MAX * 2)
+        if 0 < self.explore < self.starts:
+            raise ValueError(f"explore must be 0 (no exploration) or at least starts = {self.starts} "
+                             f"(got {self.explore})")
+        if self.optimizer == "lm" and self.grad_mode == "reverse":
+            raise ValueError("grad_mode 'reverse' applies to the optax optimisers; optimizer 'lm' builds its "
+                             "Jacobian in forward mode (use grad_mode forward or auto)")
+        if self.optimizer == "lm" and self.cost not in ("mse", "ise"):
+            raise ValueError(f"optimizer 'lm' needs a sum-of-squares cost, 'mse' or 'ise' (got cost {self.cost!r}); "
+                             "use optimizer adam for it")
         integer("eval_every", 1, MAX_ITERATIONS)
         integer("checkpoint_every", 1, MAX_ITERATIONS)
         ratio = self.control_period / self.dt

@@ -114,20 +114,30 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--kp", type=_vector, help=f"initial kp, one value or one per joint (default {d.kp[0]:g})")
     g.add_argument("--kv", type=_vector, help=f"initial kv (default {d.kv[0]:g})")
     g.add_argument("--ki", type=_vector, help=f"initial ki, ignored by PD laws (default {d.ki[0]:g})")
-    g.add_argument("--per-joint", dest="per_joint", action="store_true", help="tune each joint's gains separately")
+    g.add_argument("--per-joint", dest="per_joint", action=argparse.BooleanOptionalAction,
+                   help=f"each joint its own kp, kv, ki; --no-per-joint: one set for both (default {d.per_joint})")
     g.add_argument("--routh", action="store_true", help="keep ki below the Routh bound (3.4-62) of each joint")
     g = p.add_argument_group("optimiser")
-    g.add_argument("--optimizer", choices=OPTIMIZERS, help=f"optax optimiser (default {d.optimizer})")
-    g.add_argument("--lr", type=float, help=f"learning rate on log-gains (default {d.lr})")
+    g.add_argument("--optimizer", choices=OPTIMIZERS,
+                   help=f"lm: Levenberg-Marquardt on the tracking residuals; or an optax method (default {d.optimizer})")
+    g.add_argument("--lr", type=float, help=f"optax methods: learning rate on log-gains (default {d.lr})")
     g.add_argument("--iterations", type=int, help=f"optimiser steps (default {d.iterations})")
-    g.add_argument("--clip", type=float, help=f"gradient global-norm clip (default {d.clip})")
-    g.add_argument("--schedule", choices=SCHEDULES, help=f"learning-rate schedule (default {d.schedule})")
+    g.add_argument("--clip", type=float,
+                   help=f"optax methods: gradient global-norm clip; lm: longest step, log-gain units (default {d.clip})")
+    g.add_argument("--schedule", choices=SCHEDULES, help=f"optax methods: learning-rate schedule (default {d.schedule})")
     g.add_argument("--starts", type=int, help=f"initial gain sets tuned at once (default {d.starts})")
-    g.add_argument("--spread", type=float, help=f"std of the log-gain perturbation of starts 2.. (default {d.spread})")
+    g.add_argument("--explore", type=int,
+                   help=f"gain sets sampled (Latin hypercube) around the initial gains to choose the starts; "
+                        f"0 = start from the initial gains and --spread perturbations (default {d.explore})")
+    g.add_argument("--explore-span", dest="explore_span", type=float,
+                   help=f"half-width of the sampled box, log-gain units (default {d.explore_span:g}: a factor of 20)")
+    g.add_argument("--spread", type=float,
+                   help=f"with --explore 0: std of the log-gain perturbation of starts 2.. (default {d.spread})")
     g.add_argument("--seed", type=int, help=f"random seed of the starts (default {d.seed})")
     g.add_argument("--train-saturation", dest="train_saturation", choices=SATURATION_MODELS,
                    help=f"saturation model the gradients see; results always use hard clipping (default {d.train_saturation})")
-    g.add_argument("--grad-mode", dest="grad_mode", choices=GRAD_MODES, help=f"gradient mode (default {d.grad_mode})")
+    g.add_argument("--grad-mode", dest="grad_mode", choices=GRAD_MODES,
+                   help=f"optax methods: gradient mode; lm is always forward (default {d.grad_mode})")
     g.add_argument("--eval-every", dest="eval_every", type=int, help=f"iterations between hard-model evaluations (default {d.eval_every})")
     g.add_argument("--checkpoint-every", dest="checkpoint_every", type=int, help=f"iterations between checkpoints (default {d.checkpoint_every})")
     g.add_argument("--float64", action="store_true", help="simulate in float64")

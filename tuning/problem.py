@@ -39,6 +39,7 @@ class Constraints(NamedTuple):
     max_chatter: float  # share of chattering samples a result may have in any scenario
     arms: tuple  # each scenario's linearised sampled loop (jaxarm.analysis.SampledArm), None: no model
     delta: float = 2e-6  # radius that counts as stable: < 1 - delta (power_radius is within ~1e-6)
+    cushion: float = 1e-4  # the penalty starts this much inside 1 - delta, so its minimiser meets the constraint
 
 
 class Problem(NamedTuple):
@@ -168,13 +169,23 @@ def constraint_radii(c: Constraints, gains):
     return jnp.stack([analysis.sampled_radius(arm, gains, **kw) for arm in c.arms for kw in conds])
 
 
-def penalty(c: Constraints, gains):
-    """weight * sum (rho - (1 - delta))_+^2 over the constraint radii (0 where they hold)."""
+def penalty_residuals(c: Constraints, gains):
+    """sqrt(weight) (rho - (1 - delta - cushion))_+ for every constraint radius; None if none apply.
+
+    A quadratic penalty's minimiser lies a little outside the region it guards (by the
+    objective's slope over twice the weight: ~1e-5 in radius for the book problem); the
+    cushion puts that point inside ``rho < 1 - delta``, where the results are judged."""
     r = constraint_radii(c, gains)
     if r is None or not c.weight:
-        return 0.0
+        return None
     r = jnp.where(jnp.isfinite(r), r, 10.0)
-    return c.weight * jnp.sum(jnp.maximum(r - (1 - c.delta), 0.0) ** 2)
+    return jnp.sqrt(c.weight) * jnp.maximum(r - (1 - c.delta - c.cushion), 0.0)
+
+
+def penalty(c: Constraints, gains):
+    """weight * sum (rho - (1 - delta - cushion))_+^2 over the constraint radii."""
+    r = penalty_residuals(c, gains)
+    return 0.0 if r is None else jnp.sum(r**2)
 
 
 def scenario_costs(target: scenarios.Scenarios, gains, spec: costs.CostSpec):
@@ -242,30 +253,23 @@ def batched_cost(sim: ja.Simulation, space: GainSpace, spec: costs.CostSpec) -> 
 
 
 def batched_judge(problem: Problem) -> Callable:
-    """thetas -> (aggregate cost, feasible) on the hard-limit scenario set: how results are chosen."""
+    """thetas -> (aggregate cost, feasible, per-scenario costs, per-scenario Summaries) on the hard-limit
+    scenario set: how results are chosen (and what the report shows of them)."""
     def one(theta):
         gains = to_gains(theta, problem.space)
         c, s = scenario_costs(problem.final_set, gains, problem.spec)
         agg = scenarios.aggregate(c, problem.final_set)
-        return jnp.where(jnp.isfinite(agg), agg, costs.DIVERGED_COST), feasible(problem, gains, s)
+        return jnp.where(jnp.isfinite(agg), agg, costs.DIVERGED_COST), feasible(problem, gains, s), c, s
 
     return jax.jit(jax.vmap(one))
 
 
-def choose_grad_mode(problem: Problem, thetas, repeats: int = 2, wrap=None, args=None):
-    """Time both modes on the real batch (after compiling) and return the faster, with the timings.
-
-    ``wrap(value_and_grad_fn)`` builds the function that is timed and returned
-    (default: the value-and-gradient function itself), called with ``args``
-    (default ``(thetas,)``); the tuner passes its compiled optimiser step, so
-    the mode it keeps is never compiled twice.
-    """
-    wrap = wrap or (lambda fn: fn)
-    args = (thetas,) if args is None else args
+def choose_grad_mode(candidates: dict, repeats: int = 2):
+    """The faster of compiled functions ``{mode: (fn, args)}``, timed after a warm-up call:
+    (mode, {mode: seconds per call}).  The tuner passes each mode's whole compiled
+    optimiser step, so the mode it keeps is never compiled twice."""
     timings = {}
-    fns = {}
-    for mode in ("forward", "reverse"):
-        fn = wrap(batched_value_and_grad(problem, mode))
+    for mode, (fn, args) in candidates.items():
         jax.block_until_ready(fn(*args))
         best = float("inf")
         for _ in range(repeats):
@@ -273,6 +277,4 @@ def choose_grad_mode(problem: Problem, thetas, repeats: int = 2, wrap=None, args
             jax.block_until_ready(fn(*args))
             best = min(best, time.perf_counter() - t0)
         timings[mode] = best
-        fns[mode] = fn
-    mode = min(timings, key=timings.get)
-    return mode, fns[mode], timings
+    return min(timings, key=timings.get), timings

@@ -22,11 +22,11 @@ import optax
 import jaxarm as ja
 from jaxarm import analysis
 from jaxarm.parallel import batch_sharding
-from tuning import costs, io
+from tuning import costs, io, lm
 from tuning.config import TuneConfig
 from tuning.params import as_dict, to_gains
 from tuning.problem import (
-    Problem, batched_judge, batched_value_and_grad, build_problem, choose_grad_mode, scenario_costs,
+    Problem, batched_judge, batched_value_and_grad, build_problem, choose_grad_mode, objective, scenario_costs,
 )
 
 CHECKPOINT = "checkpoint.npz"
@@ -40,6 +40,7 @@ class Interrupted(Exception):
 
 
 def make_optimizer(cfg: TuneConfig) -> optax.GradientTransformation:
+    """The optax method of ``cfg`` (``lm`` is not one: see :func:`make_step`)."""
     if cfg.schedule == "constant":
         lr = cfg.lr
     elif cfg.schedule == "cosine":
@@ -50,7 +51,27 @@ def make_optimizer(cfg: TuneConfig) -> optax.GradientTransformation:
     return optax.chain(optax.clip_by_global_norm(cfg.clip), base(lr))
 
 
+def make_step(problem: Problem, cfg: TuneConfig, mode: str):
+    """(init(thetas) -> state, step(thetas, state) -> (thetas, state, values, |grad|), rollouts per start
+    and step) of the configured optimiser, on the training objective (scenario set and penalty)."""
+    P = problem.space.size
+    if cfg.optimizer == "lm":
+        f_res = lm.objective_with_residuals(problem.train_set, problem.space, problem.spec, problem.constraints)
+        f_val = objective(problem.train_set, problem.space, problem.spec, problem.constraints)
+        return lm.init, lm.make_step(f_res, f_val, cfg.clip), 1 + P + len(lm.DAMPING_FACTORS)
+    opt = make_optimizer(cfg)
+    vg = batched_value_and_grad(problem, mode)
+
+    def step(thetas, opt_state):
+        values, grads = vg(thetas)
+        updates, opt_state = jax.vmap(opt.update)(grads, opt_state, thetas)
+        return optax.apply_updates(thetas, updates), opt_state, values, jnp.linalg.norm(grads, axis=1)
+
+    return jax.vmap(opt.init), step, 1 + P
+
+
 def initial_thetas(problem: Problem, cfg: TuneConfig) -> np.ndarray:
+    """The configured gains and ``starts - 1`` log-normal perturbations of them (used when explore = 0)."""
     rng = np.random.default_rng(cfg.seed)
     theta0 = np.asarray(problem.theta0, float)
     noise = rng.normal(size=(cfg.starts, theta0.shape[0])) * cfg.spread
@@ -84,6 +105,7 @@ def _load_checkpoint(cfg: TuneConfig, opt_state_like) -> Optional[dict]:
         if [a.shape for a in opt_leaves] != [np.shape(x) for x in leaves]:
             raise KeyError("optimiser state of another shape")
         state = {k: meta[k] for k in ("iteration", "mode", "timings", "history", "elapsed")}
+        state["explore_s"] = meta.get("explore_s", 0.0)
         state["best"] = {**meta["best"], "theta": arrays["best_theta"]}
         state["thetas"] = arrays["thetas"]
         state["opt_state"] = jax.tree.unflatten(treedef, opt_leaves)
@@ -94,7 +116,7 @@ def _load_checkpoint(cfg: TuneConfig, opt_state_like) -> Optional[dict]:
 
 def _save_checkpoint(cfg: TuneConfig, state: dict) -> None:
     leaves = jax.tree.leaves(state["opt_state"])
-    meta = {k: state[k] for k in ("iteration", "mode", "timings", "history", "elapsed")}
+    meta = {k: state[k] for k in ("iteration", "mode", "timings", "history", "elapsed", "explore_s")}
     meta["best"] = {k: v for k, v in state["best"].items() if k != "theta"}
     meta["config_hash"] = io.config_hash(_resume_key(cfg))
     arrays = {"thetas": np.asarray(state["thetas"]), "best_theta": np.asarray(state["best"]["theta"]),
@@ -149,9 +171,11 @@ def margins_report(sim: ja.Simulation, gains: ja.Gains) -> Optional[dict]:
     return out
 
 
-def scenarios_report(problem: Problem, gains: ja.Gains) -> list:
-    """Cost, torque metrics and margins of ``gains`` in every scenario of the set (hard-limit model)."""
-    c, s = scenario_costs(problem.final_set, gains, problem.spec)
+def scenarios_report(problem: Problem, gains: ja.Gains, judged=None) -> list:
+    """Cost, torque metrics and margins of ``gains`` in every scenario of the set (hard-limit model).
+
+    ``judged``: the (per-scenario costs, Summaries) the judge already computed for these gains."""
+    c, s = scenario_costs(problem.final_set, gains, problem.spec) if judged is None else judged
     out = []
     for i, (name, sim) in enumerate(zip(problem.final_set.names, problem.final_set.sims)):
         one = jax.tree.map(lambda a: a[i], s)
@@ -228,8 +252,10 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
             notice(f"infeasible ({name}): the trajectory needs peak torques {np.round(f['required'], 2).tolist()} "
                    f"N m against limits {f['u_max']} N m; no gains can track it exactly (tuning the best effort)")
     dtype = jnp.float64 if cfg.float64 else jnp.float32
-    opt = make_optimizer(cfg)
-    judge = batched_judge(problem)  # (aggregate cost, constraints met) on the hard-limit scenario set
+    judge_all = batched_judge(problem)  # on the hard-limit scenario set
+
+    def judge(thetas):  # (aggregate cost, constraints met)
+        return judge_all(thetas)[:2]
 
     def pick(best, c, ok, thetas, it):
         """The best result so far: one that meets the constraints before any that does not, then the lowest cost."""
@@ -241,44 +267,51 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     sharding = batch_sharding(cfg.starts)  # the starts split over all devices (cores)
     place = (lambda tree: tree) if sharding is None else (lambda tree: jax.device_put(tree, sharding))
 
-    def compiled_step(vg, thetas, opt_state):
-        @jax.jit
-        def step(thetas, opt_state):
-            values, grads = vg(thetas)
-            updates, opt_state = jax.vmap(opt.update)(grads, opt_state, thetas)
-            return optax.apply_updates(thetas, updates), opt_state, values, jnp.linalg.norm(grads, axis=1)
-
-        return step.lower(thetas, opt_state).compile()
+    def compiled_step(mode, thetas):
+        init, step, per_start = make_step(problem, cfg, mode)
+        state = place(init(thetas))
+        return jax.jit(step).lower(thetas, state).compile(), state, per_start
 
     t_compile = time.perf_counter()
     thetas = place(jnp.asarray(initial_thetas(problem, cfg), dtype))
-    opt_state = place(jax.vmap(opt.init)(thetas))
-    ck = None if fresh else _load_checkpoint(cfg, opt_state)
+    ck = None if fresh else _load_checkpoint(cfg, make_step(problem, cfg, "forward")[0](thetas))
     if ck is None:
         _clear_outputs(cfg.out)
-        if cfg.grad_mode == "auto":
+        explored = cfg.explore
+        jax.block_until_ready(judge(thetas))  # compiled here, so the exploration's time is its own
+        t_explore = time.perf_counter()
+        if cfg.explore:  # the starts: the best of the configured gains and a sample of the box
+            chosen, c0, ok0, initial = lm.explore(
+                lambda th: judge(place(jnp.asarray(th, dtype))), problem.theta0, cfg.explore, cfg.explore_span,
+                cfg.starts, cfg.seed, cfg.starts)
+            thetas = place(jnp.asarray(chosen, dtype))
+        else:
+            c0, ok0 = (np.asarray(x) for x in judge(thetas))
+            initial = (float(c0[0]), bool(ok0[0]))  # start 0 is the configured gains
+            explored = cfg.starts
+        explore_s = time.perf_counter() - t_explore
+        if cfg.grad_mode == "auto" and cfg.optimizer != "lm":
             # each mode's whole optimiser step is compiled and timed; the faster is kept as compiled
-            mode, step, timings = choose_grad_mode(
-                problem, thetas, wrap=lambda vg: compiled_step(vg, thetas, opt_state), args=(thetas, opt_state))
+            built = {m: compiled_step(m, thetas) for m in ("forward", "reverse")}
+            mode, timings = choose_grad_mode({m: (b[0], (thetas, b[1])) for m, b in built.items()})
+            step, opt_state, per_start = built[mode]
             log(f"gradient mode: {mode} (forward {timings['forward']:.3f} s, reverse {timings['reverse']:.3f} s per step)")
         else:
-            mode, timings = cfg.grad_mode, {}
-            step = compiled_step(batched_value_and_grad(problem, mode), thetas, opt_state)
-        c0, ok0 = (np.asarray(x) for x in judge(thetas))
+            mode, timings = ("forward" if cfg.optimizer == "lm" else cfg.grad_mode), {}
+            step, opt_state, per_start = compiled_step(mode, thetas)
         state = {
             "iteration": 0, "thetas": thetas, "opt_state": opt_state, "mode": mode, "timings": timings,
             "history": {"iteration": [], "train_cost": [], "eval_iteration": [0], "eval_cost": [c0.tolist()],
-                        "eval_feasible": [ok0.tolist()]},
+                        "eval_feasible": [ok0.tolist()], "initial": list(initial), "rollouts": [explored]},
             "best": pick(None, c0, ok0, thetas, 0),
-            "elapsed": 0.0,
+            "elapsed": 0.0, "explore_s": explore_s,
         }
     else:
         state = ck
-        state["thetas"] = place(jnp.asarray(state["thetas"], dtype))
-        state["opt_state"] = place(jax.tree.map(lambda a, like: jnp.asarray(a, like.dtype), state["opt_state"],
-                                                opt_state))
         mode = state["mode"]
-        step = compiled_step(batched_value_and_grad(problem, mode), state["thetas"], state["opt_state"])
+        step, like, per_start = compiled_step(mode, thetas)
+        state["thetas"] = place(jnp.asarray(state["thetas"], dtype))
+        state["opt_state"] = place(jax.tree.map(lambda a, x: jnp.asarray(a, x.dtype), state["opt_state"], like))
         jax.block_until_ready(judge(state["thetas"]))
         notice(f"resuming from iteration {state['iteration']} in {cfg.out} (gradient mode {mode}; "
                "--fresh starts over)")
@@ -289,12 +322,12 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
         _save_checkpoint(cfg, state)
 
     # Rollout accounting: a forward-mode value-and-gradient propagates the
-    # primal and one tangent per parameter, so it counts as 1 + P rollouts.
-    per_grad = 1 + problem.space.size
+    # primal and one tangent per parameter, so it counts as 1 + P rollouts;
+    # Levenberg-Marquardt adds its trial steps.  history["rollouts"][0] is the
+    # exploration (or the judgement of the starts).
     t_run = time.perf_counter()
     elapsed0 = state["elapsed"]
     h = state["history"]
-    h.setdefault("rollouts", [])
     while state["iteration"] < cfg.iterations:
         it = state["iteration"] + 1
         thetas, opt_state, values, gnorm = step(state["thetas"], state["opt_state"])
@@ -303,8 +336,7 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
         h["iteration"].append(it)
         h["train_cost"].append(values.tolist())
         evaluate_now = it % cfg.eval_every == 0 or it == cfg.iterations
-        done = h["rollouts"][-1] if h["rollouts"] else cfg.starts
-        h["rollouts"].append(done + cfg.starts * (per_grad + int(evaluate_now)))
+        h["rollouts"].append(h["rollouts"][-1] + cfg.starts * (per_start + int(evaluate_now)))
         if evaluate_now:
             c, ok = (np.asarray(x) for x in judge(thetas))
             h["eval_iteration"].append(it)
@@ -327,15 +359,19 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     best_gains = to_gains(jnp.asarray(state["best"]["theta"], dtype), problem.space)
     before, tr_before = trace_report(problem.final, init_gains)
     after, tr_after = trace_report(problem.final, best_gains)
-    # start 0 is the configured gains: its judgement at iteration 0 is the initial one
-    met = (bool(h["eval_feasible"][0][0]), bool(state["best"]["feasible"]))
-    for report, gains, tr, ok in ((before, init_gains, tr_before, met[0]), (after, best_gains, tr_after, met[1])):
+    met = (bool(h["initial"][1]), bool(state["best"]["feasible"]))
+    # per-scenario numbers from the judge's own program (batches of `starts`: no new compilation)
+    judged = []
+    for theta in (problem.theta0, state["best"]["theta"]):
+        _, _, pc, ps = judge_all(place(jnp.asarray(np.repeat(np.asarray(theta)[None], cfg.starts, 0), dtype)))
+        judged.append((pc[0], jax.tree.map(lambda a: a[0], ps)))
+    for report, gains, tr, ok, judged in ((before, init_gains, tr_before, met[0], judged[0]),
+                                          (after, best_gains, tr_after, met[1], judged[1])):
         report["margins"] = margins_report(problem.final, gains)
         report["checks"] = checks_report(problem, gains)
-        report["scenarios"] = scenarios_report(problem, gains)
+        report["scenarios"] = scenarios_report(problem, gains, judged)
         report["nominal_cost"] = float(costs.cost(tr.summary, problem.spec, cfg.horizon))
         report["constraints_met"] = ok
-    h0 = np.asarray(h["eval_cost"][0])
     c = problem.constraints
     enforced = c.arms is not None
     result = {
@@ -349,12 +385,13 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
                         "max_chatter": c.max_chatter, "margins_enforced": enforced,
                         "met": after["constraints_met"]},
         "grad_mode_timings_s": state["timings"],
-        "initial": {"gains": as_dict(init_gains), "cost": float(h0[0]), **before},
+        "initial": {"gains": as_dict(init_gains), "cost": float(h["initial"][0]), **before},
         "tuned": {"gains": as_dict(best_gains), "cost": state["best"]["cost"], "start": state["best"]["start"],
                   "iteration": state["best"]["iteration"], **after},
         "aggregate": cfg.aggregate,
         "history": h,
-        "time_s": {"total": time.perf_counter() - t_start, "compile": compile_s, "optimisation": state["elapsed"]},
+        "time_s": {"total": time.perf_counter() - t_start, "compile": compile_s, "optimisation": state["elapsed"],
+                   "exploration": state["explore_s"]},  # after the judge is compiled; inside "compile"
     }
     result["_traces"] = (tr_before, tr_after)
     return result

@@ -1,0 +1,187 @@
+"""Exploration and Levenberg-Marquardt refinement: the tuner's default optimiser.
+
+The tracking cost is a sum of squares.  With ``cost = "mse"`` the error term
+is sum_k e_k^2 dt / W over the cost window (the Summary's Riemann sum), so it
+is |r|^2 for the residual vector r_k = e_k sqrt(dt / W); the effort and
+commanded-excess terms and the margin penalty are sums of squares too.  One
+forward-mode pass with one tangent per parameter (1 + P rollouts) gives the
+residuals' Jacobian Jr and the gradient g of the whole objective, hence the
+Gauss-Newton matrix H = 2 Jr^T Jr, at no more cost than the gradient alone.
+The torque-variation term sum |du| is not a square: it enters H by its
+iteratively-reweighted curvature (du^2 / (2 |du0|), |du0| held at the current
+point), and a worst or CVaR aggregate weights each scenario's residuals by
+its share of the aggregate at the current point.  The residuals serve H
+only; the value and g are always those of the objective itself.
+
+A step solves (H + lam diag(H)) d = -g for several damping values at once
+(the trial rollouts of one batch), bounded to ``max_step`` in log-gain
+units, and keeps the best trial if it lowers the cost; otherwise the point
+stays and the damping grows.  Before the first step an exploration phase
+evaluates a Latin-hypercube sample of the log-gain box on the hard-limit
+model and starts from the best points (those meeting the constraints first),
+so the refinement starts in the best basins found rather than near the
+configured gains only.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxarm as ja
+from tuning import costs, scenarios
+from tuning.params import to_gains
+
+SQUARED_TERMS = ("mse", "ise")  # error terms that are sums of squares
+DAMPING_FACTORS = (0.1, 1.0, 10.0)  # trials per step: lam times these
+LAM0 = 1e-2
+LAM_MIN, LAM_MAX = 1e-8, 1e8
+
+
+class LMState(NamedTuple):
+    lam: jnp.ndarray  # damping, one per start
+
+
+def init(thetas) -> LMState:
+    return LMState(jnp.full(thetas.shape[:1], LAM0, thetas.dtype))
+
+
+def _residuals(sim: ja.Simulation, tr: ja.Trace, spec: costs.CostSpec):
+    """Residuals whose squares sum to the squared terms of :func:`tuning.costs.cost` for this trace."""
+    dt = jnp.asarray(sim.dt, tr.e.dtype)
+    w0, w1 = sim.cost_window
+    inside = ((tr.t >= w0) & (tr.t < w1)).astype(tr.e.dtype)[:, None]
+    scale = dt if spec.kind == "ise" else dt / jnp.maximum(tr.summary.window_time, 1e-12)
+    parts = [tr.e * inside * jnp.sqrt(scale)]
+    if spec.effort_weight:
+        parts.append(tr.u_applied * jnp.sqrt(spec.effort_weight * dt / sim.duration))
+    if spec.torque_weight:
+        u_max = jnp.asarray(sim.u_max, tr.e.dtype)
+        parts.append(jnp.maximum(jnp.abs(tr.u_cmd) - u_max, 0.0) * jnp.sqrt(spec.torque_weight * dt / sim.duration))
+    if spec.tv_weight:  # |du| is not a square: its iteratively-reweighted curvature du^2 / |du0| (held)
+        du = jnp.diff(tr.u_applied, axis=0)
+        ref = jax.lax.stop_gradient(jnp.abs(du))
+        floor = 1e-3 * jnp.mean(ref) + 1e-12
+        parts.append(du / jnp.sqrt(2.0 * jnp.maximum(ref, floor)) * jnp.sqrt(spec.tv_weight / sim.duration))
+    return jnp.concatenate([p.ravel() for p in parts])
+
+
+def objective_with_residuals(target, space, spec: costs.CostSpec, constraints=None) -> Callable:
+    """theta -> (objective, residuals): the objective of :func:`tuning.problem.objective` (same value),
+    and the weighted residuals whose Jacobian gives the Gauss-Newton matrix."""
+    from tuning.problem import penalty_residuals
+
+    if spec.kind not in SQUARED_TERMS:
+        raise ValueError(f"optimizer 'lm' needs a sum-of-squares cost, one of {SQUARED_TERMS} (got {spec.kind!r}); "
+                         "use optimizer adam for it")
+
+    def one(sim, gains):
+        tr = ja.rollout(sim, gains)
+        return costs.cost(tr.summary, spec, sim.duration), _residuals(sim, tr, spec)
+
+    def f(theta):
+        gains = to_gains(theta, space)
+        if isinstance(target, ja.Simulation):
+            c, r = one(target, gains)
+        else:
+            per = [jax.vmap(lambda s: one(s, gains))(stacked) for _, stacked in target.groups]
+            order = np.argsort(np.concatenate([np.asarray(idx) for idx, _ in target.groups]))
+            cs = jnp.concatenate([p[0] for p in per])[order]
+            c = scenarios.aggregate(cs, target)
+            share = jax.lax.stop_gradient(jax.grad(lambda x: scenarios.aggregate(x, target))(cs))
+            pos = np.concatenate([np.asarray(idx) for idx, _ in target.groups])
+            flat = jnp.concatenate([p[1] for p in per])  # (S, residuals) in group order
+            r = (jnp.sqrt(share[pos])[:, None] * flat).ravel()
+        if constraints is not None:
+            rp = penalty_residuals(constraints, gains)
+            if rp is not None:
+                rp = jnp.asarray(rp, c.dtype)
+                c = c + jnp.sum(rp**2)
+                r = jnp.concatenate([r, rp])
+        return c, r
+
+    return f
+
+
+def direction(g, jr, lam, max_step: float):
+    """Levenberg-Marquardt steps for each damping in ``lam`` (K,): (K, P), each at most max_step long."""
+    h = 2.0 * jr.T @ jr
+    d = jnp.diag(h)
+    d = jnp.maximum(d, 1e-9 * jnp.maximum(jnp.max(d), 1e-30))  # scale-invariant damping, never singular
+
+    def solve(l):
+        step = -jnp.linalg.solve(h + l * jnp.diag(d), g)
+        n = jnp.linalg.norm(step)
+        step = jnp.where(jnp.isfinite(n), step, -g / jnp.maximum(jnp.linalg.norm(g), 1e-30))
+        n = jnp.linalg.norm(step)
+        return step * jnp.minimum(1.0, max_step / jnp.maximum(n, 1e-30))
+
+    return jax.vmap(solve)(lam)
+
+
+def make_step(f_res: Callable, f_value: Callable, max_step: float) -> Callable:
+    """The batched LM step: (thetas (B, P), LMState) -> (thetas, state, values, |grad|).
+
+    ``values`` are the objective at the incoming thetas (as the gradient tuners report).
+    Rollouts per start: 1 + P (value, gradient and Jacobian) + len(DAMPING_FACTORS) trials.
+    """
+    factors = jnp.asarray(DAMPING_FACTORS)
+
+    def one(theta, lam):
+        basis = jnp.eye(theta.shape[0], dtype=theta.dtype)
+        (c, r), (dc, dr) = jax.vmap(lambda v: jax.jvp(f_res, (theta,), (v,)))(basis)
+        c, g, jr = c[0], dc, dr.T
+        ok = jnp.isfinite(c) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(jr))
+        g = jnp.where(jnp.isfinite(g), g, 0.0)
+        jr = jnp.where(jnp.isfinite(jr), jr, 0.0)
+        lams = lam * factors.astype(lam.dtype)
+        steps = direction(g, jr, lams, max_step)
+        trial = jax.vmap(f_value)(theta[None, :] + steps)
+        trial = jnp.where(jnp.isfinite(trial), trial, jnp.inf)
+        k = jnp.argmin(trial)
+        better = ok & (trial[k] < c)
+        new_theta = jnp.where(better, theta + steps[k], theta)
+        new_lam = jnp.where(better, lams[k] * 0.5, lams[-1] * 10.0)
+        new_lam = jnp.clip(new_lam, LAM_MIN, LAM_MAX).astype(lam.dtype)
+        value = jnp.where(jnp.isfinite(c), c, costs.DIVERGED_COST)
+        return new_theta, new_lam, value, jnp.linalg.norm(g)
+
+    def step(thetas, state: LMState):
+        th, lam, values, gnorm = jax.vmap(one)(thetas, state.lam)
+        return th, LMState(lam), values, gnorm
+
+    return step
+
+
+def latin_hypercube(n: int, lo: np.ndarray, hi: np.ndarray, seed: int) -> np.ndarray:
+    """n points of the box [lo, hi], one in each of n equal slices of every axis."""
+    rng = np.random.default_rng(seed)
+    d = len(lo)
+    u = (np.stack([rng.permutation(n) for _ in range(d)], 1) + rng.uniform(size=(n, d))) / n
+    return lo + u * (hi - lo)
+
+
+def explore(judge: Callable, theta0: np.ndarray, n: int, span: float, keep: int, seed: int, batch: int):
+    """The ``keep`` best of theta0 and a Latin-hypercube sample of n - 1 points of theta0 +- span.
+
+    ``judge``: thetas (batch, P) -> (costs, feasible); the sample goes through it in
+    chunks of ``batch`` (the last padded, so one compiled size serves).  Ranked with the
+    constraints met first, then by cost.  Returns (thetas (keep, P), their costs, their
+    feasibility, (cost, feasible) of theta0 itself).
+    """
+    theta0 = np.asarray(theta0, float)
+    pts = np.concatenate([theta0[None], latin_hypercube(max(n - 1, 0), theta0 - span, theta0 + span, seed)])
+    cs, oks = [], []
+    for i in range(0, len(pts), batch):
+        chunk = pts[i:i + batch]
+        pad = np.repeat(chunk[-1:], batch - len(chunk), 0)
+        c, ok = judge(np.concatenate([chunk, pad]))
+        cs.append(np.asarray(c)[:len(chunk)])
+        oks.append(np.asarray(ok)[:len(chunk)])
+    c, ok = np.concatenate(cs), np.concatenate(oks)
+    c = np.where(np.isfinite(c), c, np.inf)
+    order = sorted(range(len(pts)), key=lambda j: (not bool(ok[j]), float(c[j])))[:keep]
+    return pts[order], c[order], ok[order], (float(c[0]), bool(ok[0]))
