@@ -1,9 +1,20 @@
-"""Gradient tuning against grid search, random search and CMA-ES.
+"""The tuner against CMA-ES, random search and grid search at equal budgets.
 
-Every method searches the same log-gain parametrisation and is judged on the
-same cost of the hard-saturation model.  Compared at equal numbers of
-rollouts (a forward-mode value-and-gradient counts as 1 + P rollouts) and at
-equal wall time (compilation excluded for every method).
+Every method minimises the same function of the same log-gain vector: the
+problem's whole objective on the hard-limit model (its scenario set's
+aggregate cost plus the margin penalty; for the one-loop problems, the cost
+plus the penalty that keeps the sampled loop stable), inside the box theta0 +-
+3 (a factor of 20 either way, or wider: below) for the baselines.  The tuner (exploration,
+then Levenberg-Marquardt; ``train_saturation = "hard"``, so it sees this very
+function) runs with seeds 0, 1, 2; each baseline gets, seed for seed, the
+tuner's number of evaluations (a forward-mode value and Jacobian counts 1 + P,
+every exploration point and trial step 1; one evaluation of a scenario-set
+problem is one rollout per scenario, for every method alike) and, separately,
+the tuner's wall time (exploration and steps; compilation excluded for every
+method).  The baselines' box is widened (in steps of 0.5) where a tuner
+result lies outside theta0 +- 3, so that they can reach it too.  The table
+gives medians over the three seeds.  The optax Adam tuner (the previous
+default: no exploration, 60 steps) is shown for one seed as a reference.
 """
 
 from __future__ import annotations
@@ -13,85 +24,133 @@ import tempfile
 
 import numpy as np
 
+import jaxarm as ja
+
 from experiments._common import parser, plt, report, save_figure, save_json
 from tuning import baselines
 from tuning.config import PLAIN, TuneConfig
+from tuning.params import from_gains
 from tuning.problem import build_problem
 from tuning.tuner import tune
 
+SEEDS = (0, 1, 2)
+HARD = dict(train_saturation="hard")
 PROBLEMS = {
-    "book_pid_35Nm": dict(),
-    "pd_gravity_per_joint_35Nm": dict(law="pd_gravity", per_joint=True, kp=[100.0], kv=[20.0]),
-    "book_pid_per_joint_35Nm": dict(per_joint=True),
-    "ex342_disturbance_pid_ct": dict(law="pid_computed_torque", disturbance=[1.0], kp=[100.0], kv=[20.0],
-                                     ki=[500.0], u_max=[math.inf]),
+    # the one-loop problems (stable sampled loop required, no margins)
+    "book_pid_35Nm": dict(PLAIN, per_joint=False),
+    "book_pid_per_joint_35Nm": dict(PLAIN, per_joint=True),
+    "pd_gravity_per_joint_35Nm": dict(PLAIN, law="pd_gravity", per_joint=True, kp=[100.0], kv=[20.0]),
+    "ex342_disturbance_pid_ct": dict(PLAIN, per_joint=False, law="pid_computed_torque", disturbance=[1.0],
+                                     kp=[100.0], kv=[20.0], ki=[500.0], u_max=[math.inf]),
+    # held out from the design of the tuner: another arm, a point-to-point move
+    "other_arm_pid_per_joint": dict(PLAIN, per_joint=True, m1=1.5, m2=0.5, a1=0.7, a2=0.5, fv=[0.5, 0.2],
+                                    u_max=[25.0, 8.0], kp=[400.0], kv=[40.0], ki=[400.0]),
+    "quintic_move_pid_per_joint": dict(PLAIN, per_joint=True, trajectory="quintic", target=[0.6, -0.6],
+                                       move_time=1.5, horizon=2.5, x0=[]),
+    # the robust default: four scenarios, gain margin 2, delay margin 1, torque-variation term
+    "robust_default_per_joint": dict(per_joint=True),
+    "robust_default_shared": dict(per_joint=False),
 }
 
 
+def _theta(result, problem):
+    """The tuned gains of a result as the log-gain vector the baselines search."""
+    g = result["tuned"]["gains"]
+    return from_gains(ja.Gains(*(np.asarray(g[k], float) for k in ("kp", "kv", "ki"))), problem.space)
+
+
+def _median(xs):
+    return float(np.median(np.asarray(xs, float)))
+
+
 def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log):
-    # the plain tracking problems: one loop, no margin constraints (the robust default is not compared yet)
-    base = dict(eval_every=1, out=f"{scratch}/tuner_{name}", grad_mode="forward", **PLAIN)
+    seeds = SEEDS[:1] if quick else SEEDS
+    base = dict(HARD)
     if quick:
-        base.update(horizon=1.0, iterations=6, starts=2)
-    cfg = TuneConfig(**{**base, **overrides})
-    log(f"[{name}] gradient tuner")
-    r = tune(cfg, fresh=True, log=lambda s: None)
-    r.pop("_traces")
-    problem = build_problem(cfg)
+        base.update(horizon=1.0, iterations=3, starts=2, explore=8)
+    cfg0 = TuneConfig(**{**base, **overrides, "out": f"{scratch}/{name}"})
+    problem = build_problem(cfg0)
+    fn = baselines.problem_objective(problem)
     P = problem.space.size
-    budget = r["history"]["rollouts"][-1]
-    seconds = r["time_s"]["optimisation"]
-    h = r["history"]
-    ev_best = np.minimum.accumulate(np.min(np.asarray(h["eval_cost"]), axis=1))
-    ev_rollouts = [cfg.starts] + [h["rollouts"][i - 1] for i in h["eval_iteration"][1:]]
-    curves = {"gradient (adam)": (ev_rollouts, ev_best.tolist())}
-    rows = [dict(method="gradient (adam)", budget="-", rollouts=budget, seconds=seconds, cost=r["tuned"]["cost"])]
-    batch = 64 if quick else 256
-    per_axis = max(2, int(math.floor(budget ** (1.0 / P) + 1e-9)))
-    log(f"[{name}] baselines at {budget} rollouts")
-    runs = {
-        "grid": baselines.grid_search(problem, per_axis, batch=batch),
-        "random": baselines.random_search(problem, budget=budget, batch=batch, seed=cfg.seed),
-        "cma-es": baselines.cma_es(problem, budget=budget, popsize=16, seed=cfg.seed),
-    }
-    for m, res in runs.items():
-        rows.append(dict(method=m, budget="rollouts", rollouts=res.rollouts[-1], seconds=res.seconds[-1], cost=res.cost))
-        curves[m] = (res.rollouts, res.best_cost)
-    log(f"[{name}] baselines at {seconds:.1f} s")
-    rate = runs["random"].rollouts[-1] / max(runs["random"].seconds[-1], 1e-9)
-    timed = {
-        "grid": baselines.grid_search(problem, max(2, int((rate * seconds) ** (1.0 / P))), batch=batch),
-        "random": baselines.random_search(problem, seconds=seconds, batch=batch, seed=cfg.seed + 1),
-        "cma-es": baselines.cma_es(problem, seconds=seconds, popsize=16, seed=cfg.seed + 1),
-    }
-    for m, res in timed.items():
-        rows.append(dict(method=m, budget="wall time", rollouts=res.rollouts[-1], seconds=res.seconds[-1], cost=res.cost))
-    return dict(name=name, config=cfg.to_dict(), parameters=P, initial_cost=r["initial"]["cost"],
-                tuned_gains=r["tuned"]["gains"], rows=rows, curves=curves)
+    evaluate = lambda theta: float(np.asarray(fn(np.asarray(theta, np.float32)[None]))[0])  # noqa: E731
+    runs = {m: [] for m in ("lm", "cma-es@evals", "cma-es@time", "random@evals")}
+    tuned = []
+    for seed in seeds:
+        cfg = TuneConfig(**{**cfg0.to_dict(), "seed": seed, "out": f"{scratch}/{name}_{seed}"})
+        log(f"[{name}] tuner, seed {seed}")
+        r = tune(cfg, fresh=True, log=lambda s: None)
+        r.pop("_traces")
+        theta = _theta(r, problem)
+        tuned.append(r)
+        runs["lm"].append(dict(cost=evaluate(theta), evals=int(r["history"]["rollouts"][-1]),
+                               seconds=float(r["time_s"]["optimisation"] + r["time_s"]["exploration"]),
+                               feasible=bool(r["tuned"]["constraints_met"]), gains=r["tuned"]["gains"],
+                               theta=theta.tolist()))
+    # the baselines' box holds every tuner result (the tuner itself is not boxed)
+    reach = max(float(np.max(np.abs(np.asarray(x["theta"]) - problem.theta0))) for x in runs["lm"])
+    span = max(3.0, math.ceil(2 * (reach + 0.5)) / 2)
+    curves = {}
+    for seed, r, own in zip(seeds, tuned, runs["lm"]):
+        evals, seconds = own["evals"], own["seconds"]
+        log(f"[{name}] baselines, seed {seed}: {evals} evaluations, {seconds:.1f} s, box theta0 +- {span:g}")
+        cma = baselines.cma_es(problem, budget=evals, seed=seed, span=span, objective=fn)
+        runs["cma-es@evals"].append(dict(cost=cma.cost, evals=cma.rollouts[-1], seconds=cma.seconds[-1]))
+        timed = baselines.cma_es(problem, seconds=seconds, seed=seed, span=span, objective=fn)
+        runs["cma-es@time"].append(dict(cost=timed.cost, evals=timed.rollouts[-1], seconds=timed.seconds[-1]))
+        rnd = baselines.random_search(problem, budget=evals, batch=64, seed=seed, span=span, objective=fn)
+        runs["random@evals"].append(dict(cost=rnd.cost, evals=rnd.rollouts[-1], seconds=rnd.seconds[-1]))
+        if seed == seeds[0]:
+            h = r["history"]
+            best = np.minimum.accumulate([min(c) for c in h["eval_cost"]])
+            x = [h["rollouts"][0]] + [h["rollouts"][i - 1] for i in h["eval_iteration"][1:]]
+            curves = {"tuner (judged on the hard model)": (x, best.tolist()),
+                      "cma-es": (cma.rollouts, cma.best_cost), "random": (rnd.rollouts, rnd.best_cost)}
+    per_axis = max(2, int(math.floor(runs["lm"][0]["evals"] ** (1.0 / P) + 1e-9)))
+    grid = baselines.grid_search(problem, per_axis, span=span, batch=64, objective=fn)
+    runs["grid@evals"] = [dict(cost=grid.cost, evals=grid.rollouts[-1], seconds=grid.seconds[-1])]
+    log(f"[{name}] adam reference")
+    adam_cfg = TuneConfig(**{**cfg0.to_dict(), "optimizer": "adam", "explore": 0, "starts": 8,
+                             "iterations": 3 if quick else 60, "eval_every": 5, "out": f"{scratch}/{name}_adam"})
+    a = tune(adam_cfg, fresh=True, log=lambda s: None)
+    a.pop("_traces")
+    runs["adam (previous default)"] = [dict(cost=evaluate(_theta(a, problem)), evals=int(a["history"]["rollouts"][-1]),
+                                            seconds=float(a["time_s"]["optimisation"]))]
+    med = {m: _median([x["cost"] for x in v]) for m, v in runs.items()}
+    return dict(name=name, config=cfg0.to_dict(), parameters=P, initial_cost=evaluate(problem.theta0), span=span,
+                runs=runs, median=med, wins={"evals": med["lm"] <= med["cma-es@evals"],
+                                             "time": med["lm"] <= med["cma-es@time"]}, curves=curves)
 
 
 def table(results) -> str:
-    lines = []
+    lines = ["| problem | P | initial | tuner (median of 3) | CMA-ES, equal evaluations | CMA-ES, equal time | "
+             "random, equal evaluations | grid | Adam (previous default) | evaluations | tuner s | box |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for res in results:
-        lines.append(f"\n### {res['name']} ({res['parameters']} parameters, initial cost {res['initial_cost']:.4e})\n")
-        lines.append("| method | equal | rollouts | seconds | best cost | vs initial |")
-        lines.append("| --- | --- | ---: | ---: | ---: | ---: |")
-        for row in res["rows"]:
-            lines.append(f"| {row['method']} | {row['budget']} | {row['rollouts']} | {row['seconds']:.2f} | "
-                         f"{row['cost']:.4e} | {res['initial_cost'] / row['cost']:.2f}x |")
+        m, r = res["median"], res["runs"]
+        mark = lambda key: "" if m["lm"] <= m[key] else " (tuner loses)"  # noqa: E731
+        lines.append(
+            f"| {res['name']} | {res['parameters']} | {res['initial_cost']:.4e} | {m['lm']:.4e} | "
+            f"{m['cma-es@evals']:.4e}{mark('cma-es@evals')} | {m['cma-es@time']:.4e}{mark('cma-es@time')} | "
+            f"{m['random@evals']:.4e} | {m['grid@evals']:.4e} | {m['adam (previous default)']:.4e} | "
+            f"{_median([x['evals'] for x in r['lm']]):.0f} | {_median([x['seconds'] for x in r['lm']]):.1f} | "
+            f"{res['span']:g} |")
+    won = sum(res["wins"]["evals"] and res["wins"]["time"] for res in results)
+    lines.append("")
+    lines.append(f"The tuner's median is at most CMA-ES's at equal evaluations and at equal time on {won} of "
+                 f"{len(results)} problems.")
     return "\n".join(lines) + "\n"
 
 
 def plot(results, out: str) -> str:
     cols = min(2, len(results))
     rows = -(-len(results) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(6 * cols, 4.2 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(6 * cols, 3.8 * rows), squeeze=False)
     for ax, res in zip(axes.ravel(), results):
         for m, (x, y) in res["curves"].items():
-            ax.loglog(x, y, label=m, lw=2 if m.startswith("gradient") else 1.2)
-        ax.set_title(f"{res['name']} ({res['parameters']} parameters)", fontsize=9)
-        ax.set_xlabel("rollouts")
-        ax.set_ylabel("best cost so far (hard-limit model)")
+            ax.loglog(x, y, label=m, lw=2 if m.startswith("tuner") else 1.2)
+        ax.set_title(f"{res['name']} ({res['parameters']} parameters), seed 0", fontsize=9)
+        ax.set_xlabel("evaluations")
+        ax.set_ylabel("best cost so far")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     for ax in axes.ravel()[len(results):]:
@@ -102,7 +161,7 @@ def plot(results, out: str) -> str:
 
 def main(argv=None) -> int:
     p = parser("tuning_baselines", __doc__)
-    p.add_argument("--problems", nargs="+", choices=sorted(PROBLEMS), default=sorted(PROBLEMS))
+    p.add_argument("--problems", nargs="+", choices=sorted(PROBLEMS), default=list(PROBLEMS))
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory() as scratch:  # the tuner's own checkpoints and files
         results = [run_problem(n, PROBLEMS[n], args.quick, scratch, print) for n in args.problems]

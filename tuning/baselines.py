@@ -1,20 +1,24 @@
 """Gradient-free baselines over the same log-gain parametrisation and the same cost.
 
-All of them judge gains on the hard-saturation model (``problem.final``) with
-batched rollouts, inside the box theta0 +- ``span`` (log units: a factor
-e^span, 20 for the default 3, either way).  Each returns a :class:`SearchResult` with the best theta,
-its cost and the best-so-far cost after every batch of rollouts.
+All of them judge gains on the hard-saturation model with batched rollouts,
+inside the box theta0 +- ``span`` (log units: a factor e^span, 20 for the
+default 3, either way).  The cost is ``objective`` (thetas (B, P) -> costs (B,)),
+by default the configured loop's cost (``problem.final``); pass
+:func:`problem_objective` for the whole problem (scenario set and constraint
+penalty).  Each returns a :class:`SearchResult` with the best theta, its
+cost and the best-so-far cost after every batch of evaluations.
 """
 
 from __future__ import annotations
 
 import time
-from typing import NamedTuple, Optional
+from typing import Callable, NamedTuple, Optional
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tuning.problem import Problem, batched_cost
+from tuning.problem import Problem, batched_cost, objective as problem_cost
 
 
 class SearchResult(NamedTuple):
@@ -30,11 +34,17 @@ def _box(problem: Problem, span: float):
     return t0 - span, t0 + span
 
 
+def problem_objective(problem: Problem) -> Callable:
+    """thetas -> the problem's whole objective on the hard-limit model: the scenario set's aggregate
+    plus the constraint penalty (what the tuner minimises, with train_saturation "hard")."""
+    return jax.jit(jax.vmap(problem_cost(problem.final_set, problem.space, problem.spec, problem.constraints)))
+
+
 class _Evaluator:
     """Batched hard-model cost with bookkeeping; compiled once per batch size."""
 
-    def __init__(self, problem: Problem):
-        self.fn = batched_cost(problem.final, problem.space, problem.spec)
+    def __init__(self, problem: Problem, objective: Optional[Callable] = None):
+        self.fn = batched_cost(problem.final, problem.space, problem.spec) if objective is None else objective
         self.dtype = jnp.float64 if problem.final.dtype == "float64" else jnp.float32
         self.best_theta, self.best = None, np.inf
         self.rollouts, self.best_costs, self.seconds = [], [], []
@@ -67,14 +77,15 @@ class _Evaluator:
         return SearchResult(self.best_theta, self.best, self.rollouts, self.best_costs, self.seconds)
 
 
-def grid_search(problem: Problem, per_axis: int, span: float = 3.0, batch: int = 512) -> SearchResult:
+def grid_search(problem: Problem, per_axis: int, span: float = 3.0, batch: int = 512,
+                objective: Optional[Callable] = None) -> SearchResult:
     """Every point of a per_axis^P log-spaced grid over the box."""
     if per_axis < 2:
         raise ValueError(f"per_axis must be >= 2 (got {per_axis})")
     lo, hi = _box(problem, span)
     axes = [np.linspace(a, b, per_axis) for a, b in zip(lo, hi)]
     pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lo))
-    ev = _Evaluator(problem)
+    ev = _Evaluator(problem, objective)
     for i in range(0, len(pts), batch):
         chunk = pts[i:i + batch]
         pad = np.repeat(chunk[-1:], batch - len(chunk), 0)  # one compiled batch size
@@ -83,13 +94,14 @@ def grid_search(problem: Problem, per_axis: int, span: float = 3.0, batch: int =
 
 
 def random_search(problem: Problem, budget: Optional[int] = None, seconds: Optional[float] = None,
-                  span: float = 3.0, batch: int = 256, seed: int = 0) -> SearchResult:
+                  span: float = 3.0, batch: int = 256, seed: int = 0,
+                  objective: Optional[Callable] = None) -> SearchResult:
     """Uniform samples in the box until ``budget`` rollouts or ``seconds`` of evaluation."""
     if (budget is None) == (seconds is None):
         raise ValueError("give exactly one of budget or seconds")
     lo, hi = _box(problem, span)
     rng = np.random.default_rng(seed)
-    ev = _Evaluator(problem)
+    ev = _Evaluator(problem, objective)
     ev(np.asarray(problem.theta0)[None].repeat(batch, 0), count=1)  # the starting gains are a sample too
     while (budget is not None and ev.n < budget) or (seconds is not None and ev.elapsed < seconds):
         count = batch if budget is None else min(batch, budget - ev.n)
@@ -98,7 +110,8 @@ def random_search(problem: Problem, budget: Optional[int] = None, seconds: Optio
 
 
 def cma_es(problem: Problem, budget: Optional[int] = None, seconds: Optional[float] = None,
-           popsize: int = 16, sigma0: float = 0.7, span: float = 3.0, seed: int = 0) -> SearchResult:
+           popsize: int = 16, sigma0: float = 0.7, span: float = 3.0, seed: int = 0,
+           objective: Optional[Callable] = None) -> SearchResult:
     """(mu/mu_w, lambda)-CMA-ES (Hansen's standard settings) from theta0, clipped to the box."""
     if (budget is None) == (seconds is None):
         raise ValueError("give exactly one of budget or seconds")
@@ -117,7 +130,7 @@ def cma_es(problem: Problem, budget: Optional[int] = None, seconds: Optional[flo
     chin = np.sqrt(n) * (1 - 1 / (4 * n) + 1 / (21 * n**2))
     mean, sigma = np.asarray(problem.theta0, float).copy(), sigma0
     C, pc, ps = np.eye(n), np.zeros(n), np.zeros(n)
-    ev = _Evaluator(problem)
+    ev = _Evaluator(problem, objective)
     gen = 0
     while (budget is not None and ev.n < budget) or (seconds is not None and ev.elapsed < seconds):
         gen += 1

@@ -36,7 +36,7 @@ from tuning import costs, scenarios
 from tuning.params import to_gains
 
 SQUARED_TERMS = ("mse", "ise")  # error terms that are sums of squares
-DAMPING_FACTORS = (0.1, 1.0, 10.0)  # trials per step: lam times these
+DAMPING_FACTORS = (0.01, 0.1, 1.0, 10.0, 100.0)  # trials per step (one batch): lam times these
 LAM0 = 1e-2
 LAM_MIN, LAM_MAX = 1e-8, 1e8
 

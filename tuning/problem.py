@@ -1,7 +1,7 @@
 """From a TuneConfig to the objective the optimisers see.
 
 A :class:`Problem` holds two simulations of the same scenario: ``train``
-(the saturation model used for gradients, smooth by default) and ``final``
+(the saturation model the optimiser sees: hard by default, or smooth) and ``final``
 (hard-clipped torques, the model every reported number comes from).  Its
 objective maps log-gain vectors theta to scalar costs through the one rollout
 of :mod:`jaxarm`; :func:`value_and_grad` differentiates it by forward mode

@@ -1,10 +1,11 @@
-"""Gradient-based gain tuning with optax and vmapped multi-start.
+"""Gradient-based gain tuning: exploration, then Levenberg-Marquardt (or an optax method) on every start at once.
 
 :func:`tune` runs the whole job: it builds the problem from a
-:class:`~tuning.config.TuneConfig`, picks the gradient mode, runs the
+:class:`~tuning.config.TuneConfig`, chooses the starts (the best of a
+Latin-hypercube sample around the initial gains, :mod:`tuning.lm`), runs the
 optimiser on every start at once, keeps the best gains as judged on the
-hard-saturation model, checkpoints as it goes and resumes from a checkpoint
-made with the same configuration.
+hard-saturation model (those meeting the constraints first), checkpoints as
+it goes and resumes from a checkpoint made with the same configuration.
 """
 
 from __future__ import annotations
