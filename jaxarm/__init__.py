@@ -8,6 +8,7 @@ torque saturation and anti-windup, in pure JAX.
 from jaxarm.actuator import Actuator
 from jaxarm.antiwindup import back_calculation, clamping, observer_polynomial, with_antiwindup
 from jaxarm.arm import RigidArm, TwoLinkArm
+from jaxarm.chain import SerialArm, add_payload, from_dh, from_urdf, to_urdf
 from jaxarm.controllers import (
     LAWS,
     Controller,
@@ -52,6 +53,11 @@ __all__ = [
     "with_antiwindup",
     "RigidArm",
     "TwoLinkArm",
+    "SerialArm",
+    "add_payload",
+    "from_dh",
+    "from_urdf",
+    "to_urdf",
     "LAWS",
     "Controller",
     "Gains",

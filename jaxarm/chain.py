@@ -1,0 +1,661 @@
+"""Rigid-body dynamics of any serial chain of revolute and prismatic joints.
+
+:class:`SerialArm` is a plant (the :class:`~jaxarm.arm.RigidArm` methods) for
+an n-joint open chain, in pure JAX: differentiable and vmappable over every
+parameter (a payload is a change of the last link's mass, centre of mass and
+inertia, :func:`add_payload`).  Each joint i has a frame fixed to link i;
+``origin_rot[i]``, ``origin_pos[i]`` place it in the frame of joint i - 1 (the
+base for i = 0) at q_i = 0, and the joint turns about (or slides along) the
+unit ``axis[i]`` of its own frame.  Link i's mass, centre of mass and inertia
+about the centre of mass are given in that frame.  This is the URDF model of a
+chain (:func:`from_urdf`); Denavit-Hartenberg tables map onto it (:func:`from_dh`).
+
+The algorithms (loops over links unrolled at trace time, so a batch of
+rollouts stays one fused program):
+
+- inverse dynamics tau = M(q) q'' + V(q, q') + G(q) by the recursive
+  Newton-Euler algorithm (Luh, Walker & Paul 1980; the outward recursion of
+  velocities and accelerations, the inward one of forces and moments, gravity
+  as an upward acceleration of the base);
+- M(q) column by column from the same recursion with q' = 0, g = 0 and
+  q'' = e_j (Walker & Orin 1982, method 1), all columns at once by ``vmap``;
+- forward dynamics by a Cholesky solve of M(q) q'' = u - N(q, q') - tau_d.
+
+Friction is the book's F_v q' + F_d(q') (Table 3.4-1), and ``armature`` adds
+the reflected rotor inertia r^-2 J_m of each joint's motor to diag M (3.4-52).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+import xml.etree.ElementTree as ET
+from typing import Any, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxarm._pytree import check_finite, check_positive, check_shape, is_concrete, pytree_dataclass
+from jaxarm.arm import RigidArm
+
+JOINT_TYPES = ("revolute", "prismatic")
+STANDARD_GRAVITY = 9.80665
+
+
+def _skew_free_cross(a, b):
+    return jnp.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _rotation(axis, angle):
+    """Rodrigues' rotation by ``angle`` about the unit ``axis``."""
+    x, y, z = axis[0], axis[1], axis[2]
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    v = 1 - c
+    return jnp.stack([
+        jnp.stack([c + x * x * v, x * y * v - z * s, x * z * v + y * s]),
+        jnp.stack([y * x * v + z * s, c + y * y * v, y * z * v - x * s]),
+        jnp.stack([z * x * v - y * s, z * y * v + x * s, c + z * z * v]),
+    ])
+
+
+@pytree_dataclass(static=("joints", "name"))
+class SerialArm(RigidArm):
+    """An open chain of ``len(joints)`` revolute or prismatic joints (see the module docstring).
+
+    origin_rot (n, 3, 3), origin_pos (n, 3): joint frame i in frame i - 1 at q_i = 0
+    axis (n, 3): unit joint axis in joint frame i
+    mass (n,), com (n, 3), inertia (n, 3, 3): link i about its centre of mass, joint frame i
+    gravity_vector (3,): gravitational acceleration in the base frame, m/s^2
+    fv, fc, fc_width: viscous and (smoothed) Coulomb friction per joint, as :class:`~jaxarm.TwoLinkArm`
+    armature (n,): reflected motor inertia added to diag M, kg m^2 (or kg for a prismatic joint)
+    tool_rot (3, 3), tool_pos (3,): the end-effector (flange) frame in the last joint's frame
+    joints: ("revolute" | "prismatic", ...) (static); name: a label (static)
+    """
+
+    origin_rot: Any
+    origin_pos: Any
+    axis: Any
+    mass: Any
+    com: Any
+    inertia: Any
+    gravity_vector: Any = (0.0, 0.0, -STANDARD_GRAVITY)
+    fv: Any = 0.0
+    fc: Any = None
+    fc_width: float = 0.01
+    armature: Any = 0.0
+    tool_rot: Any = None
+    tool_pos: Any = None
+    joints: tuple = ()
+    name: str = "serial arm"
+
+    def __post_init__(self):
+        _validate(self)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joints)
+
+    # --- kinematics -------------------------------------------------------
+    def _local(self, i, qi):
+        """(R, p): joint frame i in frame i - 1 at q_i."""
+        R0, p0 = self.origin_rot[i], self.origin_pos[i]
+        if self.joints[i] == "revolute":
+            return R0 @ _rotation(self.axis[i], qi), p0
+        return R0, p0 + R0 @ (self.axis[i] * qi)
+
+    def forward_kinematics(self, q):
+        """Every joint frame in the base frame: (R (n, 3, 3), p (n, 3))."""
+        R, p = jnp.eye(3, dtype=jnp.result_type(q, float)), jnp.zeros(3, jnp.result_type(q, float))
+        Rs, ps = [], []
+        for i in range(self.n_joints):
+            Ri, pi = self._local(i, q[i])
+            p = p + R @ pi
+            R = R @ Ri
+            Rs.append(R)
+            ps.append(p)
+        return jnp.stack(Rs), jnp.stack(ps)
+
+    def end_effector(self, q):
+        """(R, p) of the tool frame in the base frame."""
+        Rs, ps = self.forward_kinematics(q)
+        return Rs[-1] @ self._tool_rot(), ps[-1] + Rs[-1] @ self._tool_pos()
+
+    def _tool_rot(self):
+        return jnp.eye(3) if self.tool_rot is None else self.tool_rot
+
+    def _tool_pos(self):
+        return jnp.zeros(3) if self.tool_pos is None else self.tool_pos
+
+    # --- dynamics ---------------------------------------------------------
+    def rnea(self, q, qdot, qddot, gravity: bool = True):
+        """Joint forces M q'' + V(q, q') (+ G(q)) by the recursive Newton-Euler algorithm (no friction)."""
+        n = self.n_joints
+        dtype = jnp.result_type(q, qdot, qddot, self.mass)
+        w = jnp.zeros(3, dtype)
+        dw = jnp.zeros(3, dtype)
+        g = jnp.asarray(self.gravity_vector, dtype)
+        a = -g if gravity else jnp.zeros(3, dtype)  # the base accelerates upwards: gravity on every link
+        local, forces, moments = [], [], []
+        for i in range(n):
+            R, p = self._local(i, q[i])
+            Rt = R.T
+            z = self.axis[i]
+            a = Rt @ (a + _skew_free_cross(dw, p) + _skew_free_cross(w, _skew_free_cross(w, p)))
+            w_in, dw_in = Rt @ w, Rt @ dw
+            if self.joints[i] == "revolute":
+                w = w_in + z * qdot[i]
+                dw = dw_in + z * qddot[i] + _skew_free_cross(w_in, z * qdot[i])
+            else:
+                w, dw = w_in, dw_in
+                a = a + 2 * _skew_free_cross(w, z * qdot[i]) + z * qddot[i]
+            c, m, inertia = self.com[i], self.mass[i], self.inertia[i]
+            ac = a + _skew_free_cross(dw, c) + _skew_free_cross(w, _skew_free_cross(w, c))
+            forces.append(m * ac)
+            moments.append(inertia @ dw + _skew_free_cross(w, inertia @ w))
+            local.append((R, p))
+        f = jnp.zeros(3, dtype)
+        nm = jnp.zeros(3, dtype)
+        tau = [None] * n
+        for i in reversed(range(n)):
+            if i + 1 < n:
+                R_child, p_child = local[i + 1]
+                f_child, n_child = R_child @ f, R_child @ nm
+            else:
+                p_child, f_child, n_child = jnp.zeros(3, dtype), jnp.zeros(3, dtype), jnp.zeros(3, dtype)
+            f = forces[i] + f_child
+            nm = moments[i] + n_child + _skew_free_cross(self.com[i], forces[i]) + _skew_free_cross(p_child, f_child)
+            tau[i] = jnp.dot(nm if self.joints[i] == "revolute" else f, self.axis[i])
+        return jnp.stack(tau)
+
+    def _armature(self, dtype):
+        return jnp.broadcast_to(jnp.asarray(self.armature, dtype), (self.n_joints,))
+
+    def mass_matrix(self, q):
+        dtype = jnp.result_type(q, self.mass)
+        zeros = jnp.zeros(self.n_joints, dtype)
+        cols = jax.vmap(lambda e: self.rnea(q, zeros, e, gravity=False))(jnp.eye(self.n_joints, dtype=dtype))
+        M = cols.T
+        M = 0.5 * (M + M.T)  # symmetric to rounding
+        return M + jnp.diag(self._armature(dtype))
+
+    def coriolis(self, q, qdot):
+        return self.rnea(q, qdot, jnp.zeros_like(qdot), gravity=False)
+
+    def gravity(self, q):
+        z = jnp.zeros_like(q)
+        return self.rnea(q, z, z, gravity=True)
+
+    def nonlinear(self, q, qdot):
+        """N = V + F + G in one Newton-Euler pass."""
+        return self.rnea(q, qdot, jnp.zeros_like(qdot), gravity=True) + self.friction(qdot)
+
+    def input_gain(self):
+        return jnp.ones(self.n_joints, dtype=jnp.result_type(self.mass))
+
+    def constant_inertia(self):
+        """diag M at q = 0: the nominal joint inertias of the decoupled model (no constant part in general)."""
+        return jnp.diag(self.mass_matrix(jnp.zeros(self.n_joints, jnp.result_type(self.mass))))
+
+    def forward_dynamics(self, q, qdot, u, tau_d=0.0):
+        """q'' = M^-1 (u - N - tau_d), M by its Cholesky factor."""
+        rhs = self.input_gain() * u - self.nonlinear(q, qdot) - tau_d
+        factor = jax.scipy.linalg.cho_factor(self.mass_matrix(q))
+        return jax.scipy.linalg.cho_solve(factor, rhs)
+
+    def inverse_dynamics(self, q, qdot, qddot, tau_d=0.0):
+        dtype = jnp.result_type(q, qddot, self.mass)
+        tau = self.rnea(q, qdot, qddot, gravity=True) + self._armature(dtype) * qddot + self.friction(qdot)
+        return (tau + tau_d) / self.input_gain()
+
+    def kinetic_energy(self, q, qdot):
+        return 0.5 * qdot @ self.mass_matrix(q) @ qdot
+
+    def potential_energy(self, q):
+        Rs, ps = self.forward_kinematics(q)
+        centres = ps + jnp.einsum("nij,nj->ni", Rs, self.com)
+        return -jnp.sum(self.mass * (centres @ jnp.asarray(self.gravity_vector, centres.dtype)))
+
+    def gravity_bound(self, samples: int = 512, seed: int = 0):
+        """A sampled estimate of max |G_i(q)| (the exact bound of Table 2.3-1 has no closed form here)."""
+        qs = jax.random.uniform(jax.random.PRNGKey(seed), (samples, self.n_joints), minval=-math.pi, maxval=math.pi)
+        return jnp.max(jnp.abs(jax.vmap(self.gravity)(qs)), axis=0)
+
+
+def add_payload(arm: SerialArm, mass, com=(0.0, 0.0, 0.0), inertia=None) -> SerialArm:
+    """The arm carrying a rigid payload on its last link: ``mass`` (kg) at ``com`` in the tool frame,
+    with ``inertia`` (3, 3) about its own centre (default: a point mass).  Differentiable and
+    vmappable in ``mass``; a negative mass removes one (down to the last link's own)."""
+    import dataclasses
+
+    dtype = jnp.result_type(arm.mass, float)
+    m_l, c_l, I_l = arm.mass[-1], arm.com[-1], arm.inertia[-1]
+    c_p = arm._tool_rot() @ jnp.asarray(com, dtype) + arm._tool_pos()
+    I_p = jnp.zeros((3, 3), dtype) if inertia is None else arm._tool_rot() @ jnp.asarray(inertia, dtype) @ arm._tool_rot().T
+    m = m_l + mass
+    c = (m_l * c_l + mass * c_p) / m
+
+    def shift(I, mm, r):  # parallel axis: about c instead of the body's own centre
+        d = r - c
+        return I + mm * (jnp.dot(d, d) * jnp.eye(3, dtype=dtype) - jnp.outer(d, d))
+
+    I_new = shift(I_l, m_l, c_l) + shift(I_p, mass, c_p)
+    new = object.__new__(SerialArm)
+    for f in dataclasses.fields(SerialArm):
+        object.__setattr__(new, f.name, getattr(arm, f.name))
+    object.__setattr__(new, "mass", jnp.asarray(arm.mass, dtype).at[-1].set(m))
+    object.__setattr__(new, "com", jnp.asarray(arm.com, dtype).at[-1].set(c))
+    object.__setattr__(new, "inertia", jnp.asarray(arm.inertia, dtype).at[-1].set(I_new))
+    return new
+
+
+# --------------------------------------------------------------------------
+# validation
+# --------------------------------------------------------------------------
+
+def _validate(arm: SerialArm) -> None:
+    joints = arm.joints
+    if not isinstance(joints, tuple) or not joints or any(j not in JOINT_TYPES for j in joints):
+        raise ValueError(f"joints must be a non-empty tuple of {JOINT_TYPES} (got {joints!r})")
+    n = len(joints)
+    shapes = {"origin_rot": (n, 3, 3), "origin_pos": (n, 3), "axis": (n, 3), "mass": (n,), "com": (n, 3),
+              "inertia": (n, 3, 3)}
+    for name, shape in shapes.items():
+        v = getattr(arm, name)
+        if np.shape(v) != shape:
+            raise ValueError(f"{name} must have shape {shape} for {n} joints (got {np.shape(v)})")
+        check_finite(name, v)
+    if np.shape(arm.gravity_vector) != (3,):
+        raise ValueError(f"gravity_vector must have shape (3,) (got {np.shape(arm.gravity_vector)})")
+    check_finite("gravity_vector", arm.gravity_vector)
+    for name in ("fv", "armature"):
+        check_shape(name, getattr(arm, name), n)
+        check_positive(name, getattr(arm, name), allow_zero=True)
+    if arm.fc is not None:
+        check_shape("fc", arm.fc, n)
+        check_positive("fc", arm.fc, allow_zero=True)
+    check_positive("fc_width", arm.fc_width)
+    if (arm.tool_rot is None) != (arm.tool_pos is None):
+        raise ValueError("tool_rot and tool_pos must be given together")
+    if arm.tool_rot is not None and (np.shape(arm.tool_rot) != (3, 3) or np.shape(arm.tool_pos) != (3,)):
+        raise ValueError(f"tool_rot must have shape (3, 3) and tool_pos (3,) (got {np.shape(arm.tool_rot)}, "
+                         f"{np.shape(arm.tool_pos)})")
+    if not all(is_concrete(getattr(arm, k)) for k in shapes):
+        return
+    R = np.asarray(arm.origin_rot, float)
+    err = np.max(np.abs(np.einsum("nij,nkj->nik", R, R) - np.eye(3)), axis=(1, 2))
+    if np.any(err > 1e-6) or np.any(np.linalg.det(R) < 0):
+        i = int(np.argmax(err))
+        raise ValueError(f"origin_rot[{i}] must be a rotation matrix (orthonormal, det +1)")
+    ax = np.asarray(arm.axis, float)
+    if np.any(np.abs(np.linalg.norm(ax, axis=1) - 1) > 1e-6):
+        i = int(np.argmax(np.abs(np.linalg.norm(ax, axis=1) - 1)))
+        raise ValueError(f"axis[{i}] must be a unit vector (got {ax[i].tolist()})")
+    m = np.asarray(arm.mass, float)
+    if np.any(m < 0):
+        i = int(np.argmin(m))
+        raise ValueError(f"mass[{i}] must be in [0, inf) kg (got {m[i]})")
+    inertia = np.asarray(arm.inertia, float)
+    unusual = []
+    for i in range(n):
+        I = inertia[i]
+        scale = max(np.max(np.abs(I)), 1e-12)
+        if np.max(np.abs(I - I.T)) > 1e-9 * scale:
+            raise ValueError(f"inertia[{i}] must be symmetric (got {I.tolist()})")
+        ev = np.linalg.eigvalsh(I)
+        if ev[0] < -1e-9 * scale:
+            raise ValueError(f"inertia[{i}] must be positive semidefinite (eigenvalues {ev.tolist()})")
+        if m[i] == 0:
+            unusual.append(f"link {i + 1} has no mass")
+        if ev[0] <= 1e-12 * scale and np.max(np.abs(I)) > 0:
+            unusual.append(f"link {i + 1}'s inertia is only semidefinite")
+        ev = np.sort(ev)
+        if ev[0] + ev[1] < ev[2] * (1 - 1e-9) and ev[2] > 0:
+            unusual.append(f"link {i + 1}'s principal inertias {np.round(ev, 6).tolist()} break the triangle "
+                           "inequality (no rigid body has them)")
+    # the mass matrix must be positive definite where the chain can go
+    rng = np.random.default_rng(0)
+    qs = np.concatenate([np.zeros((1, n)), rng.uniform(-np.pi, np.pi, size=(4, n))])
+    with jax.ensure_compile_time_eval():
+        for q in qs:
+            M = np.asarray(arm.mass_matrix(jnp.asarray(q)), float)
+            ev = np.linalg.eigvalsh(M)
+            if not ev[0] > 1e-12 * max(ev[-1], 1e-300):
+                raise ValueError(f"the chain's mass matrix is singular at q = {np.round(q, 3).tolist()} "
+                                 f"(eigenvalues {ev.tolist()}): a joint moves no mass; give the links mass "
+                                 "or inertia, or an armature")
+    if unusual:
+        warnings.warn(f"{arm.name}: " + "; ".join(unusual) + " (accepted: the mass matrix is positive definite)",
+                      stacklevel=3)
+
+
+# --------------------------------------------------------------------------
+# Denavit-Hartenberg tables
+# --------------------------------------------------------------------------
+
+def _rx(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _rz(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def _compose(A, B):
+    (Ra, pa), (Rb, pb) = A, B
+    return Ra @ Rb, pa + Ra @ pb
+
+
+def from_dh(dh: Sequence[Sequence[float]], *, convention: str = "standard", mass, com, inertia,
+            joints: Optional[Sequence[str]] = None, gravity_vector=(0.0, 0.0, -STANDARD_GRAVITY),
+            fv=0.0, fc=None, fc_width=0.01, armature=0.0, tool=None, name: str = "serial arm") -> SerialArm:
+    """A :class:`SerialArm` from a Denavit-Hartenberg table.
+
+    ``dh``: one row (a, alpha, d, theta) per joint, lengths in m, angles in rad; theta
+    (revolute) or d (prismatic) is the joint's offset, the joint variable adds to it.
+    ``convention``: "standard" (T = Rz(theta) Tz(d) Tx(a) Rx(alpha), link frame i at
+    the far end of link i; Paul, Corke) or "modified" (T = Rx(alpha) Tx(a) Rz(theta)
+    Tz(d), row i holding a_{i-1}, alpha_{i-1}; Craig, link frame i on joint axis i).
+    ``mass`` (n,), ``com`` (n, 3) and ``inertia`` ((n, 3, 3), or (n, 6) as Ixx, Iyy,
+    Izz, Ixy, Iyz, Ixz) are given in the link frames of that convention, the
+    inertia about the centre of mass.  ``tool``: (R, p) of a flange frame in the
+    last link frame.
+    """
+    dh = np.asarray(dh, float)
+    if dh.ndim != 2 or dh.shape[1] != 4 or dh.shape[0] < 1:
+        raise ValueError(f"dh must be a table of rows (a, alpha, d, theta), shape (n, 4) (got shape {dh.shape})")
+    check_finite("dh", dh)
+    n = dh.shape[0]
+    if convention not in ("standard", "modified"):
+        raise ValueError(f"convention must be 'standard' or 'modified' (got {convention!r})")
+    joints = tuple(joints) if joints is not None else ("revolute",) * n
+    if len(joints) != n or any(j not in JOINT_TYPES for j in joints):
+        raise ValueError(f"joints must name {n} joints, each one of {JOINT_TYPES} (got {joints!r})")
+    mass = np.asarray(mass, float)
+    com = np.asarray(com, float)
+    inertia = _inertia_array(inertia, n)
+    if mass.shape != (n,) or com.shape != (n, 3):
+        raise ValueError(f"mass must have shape ({n},) and com ({n}, 3) for a {n}-row table "
+                         f"(got {mass.shape} and {com.shape})")
+    origins, coms, inertias = [], [], []
+    post = (np.eye(3), np.zeros(3))
+    for i, (a, alpha, d, theta) in enumerate(dh):
+        if convention == "standard":
+            # Rz(theta) [joint] Tz(d) Tx(a) Rx(alpha); for a prismatic joint the joint is Tz(q)
+            pre = (_rz(theta), np.zeros(3))
+            origins.append(_compose(post, pre))
+            post = (_rx(alpha), np.array([a, 0.0, d]))  # Tz(d) Tx(a) Rx(alpha) = (Rx(alpha), (a, 0, d))
+            Rb, pb = post
+        else:
+            # Rx(alpha) Tx(a) Rz(theta) Tz(d) [joint]
+            origins.append((_rx(alpha) @ _rz(theta), np.array([a, 0.0, 0.0]) + _rx(alpha) @ np.array([0.0, 0.0, d])))
+            Rb, pb = np.eye(3), np.zeros(3)
+            post = (np.eye(3), np.zeros(3))
+        coms.append(Rb @ com[i] + pb)
+        inertias.append(Rb @ inertia[i] @ Rb.T)
+    tool_R, tool_p = post if convention == "standard" else (np.eye(3), np.zeros(3))
+    if tool is not None:
+        tool_R, tool_p = _compose((tool_R, tool_p), (np.asarray(tool[0], float), np.asarray(tool[1], float)))
+    return SerialArm(
+        origin_rot=np.stack([o[0] for o in origins]), origin_pos=np.stack([o[1] for o in origins]),
+        axis=np.tile([0.0, 0.0, 1.0], (n, 1)), mass=mass, com=np.stack(coms), inertia=np.stack(inertias),
+        gravity_vector=np.asarray(gravity_vector, float), fv=fv, fc=fc, fc_width=fc_width, armature=armature,
+        tool_rot=tool_R, tool_pos=tool_p, joints=joints, name=name)
+
+
+def _inertia_array(inertia, n):
+    I = np.asarray(inertia, float)
+    if I.shape == (n, 6):  # Ixx, Iyy, Izz, Ixy, Iyz, Ixz (Corke's order)
+        xx, yy, zz, xy, yz, xz = I.T
+        I = np.stack([np.stack([xx, xy, xz], -1), np.stack([xy, yy, yz], -1), np.stack([xz, yz, zz], -1)], 1)
+    if I.shape != (n, 3, 3):
+        raise ValueError(f"inertia must have shape ({n}, 3, 3) or ({n}, 6) (got {np.shape(inertia)})")
+    return I
+
+
+# --------------------------------------------------------------------------
+# URDF
+# --------------------------------------------------------------------------
+
+def rpy_matrix(rpy) -> np.ndarray:
+    """URDF's fixed-axis roll, pitch, yaw: Rz(yaw) Ry(pitch) Rx(roll)."""
+    r, p, y = (float(v) for v in rpy)
+    cp, sp = math.cos(p), math.sin(p)
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    return _rz(y) @ ry @ _rx(r)
+
+
+def matrix_rpy(R) -> np.ndarray:
+    """The roll, pitch, yaw of a rotation matrix (inverse of :func:`rpy_matrix`)."""
+    R = np.asarray(R, float)
+    pitch = math.atan2(-R[2, 0], math.hypot(R[0, 0], R[1, 0]))
+    if abs(math.cos(pitch)) < 1e-12:  # gimbal lock: put it all in yaw
+        return np.array([0.0, pitch, math.atan2(-R[0, 1], R[1, 1])])
+    return np.array([math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])])
+
+
+def _floats(el, attr, default, what):
+    text = el.get(attr) if el is not None else None
+    if text is None:
+        return np.asarray(default, float)
+    try:
+        vals = np.asarray([float(x) for x in text.split()], float)
+    except ValueError:
+        raise ValueError(f"urdf: {what} {attr}={text!r} must be numbers") from None
+    if vals.shape != np.shape(default):
+        raise ValueError(f"urdf: {what} {attr}={text!r} must hold {np.size(default)} numbers")
+    if not np.all(np.isfinite(vals)):
+        raise ValueError(f"urdf: {what} {attr}={text!r} must be finite")
+    return vals
+
+
+def _origin(el, what):
+    o = el.find("origin") if el is not None else None
+    return rpy_matrix(_floats(o, "rpy", [0.0, 0.0, 0.0], f"{what} origin")), _floats(o, "xyz", [0.0, 0.0, 0.0],
+                                                                                   f"{what} origin")
+
+
+def _link_inertial(link):
+    """(mass, com, inertia about com) of a URDF link in its own frame."""
+    name = link.get("name")
+    inertial = link.find("inertial")
+    if inertial is None:
+        return 0.0, np.zeros(3), np.zeros((3, 3))
+    R, p = _origin(inertial, f"link {name!r} inertial")
+    m_el = inertial.find("mass")
+    m = float(_floats(m_el, "value", [0.0], f"link {name!r} mass")[0]) if m_el is not None else 0.0
+    if m < 0:
+        raise ValueError(f"urdf: link {name!r} mass must be >= 0 kg (got {m})")
+    i_el = inertial.find("inertia")
+    vals = {k: float(_floats(i_el, k, [0.0], f"link {name!r} inertia")[0]) if i_el is not None else 0.0
+            for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
+    I = np.array([[vals["ixx"], vals["ixy"], vals["ixz"]], [vals["ixy"], vals["iyy"], vals["iyz"]],
+                  [vals["ixz"], vals["iyz"], vals["izz"]]])
+    ev = np.linalg.eigvalsh(I)
+    if ev[0] < -1e-9 * max(np.max(np.abs(I)), 1e-12):
+        raise ValueError(f"urdf: link {name!r} inertia must be positive semidefinite (eigenvalues {ev.tolist()})")
+    return m, p, R @ I @ R.T
+
+
+def _merge(body, other, X):
+    """Lump ``other`` (mass, com, inertia in its frame, placed by X = (R, p)) into ``body``."""
+    (m1, c1, I1), (m2, c2, I2) = body, other
+    R, p = X
+    c2, I2 = R @ c2 + p, R @ I2 @ R.T
+    m = m1 + m2
+    if m == 0:
+        return 0.0, np.zeros(3), np.zeros((3, 3))
+    c = (m1 * c1 + m2 * c2) / m
+
+    def shift(I, mm, r):
+        d = r - c
+        return I + mm * (d @ d * np.eye(3) - np.outer(d, d))
+
+    return m, c, shift(I1, m1, c1) + shift(I2, m2, c2)
+
+
+def from_urdf(source: str, *, tip: Optional[str] = None, gravity_vector=(0.0, 0.0, -STANDARD_GRAVITY),
+              fv=None, name: Optional[str] = None) -> SerialArm:
+    """A :class:`SerialArm` from a URDF file path or XML text (serial chains only).
+
+    Revolute, continuous and prismatic joints move; fixed joints lump their child
+    link into its parent.  The root link (the base) does not move.  ``tip``: the last
+    link of the chain when the tree branches (other branches must hang on fixed
+    joints).  Joint ``<dynamics damping>`` becomes viscous friction unless ``fv`` is
+    given.  Floating and planar joints, mimic joints and closed chains are refused
+    with the element named.
+    """
+    text = source
+    if not source.lstrip().startswith("<"):
+        try:
+            with open(source, encoding="utf-8") as f:
+                text = f.read()
+        except OSError as exc:
+            raise ValueError(f"urdf: cannot read {source!r}: {exc.strerror or exc}") from None
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise ValueError(f"urdf: not well-formed XML: {exc}") from None
+    if root.tag != "robot":
+        raise ValueError(f"urdf: the root element must be <robot> (got <{root.tag}>)")
+    links = {}
+    for link in root.findall("link"):
+        lname = link.get("name")
+        if not lname:
+            raise ValueError("urdf: a <link> has no name")
+        if lname in links:
+            raise ValueError(f"urdf: link {lname!r} is defined twice")
+        links[lname] = link
+    joints, parent_of, children = {}, {}, {}
+    for j in root.findall("joint"):
+        jname = j.get("name") or "?"
+        jtype = j.get("type")
+        if jtype in ("floating", "planar"):
+            raise ValueError(f"urdf: joint {jname!r} is {jtype}; only revolute, continuous, prismatic and fixed "
+                             "joints of a fixed-base serial chain are supported")
+        if jtype not in ("revolute", "continuous", "prismatic", "fixed"):
+            raise ValueError(f"urdf: joint {jname!r} has unknown type {jtype!r}")
+        if j.find("mimic") is not None:
+            raise ValueError(f"urdf: joint {jname!r} mimics another joint; coupled joints are not supported")
+        p, c = j.find("parent"), j.find("child")
+        if p is None or c is None or not p.get("link") or not c.get("link"):
+            raise ValueError(f"urdf: joint {jname!r} needs <parent link=...> and <child link=...>")
+        pl, cl = p.get("link"), c.get("link")
+        for ln in (pl, cl):
+            if ln not in links:
+                raise ValueError(f"urdf: joint {jname!r} names link {ln!r}, which is not defined")
+        if cl in parent_of:
+            raise ValueError(f"urdf: link {cl!r} is the child of two joints ({parent_of[cl]!r}, {jname!r}): "
+                             "closed chains are not supported")
+        parent_of[cl] = jname
+        children.setdefault(pl, []).append(jname)
+        joints[jname] = j
+    roots = [ln for ln in links if ln not in parent_of]
+    if len(roots) != 1:
+        raise ValueError(f"urdf: expected one root link, found {len(roots)} ({roots}); the links must form one tree")
+    # the path from the root to the tip
+    if tip is None:
+        path_links, ln = [roots[0]], roots[0]
+        while children.get(ln):
+            moving = [jn for jn in children[ln] if joints[jn].get("type") != "fixed"]
+            if len(children[ln]) == 1:
+                nxt = children[ln][0]
+            elif len(moving) == 1:  # fixed side branches are lumped into this link
+                nxt = moving[0]
+            elif not moving:  # only fixed children: the chain ends here, they are lumped in
+                break
+            else:
+                raise ValueError(f"urdf: link {ln!r} has several moving child joints ({moving}); serial chains "
+                                 "only (give tip= to choose one, the other branches must be fixed)")
+            ln = joints[nxt].find("child").get("link")
+            path_links.append(ln)
+    else:
+        if tip not in links:
+            raise ValueError(f"urdf: tip link {tip!r} is not defined")
+        path_links, ln = [tip], tip
+        while ln in parent_of:
+            ln = joints[parent_of[ln]].find("parent").get("link")
+            path_links.append(ln)
+        path_links.reverse()
+    on_path = set(path_links)
+
+    def subtree(link_name, X):
+        """Mass of everything hanging on fixed joints off the path from this link (in X's frame)."""
+        body = (0.0, np.zeros(3), np.zeros((3, 3)))
+        for jn in children.get(link_name, []):
+            j = joints[jn]
+            child = j.find("child").get("link")
+            if child in on_path:
+                continue
+            if j.get("type") != "fixed":
+                raise ValueError(f"urdf: joint {jn!r} moves a branch off the chain; serial chains only "
+                                 f"(choose another tip, or make it fixed)")
+            Xc = _compose(X, _origin(j, f"joint {jn!r}"))
+            body = _merge(body, _link_inertial(links[child]), Xc)
+            body = _merge(body, subtree(child, (np.eye(3), np.zeros(3))), Xc)
+        return body
+
+    origins, axes, types, bodies, damping, names = [], [], [], [], [], []
+    X = (np.eye(3), np.zeros(3))  # the next joint's origin, relative to the current moving frame
+    current = None  # index of the current moving body
+    for k in range(1, len(path_links)):
+        jn = parent_of[path_links[k]]
+        j = joints[jn]
+        child = path_links[k]
+        Xj = _compose(X, _origin(j, f"joint {jn!r}"))
+        child_body = _merge(_link_inertial(links[child]), subtree(child, (np.eye(3), np.zeros(3))),
+                            (np.eye(3), np.zeros(3)))
+        if j.get("type") == "fixed":
+            if current is not None:  # lump into the current moving body, in its frame
+                bodies[current] = _merge(bodies[current], child_body, Xj)
+            X = Xj
+            continue
+        axis = _floats(j.find("axis"), "xyz", [1.0, 0.0, 0.0], f"joint {jn!r} axis")
+        norm = np.linalg.norm(axis)
+        if norm == 0:
+            raise ValueError(f"urdf: joint {jn!r} axis must not be zero")
+        origins.append(Xj)
+        axes.append(axis / norm)
+        types.append("prismatic" if j.get("type") == "prismatic" else "revolute")
+        bodies.append(child_body)
+        dyn = j.find("dynamics")
+        damping.append(float(_floats(dyn, "damping", [0.0], f"joint {jn!r} dynamics")[0]) if dyn is not None else 0.0)
+        names.append(jn)
+        current = len(bodies) - 1
+        X = (np.eye(3), np.zeros(3))
+    if not types:
+        raise ValueError("urdf: the chain has no moving joint")
+    return SerialArm(
+        origin_rot=np.stack([o[0] for o in origins]), origin_pos=np.stack([o[1] for o in origins]),
+        axis=np.stack(axes), mass=np.array([b[0] for b in bodies]), com=np.stack([b[1] for b in bodies]),
+        inertia=np.stack([b[2] for b in bodies]), gravity_vector=np.asarray(gravity_vector, float),
+        fv=np.asarray(damping) if fv is None else fv, tool_rot=X[0], tool_pos=X[1], joints=tuple(types),
+        name=name or root.get("name") or "urdf arm")
+
+
+def to_urdf(arm: SerialArm, name: Optional[str] = None) -> str:
+    """The arm as URDF text (base link, one link per joint, a fixed tool link); viscous friction as damping.
+
+    Armature and Coulomb friction have no URDF element and are left out."""
+    fmt = lambda v: " ".join(repr(float(x)) for x in np.asarray(v, float))  # noqa: E731
+    fv = np.broadcast_to(np.asarray(arm.fv, float), (arm.n_joints,))
+    out = [f'<robot name="{name or arm.name}">', '  <link name="base"/>']
+    for i in range(arm.n_joints):
+        I = np.asarray(arm.inertia[i], float).tolist()
+        out.append(f'  <link name="link{i + 1}"><inertial><origin xyz="{fmt(arm.com[i])}" rpy="0 0 0"/>'
+                   f'<mass value="{float(arm.mass[i])!r}"/>'
+                   f'<inertia ixx="{I[0][0]!r}" ixy="{I[0][1]!r}" ixz="{I[0][2]!r}" iyy="{I[1][1]!r}" '
+                   f'iyz="{I[1][2]!r}" izz="{I[2][2]!r}"/></inertial></link>')
+        parent = "base" if i == 0 else f"link{i}"
+        jtype = "revolute" if arm.joints[i] == "revolute" else "prismatic"
+        out.append(f'  <joint name="joint{i + 1}" type="{jtype}"><parent link="{parent}"/><child link="link{i + 1}"/>'
+                   f'<origin xyz="{fmt(arm.origin_pos[i])}" rpy="{fmt(matrix_rpy(arm.origin_rot[i]))}"/>'
+                   f'<axis xyz="{fmt(arm.axis[i])}"/><limit effort="1e6" velocity="1e6" lower="-1e3" upper="1e3"/>'
+                   f'<dynamics damping="{float(fv[i])!r}"/></joint>')
+    out.append('  <link name="tool"/>')
+    out.append(f'  <joint name="tool" type="fixed"><parent link="link{arm.n_joints}"/><child link="tool"/>'
+               f'<origin xyz="{fmt(arm._tool_pos())}" rpy="{fmt(matrix_rpy(arm._tool_rot()))}"/></joint>')
+    out.append("</robot>")
+    return "\n".join(out) + "\n"

@@ -1,0 +1,244 @@
+"""General serial-chain dynamics: against the two-link closed form, Pinocchio, and physics."""
+
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxarm as ja
+from jaxarm import chain, models
+
+
+@pytest.fixture(autouse=True, scope="module")
+def f64():
+    ja.enable_float64()
+
+
+def quiet_puma(**kw):
+    return models.puma560(quiet=True, **kw)
+
+
+ARMS = {"puma560": quiet_puma, "panda": models.panda}
+
+
+def states(n, k, seed=0):
+    rng = np.random.default_rng(seed)
+    return [(rng.uniform(-np.pi, np.pi, n), rng.uniform(-2, 2, n), rng.uniform(-5, 5, n)) for _ in range(k)]
+
+
+def test_two_link_chain_equals_the_closed_form():
+    a, b = models.two_link(m1=1.3, m2=0.7, a1=0.9, a2=1.1, fv=0.2), ja.TwoLinkArm(m1=1.3, m2=0.7, a1=0.9, a2=1.1,
+                                                                                    fv=0.2)
+    for q, qd, qdd in states(2, 8):
+        np.testing.assert_allclose(a.mass_matrix(q), b.mass_matrix(q), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.coriolis(q, qd), b.coriolis(q, qd), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.gravity(q), b.gravity(q), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.forward_dynamics(q, qd, qdd), b.forward_dynamics(q, qd, qdd), rtol=0, atol=1e-11)
+        np.testing.assert_allclose(a.potential_energy(q), b.potential_energy(q), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", sorted(ARMS))
+def test_mass_matrix_symmetric_positive_definite_and_round_trip(name):
+    arm = ARMS[name]()
+    n = arm.n_joints
+    for q, qd, qdd in states(n, 6, seed=1):
+        M = np.asarray(arm.mass_matrix(q))
+        np.testing.assert_array_equal(M, M.T)
+        assert np.linalg.eigvalsh(M)[0] > 0
+        u = arm.inverse_dynamics(q, qd, qdd)
+        np.testing.assert_allclose(arm.forward_dynamics(q, qd, u), qdd, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", sorted(ARMS))
+def test_coriolis_from_christoffel_symbols_and_skew_symmetry(name):
+    """V from the Newton-Euler pass equals C(q, q') q' with C from the derivatives of M
+    (Christoffel symbols), and M' - 2C is skew-symmetric (Table 2.3-1)."""
+    arm = ARMS[name](fv=0.0) if name == "panda" else ARMS[name](friction=False)
+    dM = jax.jacfwd(arm.mass_matrix)  # dM[k, j, i] = d M_kj / d q_i
+    for q, qd, _ in states(arm.n_joints, 4, seed=2):
+        D = np.asarray(dM(jnp.asarray(q)))
+        C = 0.5 * (np.einsum("kji,i->kj", D, qd) + np.einsum("kij,i->kj", D, qd) - np.einsum("ijk,i->kj", D, qd))
+        np.testing.assert_allclose(C @ qd, arm.coriolis(q, qd), rtol=1e-9, atol=1e-10)
+        Mdot = np.einsum("kji,i->kj", D, qd)
+        S = Mdot - 2 * C
+        np.testing.assert_allclose(S, -S.T, rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("name", sorted(ARMS))
+def test_gravity_is_the_gradient_of_the_potential_energy(name):
+    arm = ARMS[name]()
+    for q, _, _ in states(arm.n_joints, 4, seed=3):
+        np.testing.assert_allclose(arm.gravity(q), jax.grad(arm.potential_energy)(jnp.asarray(q)), rtol=1e-10,
+                                   atol=1e-10)
+
+
+def test_kinetic_energy_from_link_velocities_by_finite_differences():
+    """1/2 q'^T M q' equals the sum over links of 1/2 m |v_c|^2 + 1/2 w^T I w, the velocities taken
+    by central differences of the forward kinematics: independent of the Newton-Euler recursion."""
+    arm = models.panda()
+    q, qd, _ = states(7, 1, seed=4)[0]
+    h = 1e-6
+
+    def centres(q):
+        R, p = arm.forward_kinematics(jnp.asarray(q))
+        return np.asarray(R), np.asarray(p) + np.einsum("nij,nj->ni", np.asarray(R), np.asarray(arm.com))
+
+    (Rp, cp), (Rm, cm), (R0, _) = centres(q + h * qd), centres(q - h * qd), centres(q)
+    v = (cp - cm) / (2 * h)
+    Rdot = (Rp - Rm) / (2 * h)
+    T = 0.0
+    for i in range(7):
+        W = R0[i].T @ Rdot[i]  # body-frame angular velocity, skew form
+        w = np.array([W[2, 1], W[0, 2], W[1, 0]])
+        T += 0.5 * float(arm.mass[i]) * v[i] @ v[i] + 0.5 * w @ np.asarray(arm.inertia[i]) @ w
+    np.testing.assert_allclose(float(arm.kinetic_energy(q, qd)), T, rtol=1e-7)
+
+
+def test_energy_is_conserved_without_torque_or_friction():
+    arm = models.puma560(motors=True, friction=False, quiet=True)
+    dt, steps = 2e-4, 2500
+
+    def f(x):
+        q, qd = x[:6], x[6:]
+        return jnp.concatenate([qd, arm.forward_dynamics(q, qd, jnp.zeros(6))])
+
+    def step(x, _):
+        k1 = f(x)
+        k2 = f(x + 0.5 * dt * k1)
+        k3 = f(x + 0.5 * dt * k2)
+        k4 = f(x + dt * k3)
+        return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), None
+
+    x0 = jnp.asarray([0.3, -0.5, 0.8, 0.2, -0.4, 0.1, 1.0, -0.5, 0.7, 2.0, -1.0, 3.0])
+    energy = lambda x: arm.kinetic_energy(x[:6], x[6:]) + arm.potential_energy(x[:6])  # noqa: E731
+    x1, _ = jax.lax.scan(step, x0, None, length=steps)
+    e0, e1 = float(energy(x0)), float(energy(x1))
+    assert abs(e1 - e0) < 1e-8 * max(abs(e0), 1.0)
+    assert float(jnp.max(jnp.abs(x1 - x0))) > 0.1  # it did move
+
+
+@pytest.mark.parametrize("name", sorted(ARMS))
+def test_against_pinocchio_from_the_urdf_of_the_same_arm(name):
+    pin = pytest.importorskip("pinocchio")
+    arm = ARMS[name]()
+    model = pin.buildModelFromXML(chain.to_urdf(arm))
+    model.gravity.linear = np.asarray(arm.gravity_vector, float)
+    model.armature = np.broadcast_to(np.asarray(arm.armature, float), (arm.n_joints,)).copy()
+    data = model.createData()
+    fv = np.broadcast_to(np.asarray(arm.fv, float), (arm.n_joints,))
+    for q, qd, qdd in states(arm.n_joints, 5, seed=5):
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        np.testing.assert_allclose(arm.mass_matrix(q), M, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(arm.gravity(q), pin.computeGeneralizedGravity(model, data, q), rtol=1e-10,
+                                   atol=1e-10)
+        tau = pin.rnea(model, data, q, qd, qdd)  # with the armature, without friction
+        np.testing.assert_allclose(arm.inverse_dynamics(q, qd, qdd) - fv * qd, tau, rtol=1e-10, atol=1e-10)
+
+
+def test_urdf_and_dh_of_the_same_arm_agree_and_round_trip():
+    arm = models.panda()
+    back = chain.from_urdf(chain.to_urdf(arm))
+    for q, qd, qdd in states(7, 3, seed=6):
+        np.testing.assert_allclose(back.inverse_dynamics(q, qd, qdd), arm.inverse_dynamics(q, qd, qdd), atol=1e-10)
+    R1, p1 = arm.end_effector(np.full(7, 0.3))
+    R2, p2 = back.end_effector(np.full(7, 0.3))
+    np.testing.assert_allclose(p1, p2, atol=1e-12)
+    np.testing.assert_allclose(R1, R2, atol=1e-12)
+
+
+TWO_LINK_URDF = """<robot name="planar">
+  <link name="world"/>
+  <link name="upper"><inertial><origin xyz="1 0 0"/><mass value="1.0"/>
+    <inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>
+  <link name="fore"/>
+  <link name="hand"><inertial><mass value="1.0"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/>
+    </inertial></link>
+  <link name="camera"><inertial><mass value="0.0"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/>
+    </inertial></link>
+  <joint name="shoulder" type="continuous"><parent link="world"/><child link="upper"/>
+    <origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/><axis xyz="0 0 1"/></joint>
+  <joint name="elbow" type="revolute"><parent link="upper"/><child link="fore"/>
+    <origin xyz="1 0 0"/><axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="50" velocity="5"/></joint>
+  <joint name="wrist_mount" type="fixed"><parent link="fore"/><child link="hand"/><origin xyz="1 0 0"/></joint>
+  <joint name="camera_mount" type="fixed"><parent link="fore"/><child link="camera"/><origin xyz="0.5 0 0"/></joint>
+</robot>"""
+
+
+def test_a_hand_written_urdf_with_fixed_joints_and_rpy_gives_the_books_arm():
+    """Base frame turned by rpy so the arm moves in the x-z plane; gravity along -z: the book's arm."""
+    arm = chain.from_urdf(TWO_LINK_URDF, gravity_vector=(0.0, 0.0, -9.8))
+    book = ja.TwoLinkArm()
+    for q, qd, qdd in states(2, 4, seed=7):  # roll +pi/2 takes the arm's plane (x, y) to the world's (x, z)
+        np.testing.assert_allclose(arm.mass_matrix(q), book.mass_matrix(q), atol=1e-12)
+        np.testing.assert_allclose(arm.inverse_dynamics(q, qd, qdd), book.inverse_dynamics(q, qd, qdd), atol=1e-12)
+
+
+def test_payload_is_vmappable_and_matches_a_heavier_last_link():
+    arm = models.two_link()
+    heavy = models.two_link(m2=1.5)
+    q = jnp.asarray([0.3, -0.7])
+    np.testing.assert_allclose(chain.add_payload(arm, 0.5).mass_matrix(q), heavy.mass_matrix(q), atol=1e-12)
+    Ms = jax.vmap(lambda m: chain.add_payload(arm, m).mass_matrix(q))(jnp.linspace(0.0, 1.0, 5))
+    assert Ms.shape == (5, 2, 2) and np.all(np.diff(np.asarray(Ms[:, 1, 1])) > 0)
+
+
+def test_puma_warns_about_its_published_table_and_a_rollout_runs():
+    with pytest.warns(UserWarning, match="link 1 has no mass.*triangle inequality"):
+        arm = models.puma560()
+    sim = ja.Simulation(controller=ja.pd_computed_torque, plant=arm,
+                        trajectory=ja.Sinusoid(amplitude=np.full(6, 0.1), period=2.0, phase=np.zeros(6),
+                                               offset=np.zeros(6)),
+                        duration=0.2, dt=1e-3, u_max=np.full(6, 1e3))
+    s = ja.evaluate(sim, ja.Gains(kp=400.0, kv=40.0))
+    assert not bool(s.diverged) and float(np.max(np.asarray(s.max_abs_error))) < 0.1
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("<robot><link name='a'/>", "not well-formed"),
+        ("<robo/>", "root element"),
+        ("<robot><link name='a'/><link name='b'/><joint name='j' type='floating'><parent link='a'/>"
+         "<child link='b'/></joint></robot>", "joint 'j' is floating"),
+        ("<robot><link name='a'/><link name='b'/><link name='c'/>"
+         "<joint name='j1' type='revolute'><parent link='a'/><child link='b'/></joint>"
+         "<joint name='j2' type='revolute'><parent link='a'/><child link='c'/></joint></robot>", "several moving child"),
+        ("<robot><link name='a'/><link name='b'/><link name='c'/>"
+         "<joint name='j1' type='revolute'><parent link='a'/><child link='b'/></joint>"
+         "<joint name='j2' type='revolute'><parent link='c'/><child link='b'/></joint></robot>", "closed chains"),
+        ("<robot><link name='a'/><link name='b'><inertial><mass value='-1'/></inertial></link>"
+         "<joint name='j' type='revolute'><parent link='a'/><child link='b'/></joint></robot>", "mass must be"),
+        ("<robot><link name='a'/><link name='b'><inertial><mass value='1'/>"
+         "<inertia ixx='1' ixy='5' ixz='0' iyy='1' iyz='0' izz='1'/></inertial></link>"
+         "<joint name='j' type='revolute'><parent link='a'/><child link='b'/></joint></robot>", "semidefinite"),
+        ("<robot><link name='a'/><link name='b'/><joint name='j' type='revolute'><parent link='a'/>"
+         "<child link='b'/><mimic joint='x'/></joint></robot>", "mimics"),
+        ("<robot><link name='a'/><link name='b'/><joint name='j' type='revolute'><parent link='a'/>"
+         "<child link='b'/></joint></robot>", "singular"),
+    ],
+)
+def test_bad_urdf_is_refused_with_the_element_named(text, message):
+    with pytest.raises(ValueError, match=message):
+        chain.from_urdf(text)
+
+
+def test_bad_dh_and_link_data_are_refused():
+    z = np.zeros((2, 3))
+    with pytest.raises(ValueError, match="dh must be"):
+        chain.from_dh([(1.0, 0.0, 0.0)], mass=[1.0], com=[[0, 0, 0]], inertia=np.zeros((1, 3, 3)))
+    with pytest.raises(ValueError, match=r"mass\[1\]"):
+        chain.from_dh([(1, 0, 0, 0), (1, 0, 0, 0)], mass=[1.0, -1.0], com=z, inertia=np.zeros((2, 3, 3)))
+    bad = np.zeros((2, 3, 3))
+    bad[0] = [[1, 0, 0], [0, 1, 0], [0.5, 0, 1]]
+    with pytest.raises(ValueError, match=r"inertia\[0\] must be symmetric"):
+        chain.from_dh([(1, 0, 0, 0), (1, 0, 0, 0)], mass=[1.0, 1.0], com=z, inertia=bad)
+    with pytest.raises(ValueError, match="singular"):
+        chain.from_dh([(1, 0, 0, 0), (1, 0, 0, 0)], mass=[0.0, 0.0], com=z, inertia=np.zeros((2, 3, 3)))
+    with pytest.raises(ValueError, match="joints must name"):
+        chain.from_dh([(1, 0, 0, 0)], mass=[1.0], com=[[0, 0, 0]], inertia=np.zeros((1, 3, 3)), joints=["ball"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the book's arm is ordinary: no warning
+        models.two_link()
