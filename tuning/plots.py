@@ -37,8 +37,10 @@ def cost_history(result: dict, path: str) -> None:
 
 
 def _label(gains):
-    fmt = lambda v: np.array2string(np.asarray(v), precision=4, separator=", ") if np.ndim(v) else f"{v:.4g}"
-    return f"kp={fmt(gains['kp'])}, kv={fmt(gains['kv'])}, ki={fmt(gains['ki'])}"
+    def fmt(v):
+        return "(" + ", ".join(f"{x:.4g}" for x in np.ravel(v)) + ")" if np.ndim(v) else f"{v:.4g}"
+
+    return f"kp={fmt(gains['kp'])}\nkv={fmt(gains['kv'])}, ki={fmt(gains['ki'])}"
 
 
 ZOOM_S = 0.05  # length of the zoomed torque window
