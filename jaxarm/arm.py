@@ -6,16 +6,18 @@ The robot model of Table 3.4-1:
     N(q, q') = V(q, q') + F_v q' + F_d(q') + G(q)
 
 A plant is any pytree with the methods of :class:`RigidArm`: ``mass_matrix``,
-``coriolis``, ``gravity`` (model specific) and the shared ``friction``,
-``nonlinear``, ``forward_dynamics``, ``inverse_dynamics``, ``input_gain`` and
-``nominal_inertia``.  Control laws see a plant only through these methods, so an
-n-link arm is added by writing the three model-specific ones.
+``coriolis``, ``gravity`` and ``constant_inertia`` (model specific) and the
+shared ``friction``, ``viscous``, ``nonlinear``, ``forward_dynamics``,
+``inverse_dynamics``, ``input_gain`` and ``nominal_inertia``, over fields ``fv``,
+``fc``, ``fc_width``.  Control laws see a plant only through these methods;
+:class:`jaxarm.chain.SerialArm` is the general n-joint one.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 
 from jaxarm._pytree import check_finite, check_positive, check_scalar, check_shape, pytree_dataclass
@@ -64,9 +66,21 @@ class RigidArm:
         """N(q, q') = V + F_v q' + F_d(q') + G (Table 3.4-1)."""
         return self.coriolis(q, qdot) + self.friction(qdot) + self.gravity(q)
 
+    def constant_inertia(self) -> Array:  # pragma: no cover - interface
+        """The nominal diagonal inertia of each joint (kg m^2), for the decoupled joint model (3.4-53)."""
+        raise NotImplementedError
+
+    def param_dtype(self):
+        """The floating dtype of the arm's parameters."""
+        return jnp.result_type(float, *[x for x in jax.tree.leaves(self) if x is not None])
+
+    def viscous(self) -> Array:
+        """F_v per joint."""
+        return jnp.broadcast_to(jnp.asarray(self.fv, self.param_dtype()), (self.n_joints,))
+
     def input_gain(self) -> Array:
         """Generalised joint force per unit plant input (torque input: 1)."""
-        return jnp.ones(self.n_joints, dtype=jnp.result_type(self.m1))
+        return jnp.ones(self.n_joints, dtype=self.param_dtype())
 
     def nominal_inertia(self) -> Array:
         """Constant part of diag M(q), per unit plant input: the J of (3.4-58)."""

@@ -63,12 +63,8 @@ class MotorDrivenArm(RigidArm):
     def n_joints(self):
         return self.arm.n_joints
 
-    @property
-    def m1(self):
-        return self.arm.m1
-
     def _per_joint(self, x):
-        return jnp.broadcast_to(jnp.asarray(x, dtype=jnp.result_type(self.arm.m1)), (self.n_joints,))
+        return jnp.broadcast_to(jnp.asarray(x, dtype=self.arm.param_dtype()), (self.n_joints,))
 
     def mass_matrix(self, q):
         r = self._per_joint(self.motor.r)
@@ -147,7 +143,7 @@ def decoupled_joint_model(plant) -> JointModel:
         r = plant._per_joint(m.r)
         scale = plant._per_joint(m.R / m.km)
         J = (plant._per_joint(m.Jm) + r**2 * plant.arm.constant_inertia()) * scale  # (3.4-52)/(k_m/R)
-        B = plant._per_joint(m.damping()) * scale + r**2 * plant.arm.fv * scale
+        B = plant._per_joint(m.damping()) * scale + r**2 * plant.arm.viscous() * scale
         return JointModel(J=J, B=B, r=r, d_scale=scale)
-    one = jnp.ones(plant.n_joints, dtype=jnp.result_type(plant.m1))
-    return JointModel(J=plant.constant_inertia(), B=plant.fv * one, r=one, d_scale=one)
+    one = jnp.ones(plant.n_joints, dtype=plant.param_dtype())
+    return JointModel(J=plant.constant_inertia(), B=plant.viscous(), r=one, d_scale=one)

@@ -242,3 +242,21 @@ def test_bad_dh_and_link_data_are_refused():
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the book's arm is ordinary: no warning
         models.two_link()
+
+
+def test_the_laws_and_the_analysis_take_a_general_arm():
+    """The decoupled joint model, the inertia range and the torque feasibility of a PUMA loop."""
+    from jaxarm import analysis
+
+    arm = quiet_puma()
+    joint = ja.decoupled_joint_model(arm)
+    np.testing.assert_allclose(joint.J, np.diag(np.asarray(arm.mass_matrix(np.zeros(6)))), rtol=1e-12)
+    np.testing.assert_allclose(joint.B, arm.viscous(), rtol=1e-12)
+    sim = ja.Simulation(controller=ja.pd_gravity, plant=arm,
+                        trajectory=ja.Sinusoid(amplitude=np.full(6, 0.2), period=2.0, phase=np.zeros(6),
+                                               offset=np.zeros(6)),
+                        duration=0.5, dt=1e-3, u_max=np.full(6, 200.0))
+    lo, hi = analysis.inertia_range(arm, analysis.configurations(sim, 16))
+    assert np.all(np.asarray(lo) > 0) and np.all(np.asarray(hi) >= np.asarray(lo))
+    f = analysis.feasibility(sim)
+    assert f["feasible"] and len(f["required"]) == 6
