@@ -169,6 +169,10 @@ def test_cli_writes_json_plots_and_a_repeatable_config(tmp_path, capsys):
         (["--m1", "0"], "m1"),
         (["--fv", "-1"], "fv"),
         (["--period", "0"], "period"),
+        (["--explore", "2", "--starts", "4"], "explore"),
+        (["--explore-span", "0"], "explore_span"),
+        (["--grad-mode", "reverse"], "grad_mode"),
+        (["--cost", "itae"], "optimizer 'lm'"),
     ],
 )
 def test_cli_bad_input_exits_2_with_one_line(argv, needle, tmp_path, capsys):
