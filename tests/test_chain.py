@@ -119,23 +119,52 @@ def test_energy_is_conserved_without_torque_or_friction():
     assert float(jnp.max(jnp.abs(x1 - x0))) > 0.1  # it did move
 
 
+# Pinocchio runs in a child process: loaded beside jaxlib in one process, its native libraries
+# make some later XLA CPU computations wait forever (seen with the margins of a 6-joint loop).
+PINOCCHIO = """
+import json, sys
+import numpy as np
+import pinocchio as pin
+job = json.load(open(sys.argv[1]))
+model = pin.buildModelFromXML(job["urdf"])
+model.gravity.linear = np.asarray(job["gravity"])
+model.armature = np.asarray(job["armature"])
+data = model.createData()
+out = []
+for q, qd, qdd in job["states"]:
+    q, qd, qdd = (np.asarray(x) for x in (q, qd, qdd))
+    M = pin.crba(model, data, q)
+    M = np.triu(M) + np.triu(M, 1).T
+    g = pin.computeGeneralizedGravity(model, data, q).copy()
+    tau = pin.rnea(model, data, q, qd, qdd).copy()  # with the armature, without friction
+    out.append({"M": M.tolist(), "g": g.tolist(), "tau": tau.tolist()})
+print(json.dumps(out))
+"""
+
+
 @pytest.mark.parametrize("name", sorted(ARMS))
-def test_against_pinocchio_from_the_urdf_of_the_same_arm(name):
-    pin = pytest.importorskip("pinocchio")
+def test_against_pinocchio_from_the_urdf_of_the_same_arm(name, tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    if subprocess.run([sys.executable, "-c", "import pinocchio"], capture_output=True).returncode != 0:
+        pytest.skip("pinocchio (the test extra 'pin') is not installed")
     arm = ARMS[name]()
-    model = pin.buildModelFromXML(chain.to_urdf(arm))
-    model.gravity.linear = np.asarray(arm.gravity_vector, float)
-    model.armature = np.broadcast_to(np.asarray(arm.armature, float), (arm.n_joints,)).copy()
-    data = model.createData()
-    fv = np.broadcast_to(np.asarray(arm.fv, float), (arm.n_joints,))
-    for q, qd, qdd in states(arm.n_joints, 5, seed=5):
-        M = pin.crba(model, data, q)
-        M = np.triu(M) + np.triu(M, 1).T
-        np.testing.assert_allclose(arm.mass_matrix(q), M, rtol=1e-10, atol=1e-12)
-        np.testing.assert_allclose(arm.gravity(q), pin.computeGeneralizedGravity(model, data, q), rtol=1e-10,
-                                   atol=1e-10)
-        tau = pin.rnea(model, data, q, qd, qdd)  # with the armature, without friction
-        np.testing.assert_allclose(arm.inverse_dynamics(q, qd, qdd) - fv * qd, tau, rtol=1e-10, atol=1e-10)
+    n = arm.n_joints
+    cases = states(n, 5, seed=5)
+    job = {"urdf": chain.to_urdf(arm), "gravity": np.asarray(arm.gravity_vector, float).tolist(),
+           "armature": np.broadcast_to(np.asarray(arm.armature, float), (n,)).tolist(),
+           "states": [[x.tolist() for x in c] for c in cases]}
+    (tmp_path / "job.json").write_text(json.dumps(job))
+    run = subprocess.run([sys.executable, "-c", PINOCCHIO, str(tmp_path / "job.json")], capture_output=True,
+                         text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    fv = np.broadcast_to(np.asarray(arm.fv, float), (n,))
+    for (q, qd, qdd), ref in zip(cases, json.loads(run.stdout)):
+        np.testing.assert_allclose(arm.mass_matrix(q), ref["M"], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(arm.gravity(q), ref["g"], rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(arm.inverse_dynamics(q, qd, qdd) - fv * qd, ref["tau"], rtol=1e-10, atol=1e-10)
 
 
 def test_urdf_and_dh_of_the_same_arm_agree_and_round_trip():
@@ -245,7 +274,8 @@ def test_bad_dh_and_link_data_are_refused():
 
 
 def test_the_laws_and_the_analysis_take_a_general_arm():
-    """The decoupled joint model, the inertia range and the torque feasibility of a PUMA loop."""
+    """The decoupled joint model, the sampled-loop margins, the inertia range and the torque feasibility
+    of a PUMA loop."""
     from jaxarm import analysis
 
     arm = quiet_puma()
@@ -256,6 +286,8 @@ def test_the_laws_and_the_analysis_take_a_general_arm():
                         trajectory=ja.Sinusoid(amplitude=np.full(6, 0.2), period=2.0, phase=np.zeros(6),
                                                offset=np.zeros(6)),
                         duration=0.5, dt=1e-3, u_max=np.full(6, 200.0))
+    m = analysis.loop_margins(sim, ja.Gains(kp=np.full(6, 400.0), kv=np.full(6, 40.0)), points=8)
+    assert 1 < float(m["gain_margin"]) < np.inf and int(m["delay_margin"]) >= 1
     lo, hi = analysis.inertia_range(arm, analysis.configurations(sim, 16))
     assert np.all(np.asarray(lo) > 0) and np.all(np.asarray(hi) >= np.asarray(lo))
     f = analysis.feasibility(sim)
