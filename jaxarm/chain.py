@@ -43,7 +43,7 @@ JOINT_TYPES = ("revolute", "prismatic")
 STANDARD_GRAVITY = 9.80665
 
 
-def _skew_free_cross(a, b):
+def _cross(a, b):
     return jnp.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
@@ -141,18 +141,18 @@ class SerialArm(RigidArm):
             R, p = self._local(i, q[i])
             Rt = R.T
             z = self.axis[i]
-            a = Rt @ (a + _skew_free_cross(dw, p) + _skew_free_cross(w, _skew_free_cross(w, p)))
+            a = Rt @ (a + _cross(dw, p) + _cross(w, _cross(w, p)))
             w_in, dw_in = Rt @ w, Rt @ dw
             if self.joints[i] == "revolute":
                 w = w_in + z * qdot[i]
-                dw = dw_in + z * qddot[i] + _skew_free_cross(w_in, z * qdot[i])
+                dw = dw_in + z * qddot[i] + _cross(w_in, z * qdot[i])
             else:
                 w, dw = w_in, dw_in
-                a = a + 2 * _skew_free_cross(w, z * qdot[i]) + z * qddot[i]
+                a = a + 2 * _cross(w, z * qdot[i]) + z * qddot[i]
             c, m, inertia = self.com[i], self.mass[i], self.inertia[i]
-            ac = a + _skew_free_cross(dw, c) + _skew_free_cross(w, _skew_free_cross(w, c))
+            ac = a + _cross(dw, c) + _cross(w, _cross(w, c))
             forces.append(m * ac)
-            moments.append(inertia @ dw + _skew_free_cross(w, inertia @ w))
+            moments.append(inertia @ dw + _cross(w, inertia @ w))
             local.append((R, p))
         f = jnp.zeros(3, dtype)
         nm = jnp.zeros(3, dtype)
@@ -164,7 +164,7 @@ class SerialArm(RigidArm):
             else:
                 p_child, f_child, n_child = jnp.zeros(3, dtype), jnp.zeros(3, dtype), jnp.zeros(3, dtype)
             f = forces[i] + f_child
-            nm = moments[i] + n_child + _skew_free_cross(self.com[i], forces[i]) + _skew_free_cross(p_child, f_child)
+            nm = moments[i] + n_child + _cross(self.com[i], forces[i]) + _cross(p_child, f_child)
             tau[i] = jnp.dot(nm if self.joints[i] == "revolute" else f, self.axis[i])
         return jnp.stack(tau)
 
@@ -189,9 +189,6 @@ class SerialArm(RigidArm):
     def nonlinear(self, q, qdot):
         """N = V + F + G in one Newton-Euler pass."""
         return self.rnea(q, qdot, jnp.zeros_like(qdot), gravity=True) + self.friction(qdot)
-
-    def input_gain(self):
-        return jnp.ones(self.n_joints, dtype=jnp.result_type(self.mass))
 
     def constant_inertia(self):
         """diag M at q = 0: the nominal joint inertias of the decoupled model (no constant part in general)."""
@@ -387,15 +384,13 @@ def from_dh(dh: Sequence[Sequence[float]], *, convention: str = "standard", mass
             pre = (_rz(theta), np.zeros(3))
             origins.append(_compose(post, pre))
             post = (_rx(alpha), np.array([a, 0.0, d]))  # Tz(d) Tx(a) Rx(alpha) = (Rx(alpha), (a, 0, d))
-            Rb, pb = post
         else:
-            # Rx(alpha) Tx(a) Rz(theta) Tz(d) [joint]
+            # Rx(alpha) Tx(a) Rz(theta) Tz(d) [joint]; the link frame is the joint frame
             origins.append((_rx(alpha) @ _rz(theta), np.array([a, 0.0, 0.0]) + _rx(alpha) @ np.array([0.0, 0.0, d])))
-            Rb, pb = np.eye(3), np.zeros(3)
-            post = (np.eye(3), np.zeros(3))
+        Rb, pb = post  # link frame i in joint frame i
         coms.append(Rb @ com[i] + pb)
         inertias.append(Rb @ inertia[i] @ Rb.T)
-    tool_R, tool_p = post if convention == "standard" else (np.eye(3), np.zeros(3))
+    tool_R, tool_p = post
     if tool is not None:
         tool_R, tool_p = _compose((tool_R, tool_p), (np.asarray(tool[0], float), np.asarray(tool[1], float)))
     return SerialArm(

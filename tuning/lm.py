@@ -87,14 +87,10 @@ def objective_with_residuals(target, space, spec: costs.CostSpec, constraints=No
         if isinstance(target, ja.Simulation):
             c, r = one(target, gains)
         else:
-            per = [jax.vmap(lambda s: one(s, gains))(stacked) for _, stacked in target.groups]
-            order = np.argsort(np.concatenate([np.asarray(idx) for idx, _ in target.groups]))
-            cs = jnp.concatenate([p[0] for p in per])[order]
+            cs, rs = scenarios.evaluate(target, gains, one)  # (S,), (S, residuals) in set order
             c = scenarios.aggregate(cs, target)
             share = jax.lax.stop_gradient(jax.grad(lambda x: scenarios.aggregate(x, target))(cs))
-            pos = np.concatenate([np.asarray(idx) for idx, _ in target.groups])
-            flat = jnp.concatenate([p[1] for p in per])  # (S, residuals) in group order
-            r = (jnp.sqrt(share[pos])[:, None] * flat).ravel()
+            r = (jnp.sqrt(share)[:, None] * rs).ravel()
         if constraints is not None:
             rp = penalty_residuals(constraints, gains)
             if rp is not None:

@@ -160,7 +160,8 @@ def scenario_items(cfg) -> list:
 
 
 def evaluate(scen: Scenarios, gains, evaluate_fn):
-    """Per-scenario Summaries (a Summary whose leaves have a leading scenario axis), in set order."""
+    """``evaluate_fn(sim, gains)`` of every scenario, stacked along a leading scenario axis in set order
+    (with ``jaxarm.evaluate``: a Summary whose leaves have that axis)."""
     parts = [jax.vmap(lambda sim: evaluate_fn(sim, gains))(stacked) for _, stacked in scen.groups]
     order = np.argsort(np.concatenate([np.asarray(idx) for idx, _ in scen.groups]))
     joined = jax.tree.map(lambda *x: jnp.concatenate(x), *parts)

@@ -279,7 +279,7 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     if ck is None:
         _clear_outputs(cfg.out)
         explored = cfg.explore
-        jax.block_until_ready(judge(thetas))  # compiled here, so the exploration's time is its own
+        c0, ok0 = (np.asarray(x) for x in judge(thetas))  # compiled here, so the exploration's time is its own
         t_explore = time.perf_counter()
         if cfg.explore:  # the starts: the best of the configured gains and a sample of the box
             chosen, c0, ok0, initial = lm.explore(
@@ -287,7 +287,6 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
                 cfg.starts, cfg.seed, cfg.starts)
             thetas = place(jnp.asarray(chosen, dtype))
         else:
-            c0, ok0 = (np.asarray(x) for x in judge(thetas))
             initial = (float(c0[0]), bool(ok0[0]))  # start 0 is the configured gains
             explored = cfg.starts
         explore_s = time.perf_counter() - t_explore
