@@ -21,6 +21,19 @@ class Parser(argparse.ArgumentParser):
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         sys.exit(2)
 
+    def parse_args(self, args=None, namespace=None):
+        """Parse, then join the other processes of a multi-process job (``--distributed``, or the
+        JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID that ``python -m
+        jaxarm.distributed`` sets) before anything is computed."""
+        ns = super().parse_args(args, namespace)
+        from jaxarm import distributed
+
+        try:
+            distributed.initialize(cluster=getattr(ns, "distributed", False))
+        except (ValueError, RuntimeError) as exc:
+            self.error(str(exc))
+        return ns
+
 
 def parser(name: str, doc: str) -> Parser:
     from jaxarm.parallel import use_host_cores
@@ -30,13 +43,25 @@ def parser(name: str, doc: str) -> Parser:
                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--out", default=os.path.join(ROOT, name), help="output folder")
     p.add_argument("--quick", action="store_true", help="a small, fast version (for tests)")
+    p.add_argument("--distributed", action="store_true",
+                   help="join the processes of a cluster job JAX detects (srun, mpirun); batches are split over "
+                        "all of them and process 0 writes the results (python -m jaxarm.distributed starts "
+                        "local ones without this flag)")
     return p
 
 
+def _writer() -> bool:
+    from jaxarm.distributed import is_writer
+
+    return is_writer()
+
+
 def save_figure(fig, folder: str, name: str) -> str:
+    """Write ``fig`` to folder/name (on the writing process only) and close it."""
     path = os.path.join(folder, name)
     try:
-        io.write_figure(fig, path)
+        if _writer():
+            io.write_figure(fig, path)
     finally:
         plt.close(fig)
     return path
@@ -44,19 +69,22 @@ def save_figure(fig, folder: str, name: str) -> str:
 
 def save_json(folder: str, name: str, obj) -> str:
     path = os.path.join(folder, name)
-    io.write_json(path, obj)
+    if _writer():
+        io.write_json(path, obj)
     return path
 
 
 def save_text(folder: str, name: str, text: str) -> str:
     path = os.path.join(folder, name)
-    io.write_text(path, text)
+    if _writer():
+        io.write_text(path, text)
     return path
 
 
 def report(folder: str, name: str, lines) -> int:
-    """Write the table ``lines`` to folder/name, print it, and return exit code 0."""
+    """Write the table ``lines`` to folder/name, print it (on the writing process), and return exit code 0."""
     text = "\n".join(lines) + "\n"
     save_text(folder, name, text)
-    print(text)
+    if _writer():
+        print(text)
     return 0

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxarm._pytree import check_number
+from jaxarm.distributed import global_array, to_host
 from jaxarm.parallel import batch_sharding
 from jaxarm.rollout import run
 from jaxarm.simulation import Simulation, validated
@@ -29,6 +30,12 @@ def evaluate_batch(
     the same way.  With ``chunk_size``, each device runs its
     share in chunks of that many rollouts (``lax.map``), so memory stays
     bounded for any batch size.  The result is the same as a plain ``vmap``.
+
+    After :func:`jaxarm.distributed.initialize` joined several processes, a
+    call outside ``jit`` splits the batch over the devices of all of them:
+    every process must make the same call with the same gains (SPMD), each
+    computes its own devices' share, and the summaries are gathered once, so
+    every process returns the whole batch, equal to one process's result.
     """
     gains = batch_gains(validated(sim, gains, check=False))
     validated(sim, jax.tree.map(lambda a: a[0], gains))
@@ -39,12 +46,19 @@ def evaluate_batch(
     traced = isinstance(first, jax.core.Tracer)  # inside the caller's jit/grad/vmap
     if devices is None:
         # Splitting pays only when each device gets a real batch; below that the
-        # per-step synchronisation costs more than the second core gives.
-        devices = jax.devices()
-        devices = devices[: max(1, min(len(devices), batch // MIN_PER_DEVICE))]
+        # per-step synchronisation costs more than the second core gives.  Several
+        # processes (jaxarm.distributed) each give the same number of their devices;
+        # inside the caller's jit each process computes on its own.
+        nproc = 1 if traced else jax.process_count()
+        per = max(1, min(jax.local_device_count(), batch // (MIN_PER_DEVICE * nproc)))
+        devices = jax.local_devices()[:per] if nproc == 1 else [d for ds in _by_process() for d in ds[:per]]
     devices = list(devices)
     if not devices:
         raise ValueError("devices must name at least one device")
+    spread = any(d.process_index != jax.process_index() for d in devices)
+    if spread and traced:
+        raise ValueError("devices: inside a traced function evaluate_batch uses this process's devices only "
+                         "(call it outside jit to split the batch over several processes)")
     per_device = -(-batch // len(devices))
     chunk = per_device if chunk_size is None else min(int(chunk_size), per_device)
     steps = -(-per_device // chunk)
@@ -59,12 +73,25 @@ def evaluate_batch(
     gains = jax.tree.map(pad, gains)
     if len(devices) > 1 and traced:  # the caller compiles: ask the compiler to split the batch axis
         gains = jax.lax.with_sharding_constraint(gains, batch_sharding(width, devices, axis=1))
+    elif spread:  # several processes: each puts, computes and holds the columns of its own devices
+        sharding = batch_sharding(width, devices, axis=1)
+        gains = jax.tree.map(lambda a: global_array(a, sharding), gains)
+        out = to_host(_evaluate_chunks(sim, gains))  # gathered once, the whole batch on every process
+        return jax.tree.map(lambda a: jnp.asarray(a.swapaxes(0, 1).reshape((padded,) + a.shape[2:])[:batch]), out)
     elif len(devices) > 1:
         gains = jax.device_put(gains, batch_sharding(width, devices, axis=1))
     elif devices[0] != jax.devices()[0] and not traced:
         gains = jax.device_put(gains, devices[0])
     out = _evaluate_chunks(sim, gains)
     return jax.tree.map(lambda a: a.swapaxes(0, 1).reshape((padded,) + a.shape[2:])[:batch], out)
+
+
+def _by_process() -> list:
+    """The devices of every process, one list per process in process order."""
+    out = {}
+    for d in jax.devices():
+        out.setdefault(d.process_index, []).append(d)
+    return [out[k] for k in sorted(out)]
 
 
 def batch_gains(gains):
