@@ -5,12 +5,14 @@ problem's whole objective on the hard-limit model (its scenario set's
 aggregate cost plus the margin penalty; for the one-loop problems, the cost
 plus the penalty that keeps the sampled loop stable), inside the box theta0 +-
 3 (a factor of 20 either way, or wider: below) for the baselines.  The tuner (exploration,
-then Levenberg-Marquardt; ``train_saturation = "hard"``, so it sees this very
+then Levenberg-Marquardt; with ``--polish N``, Levenberg-Marquardt until it stalls and
+then a local CMA-ES of N evaluations from its best point; ``train_saturation = "hard"``,
+so it sees this very
 function) runs with seeds 0, 1, 2; each baseline gets, seed for seed, the
 tuner's number of evaluations (a forward-mode value and Jacobian counts 1 + P,
-every exploration point and trial step 1; one evaluation of a scenario-set
+every exploration point, trial step and polishing sample 1; one evaluation of a scenario-set
 problem is one rollout per scenario, for every method alike) and, separately,
-the tuner's wall time (exploration and steps; compilation excluded for every
+the tuner's wall time (exploration, steps and polish; compilation excluded for every
 method).  The baselines' box is widened (in steps of 0.5) where a tuner
 result lies outside theta0 +- 3, so that they can reach it too.  The table
 gives medians over the three seeds.  The optax Adam tuner (the previous
@@ -63,9 +65,9 @@ def _median(xs):
     return float(np.median(np.asarray(xs, float)))
 
 
-def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log):
+def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log, polish: int = 0):
     seeds = SEEDS[:1] if quick else SEEDS
-    base = dict(HARD)
+    base = dict(HARD, polish=polish)
     if quick:
         base.update(horizon=1.0, iterations=3, starts=2, explore=8)
     cfg0 = TuneConfig(**{**base, **overrides, "out": f"{scratch}/{name}"})
@@ -82,8 +84,8 @@ def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log):
         r.pop("_traces")
         theta = _theta(r, problem)
         tuned.append(r)
-        runs["lm"].append(dict(cost=evaluate(theta), evals=int(r["history"]["rollouts"][-1]),
-                               seconds=float(r["time_s"]["optimisation"] + r["time_s"]["exploration"]),
+        runs["lm"].append(dict(cost=evaluate(theta), evals=int(r["evaluations"]),
+                               seconds=float(r["time_s"]["optimisation"] + r["time_s"]["exploration"] + r["time_s"]["polish"]),
                                feasible=bool(r["tuned"]["constraints_met"]), gains=r["tuned"]["gains"],
                                theta=theta.tolist()))
     # the baselines' box holds every tuner result (the tuner itself is not boxed)
@@ -103,13 +105,16 @@ def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log):
             h = r["history"]
             best = np.minimum.accumulate([min(c) for c in h["eval_cost"]])
             x = [h["rollouts"][0]] + [h["rollouts"][i - 1] for i in h["eval_iteration"][1:]]
+            if h.get("polish") and h["polish"]["evaluations"]:  # then the polishing generations
+                x += h["polish"]["evaluations"]
+                best = np.minimum.accumulate(np.concatenate([best, h["polish"]["best_cost"]]))
             curves = {"tuner (judged on the hard model)": (x, best.tolist()),
                       "cma-es": (cma.rollouts, cma.best_cost), "random": (rnd.rollouts, rnd.best_cost)}
     per_axis = max(2, int(math.floor(runs["lm"][0]["evals"] ** (1.0 / P) + 1e-9)))
     grid = baselines.grid_search(problem, per_axis, span=span, batch=64, objective=fn)
     runs["grid@evals"] = [dict(cost=grid.cost, evals=grid.rollouts[-1], seconds=grid.seconds[-1])]
     log(f"[{name}] adam reference")
-    adam_cfg = TuneConfig(**{**cfg0.to_dict(), "optimizer": "adam", "explore": 0, "starts": 8,
+    adam_cfg = TuneConfig(**{**cfg0.to_dict(), "optimizer": "adam", "explore": 0, "starts": 8, "polish": 0,
                              "iterations": 3 if quick else 60, "eval_every": 5, "out": f"{scratch}/{name}_adam"})
     a = tune(adam_cfg, fresh=True, log=lambda s: None)
     a.pop("_traces")
@@ -162,9 +167,14 @@ def plot(results, out: str) -> str:
 def main(argv=None) -> int:
     p = parser("tuning_baselines", __doc__)
     p.add_argument("--problems", nargs="+", choices=sorted(PROBLEMS), default=list(PROBLEMS))
+    p.add_argument("--polish", type=int, default=0,
+                   help="the tuner's --polish (evaluations of its local CMA-ES after the steps); the baselines "
+                        "get the same total budget")
     args = p.parse_args(argv)
+    if args.polish < 0:
+        p.error(f"--polish must be >= 0 (got {args.polish})")
     with tempfile.TemporaryDirectory() as scratch:  # the tuner's own checkpoints and files
-        results = [run_problem(n, PROBLEMS[n], args.quick, scratch, print) for n in args.problems]
+        results = [run_problem(n, PROBLEMS[n], args.quick, scratch, print, args.polish) for n in args.problems]
     plot(results, args.out)
     save_json(args.out, "results.json", results)
     return report(args.out, "table.md", table(results).rstrip("\n").split("\n"))

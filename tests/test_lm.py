@@ -123,3 +123,67 @@ def test_exploration_ranks_constraints_first_and_reports_theta0():
     assert pts.shape == (3, 2) and np.all(ok) and np.all(pts[:, 0] < 0.5)
     assert list(c) == sorted(c)
     assert initial == (2.0, True)
+
+
+def test_stall_needs_every_start_flat_for_the_whole_window():
+    flat = [[1.0, 2.0]] * (lm.STALL_STEPS + 1)
+    assert lm.stalled(flat)
+    assert not lm.stalled(flat[:-1])  # not enough steps yet
+    moving = [[1.0, 2.0]] * lm.STALL_STEPS + [[1.0, 2.0 * (1 - 10 * lm.STALL_RTOL)]]
+    assert not lm.stalled(moving)  # one start still improving keeps the steps going
+    assert lm.stalled([[1.0, np.inf]] * lm.STALL_STEPS + [[1.0, np.inf]])  # a diverged start counts as flat
+
+
+def _crease(th):
+    """|x - y| + 0.1 (x + y - 2)^2 per row: a V across the line x = y, whose minimum (1, 1) lies on the crease."""
+    th = np.asarray(th, float)
+    return np.abs(th[:, 0] - th[:, 1]) + 0.1 * (th[:, 0] + th[:, 1] - 2.0) ** 2
+
+
+def test_levenberg_marquardt_stalls_on_a_crease_where_the_polish_descends(f64):
+    """The case the polish is for: a Gauss-Newton step across a kink is refused, a ranking search slides along it."""
+    def f_res(t):
+        r = jnp.stack([jnp.sqrt(jnp.abs(t[0] - t[1]) + 1e-300), jnp.sqrt(0.1) * (t[0] + t[1] - 2.0)])
+        return jnp.sum(r**2), r
+    step = lm.make_step(f_res, lambda t: f_res(t)[0], max_step=1.0)
+    th = jnp.asarray([[-1.0, -1.0]])
+    state = lm.init(th)
+    for _ in range(30):
+        th, state, _, _ = step(th, state)
+    lm_cost = float(_crease(np.asarray(th))[0])
+    assert lm_cost > 0.3  # stuck on the crease, far from the minimum 0
+
+    def judge(x):
+        return _crease(x), np.ones(len(x), bool)
+    (best, cost, ok), hist = lm.polish(judge, np.asarray(th[0]), 800, 0.3, batch=4, seed=0)
+    assert ok and cost < 1e-3 * lm_cost and np.allclose(best, 1.0, atol=0.05)
+    assert hist["evaluations"][-1] <= 800 and hist["evaluations"][-1] % lm.POLISH_POPSIZE == 0
+    assert list(hist["best_cost"]) == sorted(hist["best_cost"], reverse=True)  # best so far never rises
+
+
+def test_polish_ranks_constraints_first_and_rounds_the_budget_down():
+    def judge(x):  # cost falls to the right, but only x[0] < 0 meets the constraints
+        x = np.asarray(x)
+        return -x[:, 0], x[:, 0] < 0.0
+    (best, cost, ok), _ = lm.polish(judge, np.array([-0.5, 0.0]), 320, 0.2, batch=3, seed=1)
+    assert ok and best[0] < 0.0 and cost > 0.0
+    assert lm.polish(judge, np.zeros(2), 17, 0.2, batch=3, seed=1)[0] is None  # popsize 18 > budget
+
+
+def test_cma_object_is_the_baseline_and_minimises_a_rotated_ellipsoid():
+    from tuning.cma import CMA
+    rng = np.random.default_rng(0)
+    Q, _ = np.linalg.qr(rng.normal(size=(5, 5)))
+    A = Q @ np.diag(10.0 ** np.arange(5)) @ Q.T
+    es = CMA(np.ones(5), 0.5, 12, seed=2)
+    for _ in range(400):
+        x = es.ask()
+        es.tell(x, np.einsum("bi,ij,bj->b", x, A, x))
+    assert float(es.mean @ A @ es.mean) < 1e-10
+    with pytest.raises(ValueError, match="popsize"):
+        CMA(np.zeros(2), 0.5, 1, seed=0)
+    with pytest.raises(ValueError, match="sigma"):
+        CMA(np.zeros(2), -1.0, 8, seed=0)
+    lo, hi = -np.ones(2), np.ones(2)
+    x = CMA(np.zeros(2), 5.0, 64, seed=0, lo=lo, hi=hi).ask()
+    assert np.all(x >= lo) and np.all(x <= hi)

@@ -232,3 +232,33 @@ def test_result_reports_deployability_margins_and_loop_checks(tmp_path):
     text = format_report(r)
     assert "DIVERGED at t =" in text and "gain margin" in text and "T = 1 ms" in text and "dt = 1 ms" in text
     json.dumps(r["initial"], allow_nan=False)  # margins and checks are strict JSON
+
+
+def test_stalled_steps_leave_their_budget_to_the_polish(tmp_path, monkeypatch):
+    from tuning import lm
+    cfg = TuneConfig(out=str(tmp_path), **{**SHORT, "polish": 64})
+    monkeypatch.setattr(lm, "stalled", lambda train_cost: len(train_cost) >= 3)  # stall after 3 of 8 steps
+    lines = []
+    r = tune(cfg, log=lines.append)
+    h = r["history"]
+    assert r["stalled_at"] == 3 and h["iteration"] == [1, 2, 3] and h["eval_iteration"][-1] == 3
+    assert any("stalled at iteration 3" in s for s in lines)
+    P = 6  # per-joint kp, kv, ki of two joints
+    per_step = 1 + P + len(lm.DAMPING_FACTORS)
+    left = sum(cfg.starts * (per_step + int(i % cfg.eval_every == 0 or i == cfg.iterations)) for i in range(4, 9))
+    assert h["polish"]["budget"] == 64 + left and h["polish"]["from"] == h["rollouts"][-1]
+    popsize = cfg.starts * -(-lm.POLISH_POPSIZE // cfg.starts)
+    assert r["evaluations"] == h["rollouts"][-1] + (h["polish"]["budget"] // popsize) * popsize
+    # the whole search never spends more than the configured budget
+    configured = cfg.explore + sum(cfg.starts * (per_step + int(i % cfg.eval_every == 0 or i == 8))
+                                   for i in range(1, 9)) + 64
+    assert r["evaluations"] <= configured
+    assert r["tuned"]["cost"] <= min(min(c) for c in h["eval_cost"])  # the polish never returns worse gains
+    # the reported cost is that of the reported gains, wherever they were found
+    prob = build_problem(cfg)
+    g = ja.Gains(**{k: jnp.asarray(v) for k, v in r["tuned"]["gains"].items()})
+    np.testing.assert_allclose(float(costs.cost(ja.evaluate(prob.final, g), prob.spec, cfg.horizon)),
+                               r["tuned"]["cost"], rtol=1e-4)
+    # no polish: every step runs
+    r0 = tune(TuneConfig(out=str(tmp_path / "none"), **{**SHORT, "polish": 0}), log=quiet)
+    assert r0["stalled_at"] is None and r0["history"]["polish"] is None and r0["history"]["iteration"][-1] == 8

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tuning.cma import CMA
 from tuning.problem import Problem, batched_cost, objective as problem_cost
 
 
@@ -116,40 +117,9 @@ def cma_es(problem: Problem, budget: Optional[int] = None, seconds: Optional[flo
     if (budget is None) == (seconds is None):
         raise ValueError("give exactly one of budget or seconds")
     lo, hi = _box(problem, span)
-    n = len(lo)
-    rng = np.random.default_rng(seed)
-    lam, mu = popsize, popsize // 2
-    w = np.log(mu + 0.5) - np.log(np.arange(1, mu + 1))
-    w /= w.sum()
-    mueff = 1.0 / np.sum(w**2)
-    cc = (4 + mueff / n) / (n + 4 + 2 * mueff / n)
-    cs = (mueff + 2) / (n + mueff + 5)
-    c1 = 2 / ((n + 1.3) ** 2 + mueff)
-    cmu = min(1 - c1, 2 * (mueff - 2 + 1 / mueff) / ((n + 2) ** 2 + mueff))
-    damps = 1 + 2 * max(0.0, np.sqrt((mueff - 1) / (n + 1)) - 1) + cs
-    chin = np.sqrt(n) * (1 - 1 / (4 * n) + 1 / (21 * n**2))
-    mean, sigma = np.asarray(problem.theta0, float).copy(), sigma0
-    C, pc, ps = np.eye(n), np.zeros(n), np.zeros(n)
+    es = CMA(problem.theta0, sigma0, popsize, seed, lo, hi)
     ev = _Evaluator(problem, objective)
-    gen = 0
     while (budget is not None and ev.n < budget) or (seconds is not None and ev.elapsed < seconds):
-        gen += 1
-        vals, B = np.linalg.eigh(C)
-        D = np.sqrt(np.maximum(vals, 1e-20))
-        z = rng.normal(size=(lam, n))
-        y = z @ (B * D).T
-        x = np.clip(mean + sigma * y, lo, hi)
-        y = (x - mean) / sigma
-        f = ev(x)
-        idx = np.argsort(f)[:mu]
-        yw = w @ y[idx]
-        mean = mean + sigma * yw
-        Cinvsqrt = B @ np.diag(1 / D) @ B.T
-        ps = (1 - cs) * ps + np.sqrt(cs * (2 - cs) * mueff) * Cinvsqrt @ yw
-        hsig = np.linalg.norm(ps) / np.sqrt(1 - (1 - cs) ** (2 * gen)) / chin < 1.4 + 2 / (n + 1)
-        pc = (1 - cc) * pc + hsig * np.sqrt(cc * (2 - cc) * mueff) * yw
-        C = ((1 - c1 - cmu) * C + c1 * (np.outer(pc, pc) + (1 - hsig) * cc * (2 - cc) * C)
-             + cmu * (y[idx].T * w) @ y[idx])
-        sigma *= np.exp((cs / damps) * (np.linalg.norm(ps) / chin - 1))
-        sigma = min(sigma, 2 * span)
+        x = es.ask()
+        es.tell(x, ev(x))
     return ev.result()

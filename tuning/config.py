@@ -121,6 +121,8 @@ class TuneConfig:
     explore: int = 64  # gain sets sampled in the box (theta0 +- explore_span) to pick the starts; 0 = none
     explore_span: float = 3.0  # half-width of that box in log-gain units (3: a factor of 20 either way)
     spread: float = 0.5  # std of log-gain perturbation of the extra starts when explore = 0
+    polish: int = 0  # evaluations of a local CMA-ES from the best gains after the steps (0 = none)
+    polish_sigma: float = 0.3  # its initial step, log-gain units
     seed: int = 0
     train_saturation: str = "hard"  # the saturation model the optimiser sees ("smooth": a differentiable one)
     grad_mode: str = "forward"  # optax methods; lm is always forward
@@ -233,6 +235,8 @@ class TuneConfig:
         integer("starts", 1, MAX_STARTS)
         integer("explore", 0, MAX_EXPLORE)
         positive("explore_span", upper=SPREAD_MAX * 2)
+        integer("polish", 0, MAX_EXPLORE)
+        positive("polish_sigma", upper=SPREAD_MAX)
         if 0 < self.explore < self.starts:
             raise ValueError(f"explore must be 0 (no exploration) or at least starts = {self.starts} "
                              f"(got {self.explore})")

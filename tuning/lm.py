@@ -181,3 +181,64 @@ def explore(judge: Callable, theta0: np.ndarray, n: int, span: float, keep: int,
     c = np.where(np.isfinite(c), c, np.inf)
     order = sorted(range(len(pts)), key=lambda j: (not bool(ok[j]), float(c[j])))[:keep]
     return pts[order], c[order], ok[order], (float(c[0]), bool(ok[0]))
+
+
+STALL_STEPS = 3  # LM has stalled when over this many steps
+STALL_RTOL = 1e-5  # no start lowered its objective by more than this fraction
+POLISH_POPSIZE = 16  # samples per generation of the polishing phase (rounded up to a multiple of the batch)
+
+
+def stalled(train_cost: list) -> bool:
+    """True when over the last STALL_STEPS steps no start lowered its objective by more than STALL_RTOL.
+
+    ``train_cost``: the per-start objective values of every step so far (the history's ``train_cost``)."""
+    if len(train_cost) <= STALL_STEPS:
+        return False
+    old, new = np.asarray(train_cost[-1 - STALL_STEPS], float), np.asarray(train_cost[-1], float)
+    both = np.isfinite(old) & np.isfinite(new)
+    old, new = np.where(both, old, 1.0), np.where(both, new, 1.0)
+    gain = (old - new) / np.maximum(np.abs(old), 1e-300)
+    return bool(np.all(~both | (gain <= STALL_RTOL)))
+
+
+def polish(judge: Callable, theta: np.ndarray, budget: int, sigma: float, batch: int, seed: int):
+    """A local CMA-ES (:class:`tuning.cma.CMA`) from ``theta`` with step ``sigma`` for ``budget`` evaluations.
+
+    Gauss-Newton steps stall where the hard-limit cost has a kink: the clip at
+    u_max makes it piecewise smooth, with a corner wherever a sample enters or
+    leaves saturation, and the minimum of the best basin often lies along such
+    corners (a V in every coordinate, descending only along the crease).  A
+    search that ranks samples needs no derivative there.  ``judge``: thetas
+    (batch, P) -> (costs, feasible), as for :func:`explore`; samples are ranked
+    with the constraints met first, then by cost.  Whole generations only (the
+    budget is rounded down to a multiple of the population).  Returns (best
+    (theta, cost, feasible) of the best sample, history dict of cumulative evaluations,
+    best cost so far and step size after each generation), or (None, history) when the budget
+    is less than one generation.  ``theta`` itself is not re-evaluated: the caller
+    compares the best sample with it.
+    """
+    from tuning.cma import CMA
+
+    popsize = batch * -(-POLISH_POPSIZE // batch)
+    es = CMA(theta, sigma, popsize, seed)
+    best = None
+    hist = {"evaluations": [], "best_cost": [], "sigma": []}
+    for g in range(budget // popsize):
+        x = es.ask()
+        cs, oks = [], []
+        for i in range(0, popsize, batch):
+            c, ok = judge(x[i:i + batch])
+            cs.append(np.asarray(c, float))
+            oks.append(np.asarray(ok, bool))
+        c, ok = np.concatenate(cs), np.concatenate(oks)
+        c = np.where(np.isfinite(c), c, np.inf)
+        rank = np.empty(popsize)
+        rank[sorted(range(popsize), key=lambda j: (not ok[j], c[j]))] = np.arange(popsize)
+        es.tell(x, rank)  # CMA-ES uses only the ranks
+        j = int(np.argmin(rank))
+        if best is None or (not best[2], best[1]) > (not ok[j], c[j]):
+            best = (x[j].copy(), float(c[j]), bool(ok[j]))
+        hist["evaluations"].append((g + 1) * popsize)
+        hist["best_cost"].append(best[1])
+        hist["sigma"].append(es.sigma)
+    return best, hist

@@ -50,6 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
     a("--config", metavar="FILE", help="TOML file with any of the keys below (flags given here override it)")
     a("--fresh", action="store_true", help="discard a checkpoint in --out instead of resuming from it")
     a("--quiet", action="store_true", help="no progress lines")
+    a("--distributed", action="store_true",
+      help="join the processes of a cluster job JAX detects (srun, mpirun): the starts and judged batches are split "
+           "over all of them, process 0 writes (python -m jaxarm.distributed starts local ones without this flag)")
     g = p.add_argument_group("problem")
     g.add_argument("--law", choices=sorted(LAWS), help=f"control law (default {d.law})")
     g.add_argument("--antiwindup", choices=sorted(SCHEMES), help=f"anti-windup scheme (default {d.antiwindup})")
@@ -150,7 +153,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"half-width of the sampled box, log-gain units (default {d.explore_span:g}: a factor of 20)")
     g.add_argument("--spread", type=float,
                    help=f"with --explore 0: std of the log-gain perturbation of starts 2.. (default {d.spread})")
-    g.add_argument("--seed", type=int, help=f"random seed of the starts (default {d.seed})")
+    g.add_argument("--polish", type=int,
+                   help=f"evaluations of a local CMA-ES from the best gains after the steps, which then stop "
+                        f"early and leave it their budget once they stall; 0 = none (default {d.polish})")
+    g.add_argument("--polish-sigma", dest="polish_sigma", type=float,
+                   help=f"its initial step, log-gain units (default {d.polish_sigma:g})")
+    g.add_argument("--seed", type=int, help=f"random seed of the starts and the polishing (default {d.seed})")
     g.add_argument("--train-saturation", dest="train_saturation", choices=SATURATION_MODELS,
                    help=f"saturation model the gradients see; results always use hard clipping (default {d.train_saturation})")
     g.add_argument("--grad-mode", dest="grad_mode", choices=GRAD_MODES,
@@ -168,7 +176,7 @@ def config_from_args(argv):
 
     args = build_parser().parse_args(argv)
     given = vars(args).copy()
-    flags = {k: given.pop(k, False) for k in ("fresh", "quiet")}
+    flags = {k: given.pop(k, False) for k in ("fresh", "quiet", "distributed")}
     path = given.pop("config", None)
     base = TuneConfig.from_toml(path).to_dict() if path else {}
     cfg = TuneConfig.from_dict({**base, **given}, source="arguments").validate()
@@ -250,11 +258,14 @@ def format_report(r: dict) -> str:
                  f"{_fmt_list(r['tuned']['peak_applied'], lambda v: f'{v:.1f}')} N m")
     extra = lambda x: ("  " + gains(x["law_params"])) if x.get("law_params") else ""  # noqa: E731
     lines.append(f"initial gains: {gains(r['initial']['gains'])}{extra(r['initial'])}")
-    lines.append(f"tuned gains:   {gains(r['tuned']['gains'])}{extra(r['tuned'])}  (start {r['tuned']['start']}, "
-                 f"iteration {r['tuned']['iteration']})")
+    where = ("found by the polish" if r["tuned"]["iteration"] == "polish"
+             else f"start {r['tuned']['start']}, iteration {r['tuned']['iteration']}")
+    lines.append(f"tuned gains:   {gains(r['tuned']['gains'])}{extra(r['tuned'])}  ({where})")
     ratio = r["initial"]["cost"] / r["tuned"]["cost"] if r["tuned"]["cost"] > 0 else math.inf
-    lines.append(f"cost reduced {ratio:.2f}x; time {r['time_s']['total']:.1f} s "
-                 f"(optimisation {r['time_s']['optimisation']:.1f} s)")
+    t = r["time_s"]
+    polished = f", polish {t['polish']:.1f} s" if r["history"].get("polish") else ""
+    lines.append(f"cost reduced {ratio:.2f}x; time {t['total']:.1f} s (optimisation {t['optimisation']:.1f} s"
+                 f"{polished})")
     return "\n".join(lines)
 
 
@@ -287,6 +298,12 @@ def main(argv=None) -> int:
         from jaxarm.parallel import use_host_cores
 
         use_host_cores()  # one CPU device per core: the starts run in parallel
+        from jaxarm import distributed
+
+        try:  # several processes (JAX_COORDINATOR_ADDRESS ... or --distributed): join them first
+            distributed.initialize(cluster=flags.distributed)
+        except (ValueError, RuntimeError) as exc:
+            return _error(exc)
         jax.devices()  # start the backend now, with Ctrl-C held
     finally:
         restore()
@@ -312,8 +329,13 @@ def _run(cfg, flags) -> int:
     from tuning.config import to_toml
     from tuning.tuner import OUTPUTS, tune
 
+    from jaxarm.distributed import is_writer
+
     log = (lambda s: None) if flags.quiet else (lambda s: print(s, flush=True))
     notice = lambda s: sys.stderr.write(s + "\n") if flags.quiet else print(s, flush=True)  # noqa: E731
+    if not is_writer():  # another process of a multi-process run: it computes, process 0 writes
+        tune(cfg, fresh=flags.fresh, log=lambda s: None, notice=lambda s: None)
+        return 0
     io.prepare_folder(cfg.out)
     with io.FolderLock(cfg.out):  # held through the final writes, not only the optimisation
         result = tune(cfg, fresh=flags.fresh, log=log, notice=notice)

@@ -26,9 +26,15 @@ def cost_history(result: dict, path: str) -> None:
         ax.semilogy(h["iteration"], train, color="0.8", lw=0.8)
         ax.semilogy(h["iteration"], train.min(axis=1), color="C0", label="training model, best start")
     ev = np.asarray(h["eval_cost"])
-    ax.semilogy(h["eval_iteration"], np.minimum.accumulate(ev.min(axis=1)), "o-", color="C3",
-                label="hard-limit model, best so far")
-    ax.set_xlabel("iteration")
+    best = np.minimum.accumulate(ev.min(axis=1))
+    ax.semilogy(h["eval_iteration"], best, "o-", color="C3", label="hard-limit model, best so far")
+    p = h.get("polish")
+    if p and p["best_cost"]:  # the polishing generations, spread over one step after the last
+        last = h["eval_iteration"][-1]
+        x = last + np.arange(1, len(p["best_cost"]) + 1) / len(p["best_cost"])
+        ax.semilogy(np.concatenate([[last], x]), np.minimum.accumulate(np.concatenate([best[-1:], p["best_cost"]])),
+                    ".-", color="C2", label=f"polish (local CMA-ES, {p['evaluations'][-1] - p['from']} evaluations)")
+    ax.set_xlabel("iteration (polish: one step after the last)")
     ax.set_ylabel(f"cost ({result['config']['cost']})")
     ax.set_title("Gain tuning: cost history (grey: every start)")
     ax.legend()

@@ -3,9 +3,12 @@
 :func:`tune` runs the whole job: it builds the problem from a
 :class:`~tuning.config.TuneConfig`, chooses the starts (the best of a
 Latin-hypercube sample around the initial gains, :mod:`tuning.lm`), runs the
-optimiser on every start at once, keeps the best gains as judged on the
-hard-saturation model (those meeting the constraints first), checkpoints as
-it goes and resumes from a checkpoint made with the same configuration.
+optimiser on every start at once, optionally polishes the best point with a
+local CMA-ES once the steps stall (``polish``), keeps the best gains as judged
+on the hard-saturation model (those meeting the constraints first),
+checkpoints as it goes and resumes from a checkpoint made with the same
+configuration.  It runs on one process or, after
+:func:`jaxarm.distributed.initialize`, on several as one.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import optax
 
 import jaxarm as ja
 from jaxarm import analysis
+from jaxarm.distributed import global_array, is_multiprocess, is_writer, to_host
 from jaxarm.parallel import batch_sharding
 from tuning import costs, io, lm
 from tuning.config import TuneConfig
@@ -107,6 +111,7 @@ def _load_checkpoint(cfg: TuneConfig, opt_state_like) -> Optional[dict]:
             raise KeyError("optimiser state of another shape")
         state = {k: meta[k] for k in ("iteration", "mode", "timings", "history", "elapsed")}
         state["explore_s"] = meta.get("explore_s", 0.0)
+        state["stalled_at"] = meta.get("stalled_at")
         state["best"] = {**meta["best"], "theta": arrays["best_theta"]}
         state["thetas"] = arrays["thetas"]
         state["opt_state"] = jax.tree.unflatten(treedef, opt_leaves)
@@ -116,18 +121,22 @@ def _load_checkpoint(cfg: TuneConfig, opt_state_like) -> Optional[dict]:
 
 
 def _save_checkpoint(cfg: TuneConfig, state: dict) -> None:
-    leaves = jax.tree.leaves(state["opt_state"])
-    meta = {k: state[k] for k in ("iteration", "mode", "timings", "history", "elapsed", "explore_s")}
+    """Write the state (every process gathers it, the writing process writes it)."""
+    leaves = to_host(jax.tree.leaves(state["opt_state"]))
+    meta = {k: state[k] for k in ("iteration", "mode", "timings", "history", "elapsed", "explore_s", "stalled_at")}
     meta["best"] = {k: v for k, v in state["best"].items() if k != "theta"}
     meta["config_hash"] = io.config_hash(_resume_key(cfg))
-    arrays = {"thetas": np.asarray(state["thetas"]), "best_theta": np.asarray(state["best"]["theta"]),
-              **{f"opt_state_{i}": np.asarray(x) for i, x in enumerate(leaves)}}
-    io.write_checkpoint(os.path.join(cfg.out, CHECKPOINT), meta, arrays)
+    arrays = {"thetas": to_host(state["thetas"]), "best_theta": np.asarray(state["best"]["theta"]),
+              **{f"opt_state_{i}": x for i, x in enumerate(leaves)}}
+    if is_writer():
+        io.write_checkpoint(os.path.join(cfg.out, CHECKPOINT), meta, arrays)
 
 
 def _clear_outputs(out: str) -> None:
     """Remove a previous run's results and state, so the folder never shows results of one
     configuration beside the state of another."""
+    if not is_writer():
+        return
     for name in (*OUTPUTS.values(), CHECKPOINT):
         try:
             os.unlink(os.path.join(out, name))
@@ -231,8 +240,17 @@ def tune(
     The folder is checked and locked before anything is computed.  ``notice``
     (default ``log``) gets the lines a quiet run still shows: resuming,
     infeasible, leftovers removed.
+
+    After :func:`jaxarm.distributed.initialize` joined several processes, every
+    process runs ``tune`` with the same configuration: the starts and every
+    batch of judged gains are split over the devices of all of them, every
+    decision is taken on gathered values (so all take the same), and process
+    0 alone locks the folder and writes; a resumed run needs the folder on a
+    filesystem all of them read.
     """
     cfg.validate()
+    if not is_writer():
+        return _tune(cfg, fresh=fresh, log=log, notice=notice or log, stop_after=stop_after)
     io.prepare_folder(cfg.out)
     with io.FolderLock(cfg.out):
         return _tune(cfg, fresh=fresh, log=log, notice=notice or log, stop_after=stop_after)
@@ -240,7 +258,7 @@ def tune(
 
 def _tune(cfg, *, fresh, log, notice, stop_after):
     t_start = time.perf_counter()
-    leftovers = io.remove_leftovers(cfg.out)
+    leftovers = io.remove_leftovers(cfg.out) if is_writer() else []
     if leftovers:
         notice(f"removed {len(leftovers)} temporary file(s) an interrupted run left in {cfg.out}")
     if os.path.exists(os.path.join(cfg.out, LEGACY_CHECKPOINT)):
@@ -255,8 +273,8 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     dtype = jnp.float64 if cfg.float64 else jnp.float32
     judge_all = batched_judge(problem)  # on the hard-limit scenario set
 
-    def judge(thetas):  # (aggregate cost, constraints met)
-        return judge_all(thetas)[:2]
+    def judge(thetas):  # (aggregate cost, constraints met), on this process
+        return to_host(judge_all(thetas)[:2])
 
     def pick(best, c, ok, thetas, it):
         """The best result so far: one that meets the constraints before any that does not, then the lowest cost."""
@@ -265,8 +283,17 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
             return best
         return {"cost": float(c[i]), "theta": np.asarray(thetas[i]), "start": i, "iteration": it,
                 "feasible": bool(ok[i])}
-    sharding = batch_sharding(cfg.starts)  # the starts split over all devices (cores)
-    place = (lambda tree: tree) if sharding is None else (lambda tree: jax.device_put(tree, sharding))
+    sharding = batch_sharding(cfg.starts)  # the starts split over all devices (cores; of every process)
+    multi = is_multiprocess()
+
+    def place(tree):
+        if sharding is None:
+            return tree
+        if not multi:
+            return jax.device_put(tree, sharding)
+        # several processes: host values (the same on all) become global arrays; global ones stay
+        return jax.tree.map(lambda a: a if isinstance(a, jax.Array) and not a.is_fully_addressable
+                            else global_array(np.asarray(a), sharding), tree)
 
     def compiled_step(mode, thetas):
         init, step, per_start = make_step(problem, cfg, mode)
@@ -276,10 +303,16 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     t_compile = time.perf_counter()
     thetas = place(jnp.asarray(initial_thetas(problem, cfg), dtype))
     ck = None if fresh else _load_checkpoint(cfg, make_step(problem, cfg, "forward")[0](thetas))
+    if multi:  # every process must resume from the same state, or all start afresh (also a barrier)
+        seen = to_host(global_array(np.full(len(jax.devices()), -1 if ck is None else ck["iteration"]),
+                                    batch_sharding(len(jax.devices()))))
+        if len(set(seen.tolist())) > 1:
+            raise ValueError(f"out: the processes do not all see the same checkpoint in {cfg.out!r} (iterations "
+                             f"{sorted(set(seen.tolist()))}); put it on a filesystem they share, or use --fresh")
     if ck is None:
         _clear_outputs(cfg.out)
         explored = cfg.explore
-        c0, ok0 = (np.asarray(x) for x in judge(thetas))  # compiled here, so the exploration's time is its own
+        c0, ok0 = judge(thetas)  # compiled here, so the exploration's time is its own
         t_explore = time.perf_counter()
         if cfg.explore:  # the starts: the best of the configured gains and a sample of the box
             chosen, c0, ok0, initial = lm.explore(
@@ -290,21 +323,22 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
             initial = (float(c0[0]), bool(ok0[0]))  # start 0 is the configured gains
             explored = cfg.starts
         explore_s = time.perf_counter() - t_explore
-        if cfg.grad_mode == "auto" and cfg.optimizer != "lm":
+        if cfg.grad_mode == "auto" and cfg.optimizer != "lm" and not multi:
             # each mode's whole optimiser step is compiled and timed; the faster is kept as compiled
             built = {m: compiled_step(m, thetas) for m in ("forward", "reverse")}
             mode, timings = choose_grad_mode({m: (b[0], (thetas, b[1])) for m, b in built.items()})
             step, opt_state, per_start = built[mode]
             log(f"gradient mode: {mode} (forward {timings['forward']:.3f} s, reverse {timings['reverse']:.3f} s per step)")
         else:
-            mode, timings = ("forward" if cfg.optimizer == "lm" else cfg.grad_mode), {}
+            # (several processes would time the modes differently: auto means forward there)
+            mode, timings = ("forward" if cfg.optimizer == "lm" or cfg.grad_mode == "auto" else cfg.grad_mode), {}
             step, opt_state, per_start = compiled_step(mode, thetas)
         state = {
             "iteration": 0, "thetas": thetas, "opt_state": opt_state, "mode": mode, "timings": timings,
             "history": {"iteration": [], "train_cost": [], "eval_iteration": [0], "eval_cost": [c0.tolist()],
                         "eval_feasible": [ok0.tolist()], "initial": list(initial), "rollouts": [explored]},
-            "best": pick(None, c0, ok0, thetas, 0),
-            "elapsed": 0.0, "explore_s": explore_s,
+            "best": pick(None, c0, ok0, to_host(thetas), 0),
+            "elapsed": 0.0, "explore_s": explore_s, "stalled_at": None,
         }
     else:
         state = ck
@@ -312,7 +346,7 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
         step, like, per_start = compiled_step(mode, thetas)
         state["thetas"] = place(jnp.asarray(state["thetas"], dtype))
         state["opt_state"] = place(jax.tree.map(lambda a, x: jnp.asarray(a, x.dtype), state["opt_state"], like))
-        jax.block_until_ready(judge(state["thetas"]))
+        judge(state["thetas"])  # compiled here (gathered: waits for it)
         notice(f"resuming from iteration {state['iteration']} in {cfg.out} (gradient mode {mode}; "
                "--fresh starts over)")
     # compiling (and, with --grad-mode auto, timing both modes' steps)
@@ -328,33 +362,61 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     t_run = time.perf_counter()
     elapsed0 = state["elapsed"]
     h = state["history"]
-    while state["iteration"] < cfg.iterations:
+    while state["iteration"] < cfg.iterations and not state["stalled_at"]:
         it = state["iteration"] + 1
         thetas, opt_state, values, gnorm = step(state["thetas"], state["opt_state"])
         state.update(thetas=thetas, opt_state=opt_state, iteration=it)
-        values = np.asarray(values)
+        values, gnorm = to_host((values, gnorm))
         h["iteration"].append(it)
         h["train_cost"].append(values.tolist())
-        evaluate_now = it % cfg.eval_every == 0 or it == cfg.iterations
+        # with a polishing phase, the steps stop once they stall and leave it their budget
+        stop = bool(cfg.polish) and it < cfg.iterations and lm.stalled(h["train_cost"])
+        evaluate_now = it % cfg.eval_every == 0 or it == cfg.iterations or stop
         h["rollouts"].append(h["rollouts"][-1] + cfg.starts * (per_start + int(evaluate_now)))
         if evaluate_now:
-            c, ok = (np.asarray(x) for x in judge(thetas))
+            c, ok = judge(thetas)
             h["eval_iteration"].append(it)
             h["eval_cost"].append(c.tolist())
             h.setdefault("eval_feasible", []).append(ok.tolist())
-            state["best"] = pick(state["best"], c, ok, thetas, it)
+            state["best"] = pick(state["best"], c, ok, to_host(thetas), it)
         state["elapsed"] = elapsed0 + time.perf_counter() - t_run
         log(
             f"iter {it:4d}/{cfg.iterations}  train cost {values.min():.4e} (best start)  "
-            f"best on hard-limit model {state['best']['cost']:.4e}  |grad| {float(np.median(np.asarray(gnorm))):.2e}  "
+            f"best on hard-limit model {state['best']['cost']:.4e}  |grad| {float(np.median(gnorm)):.2e}  "
             f"[{state['elapsed']:.1f} s]"
         )
-        if it % cfg.checkpoint_every == 0 or it == cfg.iterations:
+        if stop:
+            state["stalled_at"] = it
+            log(f"steps stalled at iteration {it} (no start improved by more than {lm.STALL_RTOL:g} in "
+                f"{lm.STALL_STEPS} steps); their remaining budget goes to polishing")
+        if it % cfg.checkpoint_every == 0 or it == cfg.iterations or stop:
             save()
         if stop_after is not None and it >= stop_after and it < cfg.iterations:
             save()
             raise Interrupted(f"stopped after iteration {it}")
 
+    h["polish"] = None
+    polish_s = 0.0
+    if cfg.polish:
+        # the evaluations of the steps the loop did not run, then the configured polishing budget
+        left = sum(cfg.starts * (per_start + int(i % cfg.eval_every == 0 or i == cfg.iterations))
+                   for i in range(state["iteration"] + 1, cfg.iterations + 1))
+        budget = cfg.polish + left
+        t_polish = time.perf_counter()
+        found, ph = lm.polish(lambda th: judge(place(jnp.asarray(th, dtype))), state["best"]["theta"], budget,
+                              cfg.polish_sigma, cfg.starts, cfg.seed)
+        polish_s = time.perf_counter() - t_polish
+        if found is not None:
+            theta, c, ok = found
+            if (ok, -c) > (state["best"]["feasible"], -state["best"]["cost"]):
+                state["best"] = {"cost": c, "theta": np.asarray(theta), "start": None, "iteration": "polish",
+                                 "feasible": ok}
+        start = h["rollouts"][-1]
+        h["polish"] = {"budget": budget, "from": start, "evaluations": [start + n for n in ph["evaluations"]],
+                       "best_cost": ph["best_cost"], "sigma": ph["sigma"]}
+        log(f"polish: {len(ph['evaluations'])} generations, {ph['evaluations'][-1] if ph['evaluations'] else 0} "
+            f"evaluations, best on hard-limit model {state['best']['cost']:.4e}  [{polish_s:.1f} s]")
+    evaluations = h["polish"]["evaluations"][-1] if h["polish"] and h["polish"]["evaluations"] else h["rollouts"][-1]
     init_gains = to_params(jnp.asarray(problem.theta0, dtype), problem.space)
     best_gains = to_params(jnp.asarray(state["best"]["theta"], dtype), problem.space)
     before, tr_before = trace_report(problem.final, init_gains)
@@ -363,7 +425,7 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     # per-scenario numbers from the judge's own program (batches of `starts`: no new compilation)
     judged = []
     for theta in (problem.theta0, state["best"]["theta"]):
-        _, _, pc, ps = judge_all(place(jnp.asarray(np.repeat(np.asarray(theta)[None], cfg.starts, 0), dtype)))
+        _, _, pc, ps = to_host(judge_all(place(np.repeat(np.asarray(theta, dtype)[None], cfg.starts, 0))))
         judged.append((pc[0], jax.tree.map(lambda a: a[0], ps)))
     for report, gains, tr, ok, judged in ((before, init_gains, tr_before, met[0], judged[0]),
                                           (after, best_gains, tr_after, met[1], judged[1])):
@@ -391,8 +453,11 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
                   "start": state["best"]["start"], "iteration": state["best"]["iteration"], **after},
         "aggregate": cfg.aggregate,
         "history": h,
+        "evaluations": int(evaluations),  # rollouts of the whole search (1 + P per forward-mode gradient)
+        "stalled_at": state["stalled_at"],
         "time_s": {"total": time.perf_counter() - t_start, "compile": compile_s, "optimisation": state["elapsed"],
-                   "exploration": state["explore_s"]},  # after the judge is compiled; inside "compile"
+                   "exploration": state["explore_s"],  # after the judge is compiled; inside "compile"
+                   "polish": polish_s},
     }
     result["_traces"] = (tr_before, tr_after)
     return result
