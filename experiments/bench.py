@@ -72,6 +72,12 @@ if sharding is not None and cfg.get("presharded", True):  # else: the inputs as 
     kp, kv = jax.device_put(kp, sharding), jax.device_put(kv, sharding)
 if cfg["mode"] == "forward":
     fn = jax.jit(costs)  # the cost only: XLA drops the Summary fields the cost does not read
+elif cfg["mode"] == "forward_summary":  # every Summary statistic read: what an unread one would cost
+    def every(kp, kv):
+        s = ja.evaluate_batch(sim, ja.Gains(kp, kv), chunk_size=chunk)
+        return sum(jnp.sum(jnp.reshape(jnp.asarray(getattr(s, f), dt_), (B, -1)), 1) for f in s._fields
+                   if f != "extra")
+    fn = jax.jit(every)
 elif cfg["mode"] == "grad_reverse":
     fn = jax.jit(jax.grad(lambda kp, kv: jnp.sum(costs(kp, kv)), argnums=(0, 1)))
 else:  # forward mode: the two tangents (kp, kv) of every rollout in one pass, as the tuner's forward mode
@@ -91,7 +97,7 @@ for _ in range(cfg["repeats"]):
     times.append(time.perf_counter() - t0)
 res = {"compile_s": compile_s, "times_s": times, "median_s": float(np.median(times)),
        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
-if cfg["mode"] == "forward":
+if cfg["mode"] in ("forward", "forward_summary"):
     res["costs_sample"] = np.asarray(out, float)[np.linspace(0, B - 1, min(B, 64)).astype(int)].tolist()
     res["finite"] = bool(np.all(np.isfinite(np.asarray(out))))
 else:
@@ -139,7 +145,9 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=10_000, help="RK4 steps per rollout (10 s at 1 ms)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--modes", nargs="+", default=["forward", "grad_forward", "grad_reverse"],
-                   choices=["forward", "grad_forward", "grad_reverse"])
+                   choices=["forward", "forward_summary", "grad_forward", "grad_reverse"],
+                   help="forward: the cost only; forward_summary: every Summary statistic read (what the ones "
+                        "a cost does not read would cost); grad_*: the gradient by forward or reverse mode")
     p.add_argument("--dtypes", nargs="+", default=["float32", "float64"], choices=["float32", "float64"])
     p.add_argument("--chunk", type=int, default=10_000, help="rollouts per chunk (bounds memory)")
     p.add_argument("--numpy-batch", dest="numpy_batch", type=int, default=10_000)
@@ -166,10 +174,10 @@ def main(argv=None) -> int:
             for b in args.batches]
     if args.public_batch:
         jobs += [("two_link", "float32", mode, args.public_batch, args.steps, False)
-                 for mode in args.modes if mode != "grad_reverse"]
+                 for mode in args.modes if mode in ("forward", "grad_forward")]
     if args.arm_batch:
         jobs += [("puma560", "float32", mode, args.arm_batch, args.arm_steps, True)
-                 for mode in args.modes if mode != "grad_reverse"]
+                 for mode in args.modes if mode in ("forward", "grad_forward")]
     for arm, dtype, mode, b, steps, presharded in jobs:
         cfg = dict(arm=arm, batch=b, steps=steps, mode=mode, dtype=dtype, repeats=args.repeats,
                    chunk=min(args.chunk, b), cores=args.cores, presharded=presharded)

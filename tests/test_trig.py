@@ -68,3 +68,19 @@ def test_special_values_and_dtypes():
     si, ci = sincos(jnp.asarray([0, 1, 2]))  # integers are promoted to the default float
     assert jnp.issubdtype(si.dtype, jnp.floating)
     np.testing.assert_allclose(ci, np.cos([0, 1, 2]), rtol=1e-15)
+
+
+def test_mode_is_arithmetic_on_the_cpu_and_native_by_choice(monkeypatch):
+    from jaxarm import trig
+    x = jnp.linspace(-20.0, 20.0, 101, dtype=jnp.float32)
+    monkeypatch.delenv("JAXARM_TRIG", raising=False)
+    assert trig.mode() == "arithmetic"  # the CPU backend
+    monkeypatch.setenv("JAXARM_TRIG", "native")
+    s, c = sincos(x)
+    np.testing.assert_array_equal(np.asarray(s), np.asarray(jnp.sin(x)))
+    np.testing.assert_array_equal(np.asarray(c), np.asarray(jnp.cos(x)))
+    _, tangent = jax.jvp(sincos, (x,), (jnp.ones_like(x),))
+    np.testing.assert_allclose(np.asarray(tangent[0]), np.cos(np.asarray(x)), atol=2e-6)
+    monkeypatch.setenv("JAXARM_TRIG", "fast")
+    with pytest.raises(ValueError, match="JAXARM_TRIG must be one of"):
+        sincos(x)
