@@ -14,11 +14,10 @@ import tempfile
 
 import numpy as np
 
-import jaxarm as ja
 from experiments._common import parser, report, save_json
+from experiments.tuning_baselines import _theta
 from tuning import baselines
 from tuning.config import TuneConfig
-from tuning.params import from_params
 from tuning.problem import build_problem
 from tuning.tuner import tune
 
@@ -35,8 +34,7 @@ def main(argv=None) -> int:
         fn = baselines.problem_objective(problem)
         cost = lambda th: float(np.asarray(fn(np.asarray(th, np.float32)[None]))[0])  # noqa: E731
         r = tune(cfg, fresh=True, log=lambda s: None)
-    g = r["tuned"]["gains"]
-    theta = from_params(ja.Gains(*(np.asarray(g[k], float) for k in ("kp", "kv", "ki"))), problem.space)
+    theta = _theta(r, problem)
     evals = int(r["evaluations"])
     res = {"problem": over, "parameters": problem.space.size, "initial": cost(problem.theta0),
            "tuner": {"cost": cost(theta), "evaluations": evals,
