@@ -29,16 +29,18 @@ def cost_history(result: dict, path: str) -> None:
     best = np.minimum.accumulate(ev.min(axis=1))
     ax.semilogy(h["eval_iteration"], best, "o-", color="C3", label="hard-limit model, best so far")
     p = h.get("polish")
-    if p and p["best_cost"]:  # the polishing generations, spread over one step after the last
+    polished = bool(p and p["best_cost"])
+    if polished:  # the polishing generations, spread over one step after the last
         last = h["eval_iteration"][-1]
         x = last + np.arange(1, len(p["best_cost"]) + 1) / len(p["best_cost"])
         ax.semilogy(np.concatenate([[last], x]), np.minimum.accumulate(np.concatenate([best[-1:], p["best_cost"]])),
                     ".-", color="C2", label=f"polish (local CMA-ES, {p['evaluations'][-1] - p['from']} evaluations)")
-    ax.set_xlabel("iteration (polish: one step after the last)")
+    ax.set_xlabel("iteration (polish: one step after the last)" if polished else "iteration")
     ax.set_ylabel(f"cost ({result['config']['cost']})")
     ax.set_title("Gain tuning: cost history (grey: every start)")
     ax.legend()
     ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()  # else the y label is cut at the left edge
     _save(fig, path)
 
 
