@@ -76,13 +76,13 @@ def evaluate_batch(
     elif spread:  # several processes: each puts, computes and holds the columns of its own devices
         sharding = batch_sharding(width, devices, axis=1)
         gains = jax.tree.map(lambda a: global_array(a, sharding), gains)
-        out = to_host(_evaluate_chunks(sim, gains))  # gathered once, the whole batch on every process
-        return jax.tree.map(lambda a: jnp.asarray(a.swapaxes(0, 1).reshape((padded,) + a.shape[2:])[:batch]), out)
     elif len(devices) > 1:
         gains = jax.device_put(gains, batch_sharding(width, devices, axis=1))
     elif devices[0] != jax.devices()[0] and not traced:
         gains = jax.device_put(gains, devices[0])
     out = _evaluate_chunks(sim, gains)
+    if spread:  # gathered once, the whole batch on every process
+        out = jax.tree.map(jnp.asarray, to_host(out))
     return jax.tree.map(lambda a: a.swapaxes(0, 1).reshape((padded,) + a.shape[2:])[:batch], out)
 
 
