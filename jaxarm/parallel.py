@@ -91,7 +91,7 @@ def use_host_cores(n: Optional[int] = None) -> bool:
     n = int(n or os.cpu_count() or 1)
     if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
         try:
-            if jax.config.jax_num_cpu_devices in (-1, None, 1):
+            if jax.config.jax_num_cpu_devices in (-1, None):  # -1: not set (JAX_NUM_CPU_DEVICES neither)
                 jax.config.update("jax_num_cpu_devices", n)
         except AttributeError:  # older JAX
             os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}").strip()

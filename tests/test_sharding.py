@@ -100,3 +100,17 @@ def test_two_device_sweep_equals_single_device():
                          timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "SHARDED-OK (37, 2)" in out.stdout
+
+
+def test_use_host_cores_leaves_an_explicit_device_count_alone():
+    """One device per core unless the user said otherwise, also when what they said is one device."""
+    code = ("import os; from jaxarm.parallel import use_host_cores; use_host_cores(3); import jax; "
+            "print('DEVICES', len(jax.devices()))")
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
+    env["JAX_PLATFORMS"] = "cpu"
+    for extra, expected in (({}, 3), ({"JAX_NUM_CPU_DEVICES": "1"}, 1), ({"JAX_NUM_CPU_DEVICES": "2"}, 2),
+                            ({"XLA_FLAGS": "--xla_force_host_platform_device_count=1"}, 1)):
+        run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env={**env, **extra}, capture_output=True,
+                             text=True, timeout=120)
+        assert run.returncode == 0, run.stderr[-3000:]
+        assert f"DEVICES {expected}" in run.stdout, (extra, run.stdout)
