@@ -38,7 +38,7 @@ def main(argv=None) -> int:
     evals = int(r["evaluations"])
     res = {"problem": over, "parameters": problem.space.size, "initial": cost(problem.theta0),
            "tuner": {"cost": cost(theta), "evaluations": evals,
-                     "seconds": r["time_s"]["optimisation"] + r["time_s"]["exploration"]},
+                     "seconds": r["time_s"]["optimisation"] + r["time_s"]["exploration"] + r["time_s"]["polish"]},
            "cma_es": [], "random": []}
     for seed in seeds:
         c = baselines.cma_es(problem, budget=evals, seed=seed, span=3.0, objective=fn)
