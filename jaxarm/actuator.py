@@ -25,7 +25,7 @@ import jax.numpy as jnp
 
 from jaxarm._pytree import check_positive, check_shape, pytree_dataclass
 
-SATURATIONS = ("hard", "smooth")
+SATURATIONS = ("hard", "smooth", "surrogate")
 SMOOTH_WIDTH = 0.05
 
 
@@ -38,9 +38,21 @@ def saturate(u, u_max, kind):
     of u up to 0.7 u_max and always inside the limit, with a rounded knee
     (a tanh would already give 0.69 u_max at 0.86 u_max, where the book's arm
     holds itself against gravity).
+    ``"surrogate"`` is the hard clip's value with the smooth model's
+    derivative: rollouts equal the hard model's, while a forward- or
+    reverse-mode derivative sees the rounded knee, so that Gauss-Newton
+    directions account for samples near the limit on either side of it
+    (the hard clip's one-sided slope, 1 inside and 0 outside, changes with
+    every sample that enters or leaves saturation).
     """
     if kind == "hard":
         return jnp.clip(u, -u_max, u_max)
+    if kind == "surrogate":
+        return _surrogate(u, jnp.asarray(u_max, jnp.result_type(u)))
+    return _smooth(u, u_max)
+
+
+def _smooth(u, u_max):
     finite = jnp.isfinite(u_max)
     w = SMOOTH_WIDTH * jnp.where(finite, u_max, 1.0)
     lim = jnp.where(finite, u_max, 0.0)
@@ -49,6 +61,18 @@ def saturate(u, u_max, kind):
     upper = lambda x: lim - w * sp((lim - x) / w) + w * sp((-x - lim) / w)  # same, exact for x large
     soft = jnp.where(jnp.abs(u) < lim / 2, near, jnp.where(u >= 0, upper(u), -upper(-u)))
     return jnp.where(finite, soft, u)
+
+
+@jax.custom_jvp
+def _surrogate(u, u_max):
+    return jnp.clip(u, -u_max, u_max)
+
+
+@_surrogate.defjvp
+def _surrogate_jvp(primals, tangents):
+    u, u_max = primals
+    _, dy = jax.jvp(_smooth, primals, tangents)  # the smooth model's tangent at the same point
+    return jnp.clip(u, -u_max, u_max), dy
 
 
 @pytree_dataclass

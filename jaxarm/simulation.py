@@ -36,7 +36,8 @@ class Simulation:
     duration        horizon (s), a whole number of control periods
     control_period  sample period T of the law (s), a whole multiple of dt; ``None`` = dt
     u_max           actuator limit |u| <= u_max per joint (inf = none)
-    saturation      ``"hard"`` clip, or ``"smooth"`` (differentiable, see :func:`saturate`)
+    saturation      ``"hard"`` clip, ``"smooth"`` (differentiable) or ``"surrogate"`` (the clip's values
+                    with the smooth derivative), see :func:`saturate`
     sensor          what the law measures (:class:`~jaxarm.sensors.Sensor`; default ideal)
     actuator        rate limit and lag after the clip (:class:`~jaxarm.actuator.Actuator`; default none)
     key             ``jax.random`` key of the sensor noise (default ``PRNGKey(0)``); vmappable

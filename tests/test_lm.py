@@ -9,6 +9,7 @@ from scipy.optimize import least_squares
 import jaxarm as ja
 from tuning import lm
 from tuning.config import PLAIN, TuneConfig
+from tuning.params import to_params
 from tuning.problem import build_problem, objective
 
 
@@ -51,6 +52,31 @@ def test_scenario_residuals_carry_the_aggregate_weights(f64):
         f_res = lm.objective_with_residuals(prob.final_set, prob.space, prob.spec)
         c, r = f_res(jnp.asarray(prob.theta0))
         np.testing.assert_allclose(float(jnp.sum(r**2)), float(c), rtol=1e-9)
+
+
+def test_surrogate_residuals_are_the_hard_ones_without_curvature_where_the_torque_is_held(f64):
+    """train_saturation "surrogate": residuals and objective equal the hard model's; its Jacobian sees the
+    knee (unlike the hard one), but the torque-variation rows of a pair of samples both held at the limit
+    stay zero, as under the hard clip (they would otherwise get the IRLS floor's large weight)."""
+    kw = dict(tv_weight=1e-6, u_max=[35.0], margin_weight=0.0)
+    hard, sur = _problem(**kw), _problem(**kw, train_saturation="surrogate")
+    theta = jnp.asarray(hard.theta0)
+    fh = lm.objective_with_residuals(hard.train, hard.space, hard.spec)
+    fs = lm.objective_with_residuals(sur.train, sur.space, sur.spec)
+    (ch, rh), (cs, rs) = fh(theta), fs(theta)
+    assert float(ch) == float(cs)
+    np.testing.assert_array_equal(rh, rs)
+    jh = np.asarray(jax.jacfwd(lambda t: fh(t)[1])(theta))
+    js = np.asarray(jax.jacfwd(lambda t: fs(t)[1])(theta))
+    tr = ja.rollout(hard.final, to_params(theta, hard.space))
+    n_e = tr.e.size
+    held = np.abs(np.asarray(tr.u_applied)) >= 35.0
+    pairs = (held[1:] & held[:-1]).ravel()
+    assert pairs.sum() > 10 and (~pairs).sum() > 10  # it does saturate, and not throughout
+    assert jh.shape == js.shape == (n_e + pairs.size, 3)
+    np.testing.assert_array_equal(js[n_e:][pairs], 0.0)
+    np.testing.assert_array_equal(jh[n_e:][pairs], 0.0)
+    assert np.abs(js[:n_e] - jh[:n_e]).max() > 1e-3 * np.abs(jh[:n_e]).max()  # the knee is seen
 
 
 def test_penalty_residuals_enter_value_and_residuals(f64):

@@ -40,6 +40,36 @@ def test_smooth_saturation_is_below_the_limit_and_differentiable():
     np.testing.assert_allclose(ja.saturate(jnp.array([0.1]), 35.0, "smooth"), [0.1], rtol=1e-5)
 
 
+def test_surrogate_saturation_is_the_clip_with_the_smooth_derivative():
+    u = jnp.linspace(-200.0, 200.0, 401, dtype=jnp.float64)
+    lim = jnp.array(35.0, jnp.float64)
+    np.testing.assert_array_equal(ja.saturate(u, lim, "surrogate"), jnp.clip(u, -35.0, 35.0))
+    np.testing.assert_array_equal(ja.saturate(u, jnp.inf, "surrogate"), u)
+    sat = lambda kind: lambda x, m: ja.saturate(x, m, kind)  # noqa: E731
+    for arg in (0, 1):  # the smooth model's slope in u and in the limit, by reverse and forward mode
+        smooth = jax.vmap(jax.grad(sat("smooth"), argnums=arg), (0, None))(u, lim)
+        rev = jax.vmap(jax.grad(sat("surrogate"), argnums=arg), (0, None))(u, lim)
+        fwd = jax.vmap(jax.jacfwd(sat("surrogate"), argnums=arg), (0, None))(u, lim)
+        np.testing.assert_allclose(rev, smooth, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(fwd, smooth, rtol=1e-12, atol=1e-15)
+    # at the limit the slope is about one half, where the clip's is 1 on one side and 0 on the other
+    np.testing.assert_allclose(jax.grad(sat("surrogate"))(lim, lim), 0.5, atol=2e-3)
+    np.testing.assert_allclose(jax.grad(sat("surrogate"))(jnp.float64(1e3), jnp.inf), 1.0)
+    # in a rollout that saturates: the values are the hard model's, bit for bit
+    sims = {k: ja.book_simulation(ja.classical_pid, u_max=35.0, duration=0.3, dtype="float64", saturation=k)
+            for k in ("hard", "smooth", "surrogate")}
+    gains = ja.Gains(jnp.float64(2500.0), jnp.float64(100.0), jnp.float64(1000.0))
+    tr = {k: ja.rollout(s, gains) for k, s in sims.items()}
+    assert np.any(np.abs(np.asarray(tr["hard"].u_cmd)) > 35.0)
+    np.testing.assert_array_equal(tr["surrogate"].e, tr["hard"].e)
+    np.testing.assert_array_equal(tr["surrogate"].summary.ise, tr["hard"].summary.ise)
+    # and the derivative is near the smooth model's, away from the hard model's one-sided one
+    d = {k: float(jax.grad(lambda kp: ja.rollout(s, ja.Gains(kp, gains.kv, gains.ki)).summary.ise.sum())(gains.kp))
+         for k, s in sims.items()}
+    assert np.isfinite(d["surrogate"])
+    assert abs(d["surrogate"] - d["smooth"]) < abs(d["hard"] - d["smooth"]), d
+
+
 def test_clamping_freezes_the_integrator_while_winding_up():
     tr = ja.rollout(step_sim(ja.clamping(ja.classical_pid), duration=1.0, control_period=1e-3), WINDUP_GAINS)
     eps, e, v = np.asarray(tr.ctrl_state.eps), np.asarray(tr.e), np.asarray(tr.u_cmd)

@@ -31,7 +31,7 @@ VELOCITY_SOURCES = ("measured", "difference")
 OPTIMIZERS = ("lm", "adam", "adamw", "sgd", "rmsprop")  # lm: tuning.lm (Levenberg-Marquardt)
 SCHEDULES = ("constant", "cosine", "exponential")
 GRAD_MODES = ("auto", "forward", "reverse")
-SATURATION_MODELS = ("smooth", "hard")
+SATURATION_MODELS = ("smooth", "hard", "surrogate")
 LR_MAX = 10.0
 SPREAD_MAX = 5.0
 MAX_DELAY = 1000
@@ -124,7 +124,8 @@ class TuneConfig:
     polish: int = 0  # evaluations of a local CMA-ES from the best gains after the steps (0 = none)
     polish_sigma: float = 0.3  # its initial step, log-gain units
     seed: int = 0
-    train_saturation: str = "hard"  # the saturation model the optimiser sees ("smooth": a differentiable one)
+    train_saturation: str = "hard"  # the saturation model the optimiser sees ("smooth": a differentiable one;
+    # "surrogate": the hard values with the smooth derivative)
     grad_mode: str = "forward"  # optax methods; lm is always forward
     eval_every: int = 5
     checkpoint_every: int = 10

@@ -65,7 +65,13 @@ def _residuals(sim: ja.Simulation, tr: ja.Trace, spec: costs.CostSpec):
         du = jnp.diff(tr.u_applied, axis=0)
         ref = jax.lax.stop_gradient(jnp.abs(du))
         floor = 1e-3 * jnp.mean(ref) + 1e-12
-        parts.append(du / jnp.sqrt(2.0 * jnp.maximum(ref, floor)) * jnp.sqrt(spec.tv_weight / sim.duration))
+        # a pair of samples both held at the limit has du = 0 whatever the gains do nearby (the clip's
+        # slope is 0 there): no curvature, which the floor's weight would otherwise give it under a
+        # saturation model with a derivative at the limit (train_saturation "surrogate")
+        held = jnp.abs(jax.lax.stop_gradient(tr.u_applied)) >= jnp.asarray(sim.u_max, tr.e.dtype)
+        free = ~(held[1:] & held[:-1])
+        parts.append(jnp.where(free, du, 0.0) / jnp.sqrt(2.0 * jnp.maximum(ref, floor))
+                     * jnp.sqrt(spec.tv_weight / sim.duration))
     return jnp.concatenate([p.ravel() for p in parts])
 
 
