@@ -7,15 +7,15 @@ plus the penalty that keeps the sampled loop stable), inside the box theta0 +-
 3 (a factor of 20 either way, or wider: below) for the baselines.  The tuner (exploration,
 then Levenberg-Marquardt; with ``--polish N``, Levenberg-Marquardt until it stalls and
 then a local CMA-ES of N evaluations from its best point; ``train_saturation = "hard"``,
-so it sees this very
-function) runs with seeds 0, 1, 2; each baseline gets, seed for seed, the
+so it sees this very function, or with ``--train-saturation surrogate`` the same values
+with the smooth clip's derivative) runs with seeds 0, 1, 2 (``--seeds N``: 0 .. N-1); each baseline gets, seed for seed, the
 tuner's number of evaluations (a forward-mode value and Jacobian counts 1 + P,
 every exploration point, trial step and polishing sample 1; one evaluation of a scenario-set
 problem is one rollout per scenario, for every method alike) and, separately,
 the tuner's wall time (exploration, steps and polish; compilation excluded for every
 method).  The baselines' box is widened (in steps of 0.5) where a tuner
 result lies outside theta0 +- 3, so that they can reach it too.  The table
-gives medians over the three seeds.  The optax Adam tuner (the previous
+gives medians over the seeds.  The optax Adam tuner (the previous
 default: no exploration, 60 steps) is shown for one seed as a reference.
 """
 
@@ -65,9 +65,10 @@ def _median(xs):
     return float(np.median(np.asarray(xs, float)))
 
 
-def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log, polish: int = 0):
-    seeds = SEEDS[:1] if quick else SEEDS
-    base = dict(HARD, polish=polish)
+def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log, polish: int = 0,
+                train_saturation: str = "hard", seeds=SEEDS):
+    seeds = tuple(seeds)[:1] if quick else tuple(seeds)
+    base = dict(HARD, polish=polish, train_saturation=train_saturation)
     if quick:
         base.update(horizon=1.0, iterations=3, starts=2, explore=8)
     cfg0 = TuneConfig(**{**base, **overrides, "out": f"{scratch}/{name}"})
@@ -126,23 +127,34 @@ def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log, poli
                                              "time": med["lm"] <= med["cma-es@time"]}, curves=curves)
 
 
+def beats(a, b) -> float:
+    """The fraction of pairs (one run of a, one of b) in which a's cost is lower (ties count one half):
+    the chance that a run of a ends below a run of b, the Mann-Whitney statistic over len(a) len(b)."""
+    a, b = np.asarray(a, float)[:, None], np.asarray(b, float)[None, :]
+    return float(np.mean((a < b) + 0.5 * (a == b)))
+
+
 def table(results) -> str:
-    lines = ["| problem | P | initial | tuner (median of 3) | CMA-ES, equal evaluations | CMA-ES, equal time | "
-             "random, equal evaluations | grid | Adam (previous default) | evaluations | tuner s | box |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    n = len(results[0]["runs"]["lm"]) if results else 0
+    lines = [f"| problem | P | initial | tuner (median of {n}) | CMA-ES, equal evaluations | CMA-ES, equal time | "
+             "random, equal evaluations | grid | Adam (previous default) | evaluations | tuner s | box | "
+             "P(tuner < CMA-ES) |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for res in results:
         m, r = res["median"], res["runs"]
         mark = lambda key: "" if m["lm"] <= m[key] else " (tuner loses)"  # noqa: E731
+        p = beats([x["cost"] for x in r["lm"]], [x["cost"] for x in r["cma-es@evals"]])
         lines.append(
             f"| {res['name']} | {res['parameters']} | {res['initial_cost']:.4e} | {m['lm']:.4e} | "
             f"{m['cma-es@evals']:.4e}{mark('cma-es@evals')} | {m['cma-es@time']:.4e}{mark('cma-es@time')} | "
             f"{m['random@evals']:.4e} | {m['grid@evals']:.4e} | {m['adam (previous default)']:.4e} | "
             f"{_median([x['evals'] for x in r['lm']]):.0f} | {_median([x['seconds'] for x in r['lm']]):.1f} | "
-            f"{res['span']:g} |")
+            f"{res['span']:g} | {p:.2f} |")
     won = sum(res["wins"]["evals"] and res["wins"]["time"] for res in results)
     lines.append("")
     lines.append(f"The tuner's median is at most CMA-ES's at equal evaluations and at equal time on {won} of "
-                 f"{len(results)} problems.")
+                 f"{len(results)} problems.  P(tuner < CMA-ES): the fraction of pairs of runs (one of each, equal "
+                 "evaluations) in which the tuner's cost is the lower.")
     return "\n".join(lines) + "\n"
 
 
@@ -170,11 +182,19 @@ def main(argv=None) -> int:
     p.add_argument("--polish", type=int, default=0,
                    help="the tuner's --polish (evaluations of its local CMA-ES after the steps); the baselines "
                         "get the same total budget")
+    p.add_argument("--train-saturation", dest="train_saturation", choices=("hard", "surrogate"), default="hard",
+                   help="the saturation model the tuner's derivatives see (its values, and everything judged, "
+                        "are the hard clip's either way: the objective is the same function)")
+    p.add_argument("--seeds", type=int, default=len(SEEDS),
+                   help="seeds 0 .. N-1 for the tuner and for every baseline (medians over them); 1 to 50")
     args = p.parse_args(argv)
     if args.polish < 0:
         p.error(f"--polish must be >= 0 (got {args.polish})")
+    if not 1 <= args.seeds <= 50:
+        p.error(f"--seeds must be in [1, 50] (got {args.seeds})")
     with tempfile.TemporaryDirectory() as scratch:  # the tuner's own checkpoints and files
-        results = [run_problem(n, PROBLEMS[n], args.quick, scratch, print, args.polish) for n in args.problems]
+        results = [run_problem(n, PROBLEMS[n], args.quick, scratch, print, args.polish, args.train_saturation,
+                               range(args.seeds)) for n in args.problems]
     plot(results, args.out)
     save_json(args.out, "results.json", results)
     return report(args.out, "table.md", table(results).rstrip("\n").split("\n"))
