@@ -64,6 +64,16 @@ def test_real_loop(tmp_path):
     assert not res["book"]["payload +20 % (m2 = 1.2 kg): infeasible"]["feasibility"]["feasible"]
 
 
+def test_tuning_baselines_pair_statistic_and_bad_seeds(tmp_path):
+    beats = tuning_baselines.beats
+    assert beats([1.0, 2.0], [3.0]) == 1.0 and beats([3.0], [1.0, 2.0]) == 0.0
+    assert beats([1.0], [1.0]) == 0.5 and beats([3.0, 1.0], [2.0, 2.0]) == 0.5
+    for bad in ("0", "51"):
+        with pytest.raises(SystemExit):
+            tuning_baselines.main(["--seeds", bad, "--out", str(tmp_path / "out")])
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.slow
 def test_tuning_baselines(tmp_path):
     files = run(tuning_baselines, tmp_path, "--problems", "book_pid_35Nm")
