@@ -33,6 +33,7 @@ import numpy as np
 
 import jaxarm as ja
 from tuning import costs, scenarios
+from tuning.cma import CMA
 from tuning.params import to_params
 
 SQUARED_TERMS = ("mse", "ise")  # error terms that are sums of squares
@@ -176,17 +177,28 @@ def explore(judge: Callable, theta0: np.ndarray, n: int, span: float, keep: int,
     """
     theta0 = np.asarray(theta0, float)
     pts = np.concatenate([theta0[None], latin_hypercube(max(n - 1, 0), theta0 - span, theta0 + span, seed)])
+    c, ok = judge_in_chunks(judge, pts, batch)
+    order = feasible_first(c, ok)[:keep]
+    return pts[order], c[order], ok[order], (float(c[0]), bool(ok[0]))
+
+
+def judge_in_chunks(judge: Callable, pts: np.ndarray, batch: int):
+    """(costs, feasible) of every row of ``pts`` by ``judge`` in chunks of ``batch`` (the last padded, so
+    one compiled size serves); a cost that is not finite becomes inf."""
     cs, oks = [], []
     for i in range(0, len(pts), batch):
         chunk = pts[i:i + batch]
         pad = np.repeat(chunk[-1:], batch - len(chunk), 0)
         c, ok = judge(np.concatenate([chunk, pad]))
-        cs.append(np.asarray(c)[:len(chunk)])
-        oks.append(np.asarray(ok)[:len(chunk)])
+        cs.append(np.asarray(c, float)[:len(chunk)])
+        oks.append(np.asarray(ok, bool)[:len(chunk)])
     c, ok = np.concatenate(cs), np.concatenate(oks)
-    c = np.where(np.isfinite(c), c, np.inf)
-    order = sorted(range(len(pts)), key=lambda j: (not bool(ok[j]), float(c[j])))[:keep]
-    return pts[order], c[order], ok[order], (float(c[0]), bool(ok[0]))
+    return np.where(np.isfinite(c), c, np.inf), ok
+
+
+def feasible_first(c: np.ndarray, ok: np.ndarray) -> list:
+    """Indices from best to worst: those meeting the constraints first, then by cost."""
+    return sorted(range(len(c)), key=lambda j: (not bool(ok[j]), float(c[j])))
 
 
 STALL_STEPS = 3  # LM has stalled when over this many steps
@@ -223,23 +235,15 @@ def polish(judge: Callable, theta: np.ndarray, budget: int, sigma: float, batch:
     is less than one generation.  ``theta`` itself is not re-evaluated: the caller
     compares the best sample with it.
     """
-    from tuning.cma import CMA
-
     popsize = batch * -(-POLISH_POPSIZE // batch)
     es = CMA(theta, sigma, popsize, seed)
     best = None
     hist = {"evaluations": [], "best_cost": [], "sigma": []}
     for g in range(budget // popsize):
         x = es.ask()
-        cs, oks = [], []
-        for i in range(0, popsize, batch):
-            c, ok = judge(x[i:i + batch])
-            cs.append(np.asarray(c, float))
-            oks.append(np.asarray(ok, bool))
-        c, ok = np.concatenate(cs), np.concatenate(oks)
-        c = np.where(np.isfinite(c), c, np.inf)
+        c, ok = judge_in_chunks(judge, x, batch)
         rank = np.empty(popsize)
-        rank[sorted(range(popsize), key=lambda j: (not ok[j], c[j]))] = np.arange(popsize)
+        rank[feasible_first(c, ok)] = np.arange(popsize)
         es.tell(x, rank)  # CMA-ES uses only the ranks
         j = int(np.argmin(rank))
         if best is None or (not best[2], best[1]) > (not ok[j], c[j]):
