@@ -362,6 +362,12 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     t_run = time.perf_counter()
     elapsed0 = state["elapsed"]
     h = state["history"]
+
+    def judged_at(i):  # the steps after which the starts are judged on the hard-limit model
+        return i % cfg.eval_every == 0 or i == cfg.iterations
+
+    def rollouts_of_step(judged):  # rollouts of one step: value, Jacobian and trials per start, and the judging
+        return cfg.starts * (per_start + int(judged))
     while state["iteration"] < cfg.iterations and not state["stalled_at"]:
         it = state["iteration"] + 1
         thetas, opt_state, values, gnorm = step(state["thetas"], state["opt_state"])
@@ -371,8 +377,8 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
         h["train_cost"].append(values.tolist())
         # with a polishing phase, the steps stop once they stall and leave it their budget
         stop = bool(cfg.polish) and it < cfg.iterations and lm.stalled(h["train_cost"])
-        evaluate_now = it % cfg.eval_every == 0 or it == cfg.iterations or stop
-        h["rollouts"].append(h["rollouts"][-1] + cfg.starts * (per_start + int(evaluate_now)))
+        evaluate_now = judged_at(it) or stop
+        h["rollouts"].append(h["rollouts"][-1] + rollouts_of_step(evaluate_now))
         if evaluate_now:
             c, ok = judge(thetas)
             h["eval_iteration"].append(it)
@@ -399,8 +405,7 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     polish_s = 0.0
     if cfg.polish:
         # the evaluations of the steps the loop did not run, then the configured polishing budget
-        left = sum(cfg.starts * (per_start + int(i % cfg.eval_every == 0 or i == cfg.iterations))
-                   for i in range(state["iteration"] + 1, cfg.iterations + 1))
+        left = sum(rollouts_of_step(judged_at(i)) for i in range(state["iteration"] + 1, cfg.iterations + 1))
         budget = cfg.polish + left
         t_polish = time.perf_counter()
         found, ph = lm.polish(lambda th: judge(place(jnp.asarray(th, dtype))), state["best"]["theta"], budget,
