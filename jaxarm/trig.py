@@ -68,20 +68,17 @@ def mode() -> str:
 
 def sincos(x):
     """(sin x, cos x), elementwise, in the floating dtype of ``x`` (:func:`mode` says how)."""
+    x = jnp.asarray(x)
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        x = x.astype(jnp.result_type(float))
     if mode() == "native":
-        x = jnp.asarray(x)
-        if not jnp.issubdtype(x.dtype, jnp.floating):
-            x = x.astype(jnp.result_type(float))
         return jnp.sin(x), jnp.cos(x)
     return _sincos(x)
 
 
 @jax.custom_jvp
 def _sincos(x):
-    """(sin x, cos x) by the Cody-Waite reduction and the Cephes polynomials."""
-    x = jnp.asarray(x)
-    if not jnp.issubdtype(x.dtype, jnp.floating):
-        x = x.astype(jnp.result_type(float))
+    """(sin x, cos x) of a floating ``x`` by the Cody-Waite reduction and the Cephes polynomials."""
     dtype = x.dtype
     wide = dtype == jnp.float64
     pio2 = _PIO2_F64 if wide else _PIO2_F32
