@@ -135,3 +135,18 @@ def check_period(name: str, period: float, dt: float) -> int:
             f"{name} must be a whole multiple (>= 1) of dt={dt} (got {period}, ratio {ratio:.6g})"
         )
     return k
+
+
+def components(a):
+    """The rows of ``a`` along its first axis, as a list of arrays of one dimension fewer.
+
+    ``list(a)`` or ``a[i]`` would do the same forward, but each index transposes
+    (in reverse mode) to a zero-padded copy of the whole array, and the copies
+    are summed: under ``vmap`` that is one strided (batch, n) loop per
+    component, into which XLA duplicates the primal arithmetic.  ``lax.split``
+    transposes to one concatenation of the components' cotangents.
+    """
+    import jax.numpy as jnp
+
+    a = jnp.asarray(a)
+    return [jnp.squeeze(p, 0) for p in jax.lax.split(a, (1,) * a.shape[0])]

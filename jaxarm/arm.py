@@ -23,7 +23,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from jaxarm._pytree import check_finite, check_positive, check_scalar, check_shape, pytree_dataclass
+from jaxarm._pytree import check_finite, check_positive, check_scalar, check_shape, components, pytree_dataclass
 from jaxarm.trig import cos, sin, sincos
 
 Array = Any
@@ -192,16 +192,19 @@ class TwoLinkArm(RigidArm):
         and det M inverted once.
         """
         m1, m2, a1, a2, g = self.m1, self.m2, self.a1, self.a2, self.g
-        s1, c1 = sincos(q[0])
-        s2, c2 = sincos(q[1])
+        q1, q2 = components(q)
+        qd1, qd2 = components(qdot)
+        u1, u2 = components(u)
+        s1, c1 = sincos(q1)
+        s2, c2 = sincos(q2)
         c12 = c1 * c2 - s1 * s2
         h = m2 * a1 * a2
         m22 = m2 * a2**2
         m12 = m22 + h * c2
         m11 = (m1 + m2) * a1**2 + m22 + 2 * h * c2
-        f = self.friction(qdot) + tau_d
-        b1 = u[0] + h * s2 * (2 * qdot[0] * qdot[1] + qdot[1] ** 2) - (m1 + m2) * g * a1 * c1 - m2 * g * a2 * c12 - f[0]
-        b2 = u[1] - h * s2 * qdot[0] ** 2 - m2 * g * a2 * c12 - f[1]
+        f1, f2 = components(jnp.broadcast_to(self.friction(qdot) + tau_d, (2,)))
+        b1 = u1 + h * s2 * (2 * qd1 * qd2 + qd2**2) - (m1 + m2) * g * a1 * c1 - m2 * g * a2 * c12 - f1
+        b2 = u2 - h * s2 * qd1**2 - m2 * g * a2 * c12 - f2
         inv = 1.0 / (m11 * m22 - m12 * m12)
         return jnp.stack([(m22 * b1 - m12 * b2) * inv, (m11 * b2 - m12 * b1) * inv])
 

@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxarm import actuator as act
+from jaxarm._pytree import components
 from jaxarm import sensors
 from jaxarm.actuator import saturate
 from jaxarm.controllers import Observation
@@ -201,7 +202,7 @@ def _scan(body, carry0, xs, checkpoint=False):
     split = [jnp.ndim(a) > 0 for a in leaves]
 
     def pack(carry):
-        return [tuple(a[i] for i in range(a.shape[0])) if sp else a for a, sp in zip(jax.tree.leaves(carry), split)]
+        return [tuple(components(a)) if sp else a for a, sp in zip(jax.tree.leaves(carry), split)]
 
     def unpack(parts):
         return treedef.unflatten([jnp.stack(p) if sp else p for p, sp in zip(parts, split)])

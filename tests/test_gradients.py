@@ -104,3 +104,39 @@ def test_segmented_checkpointing_gives_the_same_gradient_and_trace(duration):
     assert _segment_length(50) == 1
     np.testing.assert_allclose(trace.q[:50], short.q, rtol=0, atol=1e-13)
     np.testing.assert_allclose(trace.u_cmd[:50], short.u_cmd, rtol=0, atol=1e-9)
+
+
+def _primitives(jaxpr):
+    """Every primitive name in a closed jaxpr, sub-jaxprs (scan, checkpoint, jit) included."""
+    names = set()
+    for eqn in jaxpr.eqns:
+        names.add(eqn.primitive.name)
+        for v in eqn.params.values():
+            for sub in v if isinstance(v, (tuple, list)) else (v,):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    names |= _primitives(inner)
+    return names
+
+
+def test_components_transposes_to_one_concatenation():
+    """``components`` splits like indexing and its reverse-mode transpose is a concatenation, not
+    one zero-padded copy per component (what made the rollout's backward step ~35 % slower)."""
+    from jaxarm._pytree import components
+
+    a = jnp.asarray([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
+    parts = components(a)
+    assert len(parts) == 3 and all(np.array_equal(p, a[i]) for i, p in enumerate(parts))
+    w = jnp.asarray([[1.0, -2.0], [0.5, 3.0], [-1.0, 0.25]])
+    f = lambda a: sum(jnp.sum(wi * p**2) for wi, p in zip(w, components(a)))
+    np.testing.assert_array_equal(jax.grad(f)(a), 2 * w * a)
+    assert "pad" in _primitives(jax.make_jaxpr(jax.grad(lambda a: sum(jnp.sum(a[i] ** 2) for i in range(3))))(a).jaxpr)
+    assert "pad" not in _primitives(jax.make_jaxpr(jax.grad(f))(a).jaxpr)
+    # the two-link arm's closed-form dynamics and the whole rollout's gradient are free of them
+    arm = ja.TwoLinkArm()
+    q, qd, u = jnp.asarray([0.3, -0.2]), jnp.asarray([0.1, 0.4]), jnp.asarray([5.0, -1.0])
+    fd = lambda q, qd, u: jnp.sum(arm.forward_dynamics(q, qd, u) ** 2)
+    assert "pad" not in _primitives(jax.make_jaxpr(jax.grad(fd, argnums=(0, 1, 2)))(q, qd, u).jaxpr)
+    sim = ja.book_simulation(ja.classical_pd, duration=0.05)
+    cost = lambda kp: jnp.sum(ja.evaluate(sim, ja.Gains(kp=kp, kv=jnp.asarray([20.0, 20.0]))).ise)
+    assert "pad" not in _primitives(jax.make_jaxpr(jax.grad(cost))(jnp.asarray([100.0, 100.0])).jaxpr)
