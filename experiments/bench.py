@@ -70,7 +70,35 @@ def costs(kp, kv):
 sharding = batch_sharding(B) if B >= 2 * MIN_PER_DEVICE else None
 if sharding is not None and cfg.get("presharded", True):  # else: the inputs as a user has them
     kp, kv = jax.device_put(kp, sharding), jax.device_put(kv, sharding)
-if cfg["mode"] == "forward":
+if cfg["mode"] == "naive":  # jit(vmap(scan)) of the textbook equations, as one would first write it
+    def naive(kp, kv):
+        g, w, h = 9.8, jnp.pi, jnp.asarray(1e-3, dt_)
+
+        def accel(x, tau):  # M(q) q'' = tau - V - G, the book's arm (m = a = 1), solved as a 2x2 system
+            q1, q2, d1, d2 = x
+            c2, s2 = jnp.cos(q2), jnp.sin(q2)
+            M = jnp.array([[3 + 2 * c2, 1 + c2], [1 + c2, 1.0]])
+            V = jnp.array([-s2 * (2 * d1 * d2 + d2**2), s2 * d1**2])
+            G = jnp.array([2 * g * jnp.cos(q1) + g * jnp.cos(q1 + q2), g * jnp.cos(q1 + q2)])
+            return jnp.concatenate([x[2:], jnp.linalg.solve(M, tau - V - G)])
+
+        def one(kp, kv):
+            def step(x, k):
+                t = k * h
+                e = 0.1 * jnp.array([jnp.sin(w * t), jnp.cos(w * t)]) - x[:2]
+                tau = kv * (0.1 * w * jnp.array([jnp.cos(w * t), -jnp.sin(w * t)]) - x[2:]) + kp * e
+                k1 = accel(x, tau)
+                k2 = accel(x + h / 2 * k1, tau)
+                k3 = accel(x + h / 2 * k2, tau)
+                k4 = accel(x + h * k3, tau)
+                return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), e @ e
+
+            _, e2 = jax.lax.scan(step, jnp.asarray(ja.BOOK_X0, dt_), jnp.arange(steps))
+            return jnp.mean(e2)
+
+        return jax.vmap(one)(kp, kv)
+    fn = jax.jit(naive)
+elif cfg["mode"] == "forward":
     fn = jax.jit(costs)  # the cost only: XLA drops the Summary fields the cost does not read
 elif cfg["mode"] == "forward_summary":  # every Summary statistic read: what an unread one would cost
     def every(kp, kv):
@@ -97,7 +125,7 @@ for _ in range(cfg["repeats"]):
     times.append(time.perf_counter() - t0)
 res = {"compile_s": compile_s, "times_s": times, "median_s": float(np.median(times)),
        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
-if cfg["mode"] in ("forward", "forward_summary"):
+if cfg["mode"] in ("forward", "forward_summary", "naive"):
     res["costs_sample"] = np.asarray(out, float)[np.linspace(0, B - 1, min(B, 64)).astype(int)].tolist()
     res["finite"] = bool(np.all(np.isfinite(np.asarray(out))))
 else:
@@ -129,6 +157,43 @@ def numpy_baseline(batch: int, steps: int, repeats: int):
     return {"median_s": float(np.median(times)), "times_s": times, "costs_sample": out[sample].tolist()}
 
 
+C_FLAGS = (["-O3", "-march=native", "-fopenmp", "-mprefer-vector-width=512"], ["-O3", "-march=native", "-fopenmp"],
+           ["-O3", "-fopenmp"])
+
+
+def c_probe(batch: int, steps: int, threads: int, repeats: int) -> dict:
+    """Build and run experiments/c_probe.c (the same workload in C, float32) if a C compiler is present.
+
+    Tries the flag sets of ``C_FLAGS`` in turn (512-bit vectors where the compiler takes the flag);
+    returns the rate and 64 costs, or ``{"error": ...}`` when no compiler builds it.
+    """
+    import shutil
+    import tempfile
+
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if not cc:
+        return {"error": "no C compiler (set CC)"}
+    src = os.path.join(os.path.dirname(os.path.abspath(__file__)), "c_probe.c")
+    with tempfile.TemporaryDirectory() as tmp:
+        exe, err = os.path.join(tmp, "c_probe"), ""
+        for flags in C_FLAGS:
+            build = subprocess.run([cc, *flags, "-o", exe, src, "-lm"], capture_output=True, text=True)
+            if build.returncode == 0:
+                break
+            err = build.stderr[-500:]
+        else:
+            return {"error": f"{cc} could not build c_probe.c: {err}"}
+        proc = subprocess.run([exe, str(batch), str(steps), str(threads), str(repeats)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        return {"error": (proc.stderr or proc.stdout)[-500:]}
+    version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout.splitlines()
+    out = json.loads(proc.stdout)
+    median = float(np.median(out["times_s"]))
+    return {"compiler": version[0] if version else cc, "flags": " ".join(flags), "batch": batch, "threads": threads,
+            "median_s": median, "times_s": out["times_s"], "rollout_steps_per_s": batch * steps / median,
+            "costs_sample": out["costs_sample"]}
+
+
 def _cpu_model() -> str:
     try:
         with open("/proc/cpuinfo") as f:
@@ -145,9 +210,10 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=10_000, help="RK4 steps per rollout (10 s at 1 ms)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--modes", nargs="+", default=["forward", "grad_forward", "grad_reverse"],
-                   choices=["forward", "forward_summary", "grad_forward", "grad_reverse"],
+                   choices=["forward", "forward_summary", "grad_forward", "grad_reverse", "naive"],
                    help="forward: the cost only; forward_summary: every Summary statistic read (what the ones "
-                        "a cost does not read would cost); grad_*: the gradient by forward or reverse mode")
+                        "a cost does not read would cost); grad_*: the gradient by forward or reverse mode; naive: "
+                        "jit(vmap(scan)) of the textbook equations (also run once by --naive-batch)")
     p.add_argument("--dtypes", nargs="+", default=["float32", "float64"], choices=["float32", "float64"])
     p.add_argument("--chunk", type=int, default=10_000, help="rollouts per chunk (bounds memory)")
     p.add_argument("--numpy-batch", dest="numpy_batch", type=int, default=10_000)
@@ -158,14 +224,23 @@ def main(argv=None) -> int:
     p.add_argument("--public-batch", dest="public_batch", type=int, default=10_000,
                    help="batch of the public-path rows: the same jitted calls on inputs as a user has them "
                         "(not pre-sharded; float32, forward and forward-mode gradient; 0 = none)")
+    p.add_argument("--naive-batch", dest="naive_batch", type=int, default=10_000,
+                   help="batch of the naive row: jit(vmap(scan)) of the textbook equations (jnp.sin, a 2x2 solve), "
+                        "float32, on the same devices as the forward rows (0 = none)")
+    p.add_argument("--c-batch", dest="c_batch", type=int, default=10_000,
+                   help="batch of the C probe (experiments/c_probe.c, float32, one thread per core; built with the "
+                        "C compiler found as $CC, cc or gcc, skipped with a note if there is none; 0 = none)")
     p.add_argument("--cores", type=int, default=os.cpu_count() or 1,
                    help="CPU devices the batch is split over (one per core by default)")
     args = p.parse_args(argv)
     if args.quick:
         args.batches, args.steps, args.repeats, args.numpy_batch = [1, 100], 200, 2, 100
         args.arm_batch, args.arm_steps, args.public_batch = 100, 20, 256
+        args.naive_batch, args.c_batch = min(args.naive_batch, 100), min(args.c_batch, 100)
     if args.steps < 1 or args.repeats < 1 or args.cores < 1 or any(b < 1 for b in args.batches):
         p.error("--steps, --repeats, --cores and --batches must be >= 1")
+    if min(args.naive_batch, args.c_batch, args.arm_batch, args.public_batch) < 0:
+        p.error("--naive-batch, --c-batch, --arm-batch and --public-batch must be >= 0 (0 = none)")
     npb = numpy_baseline(args.numpy_batch, args.steps, args.repeats)
     np_rate = args.numpy_batch * args.steps / npb["median_s"]
     print(f"numpy: batch {args.numpy_batch}: {np_rate:.3e} rollout-steps/s", flush=True)
@@ -175,6 +250,8 @@ def main(argv=None) -> int:
     if args.public_batch:
         jobs += [("two_link", "float32", mode, args.public_batch, args.steps, False)
                  for mode in args.modes if mode in ("forward", "grad_forward")]
+    if args.naive_batch:
+        jobs += [("two_link", "float32", "naive", args.naive_batch, args.steps, True)]
     if args.arm_batch:
         jobs += [("puma560", "float32", mode, args.arm_batch, args.arm_steps, True)
                  for mode in args.modes if mode in ("forward", "grad_forward")]
@@ -186,7 +263,7 @@ def main(argv=None) -> int:
         if "median_s" in r:
             row["rollout_steps_per_s"] = b * steps / r["median_s"]
             row["ratio_to_numpy"] = row["rollout_steps_per_s"] / np_rate
-            if arm == "two_link" and presharded and mode == "forward" and b >= 8 and b == args.numpy_batch:
+            if arm == "two_link" and presharded and mode in ("forward", "naive") and b >= 8 and b == args.numpy_batch:
                 row["max_rel_diff_to_numpy"] = float(np.max(np.abs(np.asarray(r["costs_sample"]) /
                                                                    np.asarray(npb["costs_sample"]) - 1)))
             print(f"{arm} {dtype} {mode:12s} batch {b:>7d}{'' if presharded else ' (inputs as given)'}: "
@@ -195,11 +272,23 @@ def main(argv=None) -> int:
         else:
             print(f"{arm} {dtype} {mode} batch {b}: failed: {r['error'][-300:]}", flush=True)
         rows.append(row)
+    cpr = None
+    if args.c_batch:
+        cpr = c_probe(args.c_batch, args.steps, args.cores, args.repeats)
+        if "error" in cpr:
+            print(f"C probe: skipped: {cpr['error']}", flush=True)
+        else:
+            if args.c_batch == args.numpy_batch and args.c_batch >= 8:
+                cpr["max_rel_diff_to_numpy"] = float(np.max(np.abs(np.asarray(cpr["costs_sample"]) /
+                                                                    np.asarray(npb["costs_sample"]) - 1)))
+            print(f"C probe ({cpr['flags']}) batch {args.c_batch}: {cpr['rollout_steps_per_s']:.3e} rollout-steps/s",
+                  flush=True)
     import jax
 
     meta = {"machine": _cpu_model(), "cpus": os.cpu_count(),
             "jax": jax.__version__, "steps": args.steps, "numpy": {"batch": args.numpy_batch, **npb,
-                                                                    "rollout_steps_per_s": np_rate}}
+                                                                    "rollout_steps_per_s": np_rate},
+            "c_probe": cpr}
     save_json(args.out, "bench.json", {"meta": meta, "rows": rows})
     lines = [f"numpy (batch {args.numpy_batch}): {np_rate:.3e} rollout-steps/s", "",
              "| arm | inputs | dtype | mode | batch | rollout-steps/s | x numpy | compile (s) | peak RSS (MB) | "
@@ -221,8 +310,23 @@ def main(argv=None) -> int:
         if r["arm"] != "two_link" and r.get("rollout_steps_per_s") and ref:
             lines.append(f"{r['arm']} {r['mode']} at batch {r['batch']}: {ref / r['rollout_steps_per_s']:.0f}x "
                          "slower per rollout-step than the two-link arm in the same run")
+    fwd32 = lambda b: two.get(("forward", b))  # noqa: E731
+    naive = two.get(("naive", args.naive_batch)) if args.naive_batch else None
+    if naive and fwd32(args.naive_batch):
+        lines.append(f"jaxarm's forward rollout at batch {args.naive_batch}: {fwd32(args.naive_batch) / naive:.1f}x the "
+                     "naive jit(vmap(scan)) of the textbook equations in the same run")
+    if cpr and "error" not in cpr:
+        diff = f", cost vs numpy {cpr['max_rel_diff_to_numpy']:.1e}" if "max_rel_diff_to_numpy" in cpr else ""
+        lines += ["", f"C probe (experiments/c_probe.c, float32, {cpr['threads']} threads, {cpr['compiler']}, "
+                      f"{cpr['flags']}), batch {cpr['batch']}: {cpr['rollout_steps_per_s']:.3e} rollout-steps/s{diff}"]
+        for mode in ("forward", "naive"):
+            r = two.get((mode, cpr["batch"]))
+            if r:
+                lines.append(f"{mode} float32 at batch {cpr['batch']}: {r / cpr['rollout_steps_per_s']:.2f} of the C probe")
+    elif cpr:
+        lines += ["", f"C probe: skipped ({cpr['error'][:200]})"]
     lines += ["", "cost vs numpy: largest relative difference of 64 costs spread over the batch from the float64",
-              "numpy implementation (forward rows whose batch equals the numpy batch)."]
+              "numpy implementation (forward and naive rows whose batch equals the numpy batch)."]
     return report(args.out, "bench.md", lines)
 
 

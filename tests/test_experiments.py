@@ -91,3 +91,12 @@ def test_bench_quick(tmp_path):
     # float32 costs against the float64 numpy implementation of the same workload (200 steps)
     compared = [r for r in rows if "max_rel_diff_to_numpy" in r]
     assert compared and all(r["max_rel_diff_to_numpy"] < 1e-5 for r in compared)
+    assert {"forward", "naive"} <= {r["mode"] for r in compared}  # the naive textbook rollout is checked too
+    # the C probe computes the same costs where a compiler builds it, and says why not where none does
+    probe = json.loads((tmp_path / "bench.json").read_text())["meta"]["c_probe"]
+    import shutil
+
+    if shutil.which("cc") or shutil.which("gcc"):
+        assert probe["max_rel_diff_to_numpy"] < 1e-5 and probe["rollout_steps_per_s"] > 0
+    else:
+        assert "compiler" in probe["error"]
