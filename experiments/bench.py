@@ -70,23 +70,24 @@ def costs(kp, kv):
 sharding = batch_sharding(B) if B >= 2 * MIN_PER_DEVICE else None
 if sharding is not None and cfg.get("presharded", True):  # else: the inputs as a user has them
     kp, kv = jax.device_put(kp, sharding), jax.device_put(kv, sharding)
-if cfg["mode"] == "naive":  # jit(vmap(scan)) of the textbook equations, as one would first write it
+if cfg["mode"] == "naive":  # jit(vmap(scan)) of the numpy reference's textbook equations, jnp for np
     def naive(kp, kv):
         g, w, h = 9.8, jnp.pi, jnp.asarray(1e-3, dt_)
 
-        def accel(x, tau):  # M(q) q'' = tau - V - G, the book's arm (m = a = 1), solved as a 2x2 system
+        def accel(x, tau):  # M(q) q'' = tau - V - G, the book's arm (m = a = 1), M^-1 by the 2x2 formula
             q1, q2, d1, d2 = x
             c2, s2 = jnp.cos(q2), jnp.sin(q2)
-            M = jnp.array([[3 + 2 * c2, 1 + c2], [1 + c2, 1.0]])
-            V = jnp.array([-s2 * (2 * d1 * d2 + d2**2), s2 * d1**2])
-            G = jnp.array([2 * g * jnp.cos(q1) + g * jnp.cos(q1 + q2), g * jnp.cos(q1 + q2)])
-            return jnp.concatenate([x[2:], jnp.linalg.solve(M, tau - V - G)])
+            m11, m12, m22 = 3 + 2 * c2, 1 + c2, 1.0
+            b1 = tau[0] + s2 * (2 * d1 * d2 + d2**2) - 2 * g * jnp.cos(q1) - g * jnp.cos(q1 + q2)
+            b2 = tau[1] - s2 * d1**2 - g * jnp.cos(q1 + q2)
+            det = m11 * m22 - m12 * m12
+            return jnp.stack([d1, d2, (m22 * b1 - m12 * b2) / det, (m11 * b2 - m12 * b1) / det])
 
         def one(kp, kv):
             def step(x, k):
                 t = k * h
-                e = 0.1 * jnp.array([jnp.sin(w * t), jnp.cos(w * t)]) - x[:2]
-                tau = kv * (0.1 * w * jnp.array([jnp.cos(w * t), -jnp.sin(w * t)]) - x[2:]) + kp * e
+                e = 0.1 * jnp.stack([jnp.sin(w * t), jnp.cos(w * t)]) - x[:2]
+                tau = kv * (0.1 * w * jnp.stack([jnp.cos(w * t), -jnp.sin(w * t)]) - x[2:]) + kp * e
                 k1 = accel(x, tau)
                 k2 = accel(x + h / 2 * k1, tau)
                 k3 = accel(x + h / 2 * k2, tau)
@@ -225,7 +226,7 @@ def main(argv=None) -> int:
                    help="batch of the public-path rows: the same jitted calls on inputs as a user has them "
                         "(not pre-sharded; float32, forward and forward-mode gradient; 0 = none)")
     p.add_argument("--naive-batch", dest="naive_batch", type=int, default=10_000,
-                   help="batch of the naive row: jit(vmap(scan)) of the textbook equations (jnp.sin, a 2x2 solve), "
+                   help="batch of the naive row: jit(vmap(scan)) of the numpy reference's equations in jax.numpy, "
                         "float32, on the same devices as the forward rows (0 = none)")
     p.add_argument("--c-batch", dest="c_batch", type=int, default=10_000,
                    help="batch of the C probe (experiments/c_probe.c, float32, one thread per core; built with the "
@@ -311,10 +312,10 @@ def main(argv=None) -> int:
             lines.append(f"{r['arm']} {r['mode']} at batch {r['batch']}: {ref / r['rollout_steps_per_s']:.0f}x "
                          "slower per rollout-step than the two-link arm in the same run")
     fwd32 = lambda b: two.get(("forward", b))  # noqa: E731
-    naive = two.get(("naive", args.naive_batch)) if args.naive_batch else None
-    if naive and fwd32(args.naive_batch):
-        lines.append(f"jaxarm's forward rollout at batch {args.naive_batch}: {fwd32(args.naive_batch) / naive:.1f}x the "
-                     "naive jit(vmap(scan)) of the textbook equations in the same run")
+    for b in sorted({b for mode, b in two if mode == "naive"}):
+        if two[("naive", b)] and fwd32(b):
+            lines.append(f"jaxarm's forward rollout at batch {b}: {fwd32(b) / two[('naive', b)]:.1f}x the naive "
+                         "jit(vmap(scan)) of the textbook equations in the same run")
     if cpr and "error" not in cpr:
         diff = f", cost vs numpy {cpr['max_rel_diff_to_numpy']:.1e}" if "max_rel_diff_to_numpy" in cpr else ""
         lines += ["", f"C probe (experiments/c_probe.c, float32, {cpr['threads']} threads, {cpr['compiler']}, "
@@ -322,7 +323,7 @@ def main(argv=None) -> int:
         for mode in ("forward", "naive"):
             r = two.get((mode, cpr["batch"]))
             if r:
-                lines.append(f"{mode} float32 at batch {cpr['batch']}: {r / cpr['rollout_steps_per_s']:.2f} of the C probe")
+                lines.append(f"{mode} float32 at batch {cpr['batch']}: {r / cpr['rollout_steps_per_s']:.2g} of the C probe")
     elif cpr:
         lines += ["", f"C probe: skipped ({cpr['error'][:200]})"]
     lines += ["", "cost vs numpy: largest relative difference of 64 costs spread over the batch from the float64",
