@@ -159,7 +159,7 @@ def numpy_baseline(batch: int, steps: int, repeats: int):
 
 
 C_FLAGS = (["-O3", "-march=native", "-fopenmp", "-mprefer-vector-width=512"], ["-O3", "-march=native", "-fopenmp"],
-           ["-O3", "-fopenmp"])
+           ["-O3", "-fopenmp"], ["-O3"])
 
 
 def c_probe(batch: int, steps: int, threads: int, repeats: int) -> dict:
@@ -190,7 +190,7 @@ def c_probe(batch: int, steps: int, threads: int, repeats: int) -> dict:
     version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout.splitlines()
     out = json.loads(proc.stdout)
     median = float(np.median(out["times_s"]))
-    return {"compiler": version[0] if version else cc, "flags": " ".join(flags), "batch": batch, "threads": threads,
+    return {"compiler": version[0] if version else cc, "flags": " ".join(flags), "batch": batch, "threads": out["threads"],
             "median_s": median, "times_s": out["times_s"], "rollout_steps_per_s": batch * steps / median,
             "costs_sample": out["costs_sample"]}
 

@@ -14,7 +14,9 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <time.h>
+#ifdef _OPENMP
 #include <omp.h>
+#endif
 
 #define BLOCK 256
 #define G 9.8f
@@ -91,7 +93,11 @@ int main(int argc, char **argv) {
     if (argc != 5) { fprintf(stderr, "usage: %s BATCH STEPS THREADS REPEATS\n", argv[0]); return 2; }
     int batch = atoi(argv[1]), steps = atoi(argv[2]), threads = atoi(argv[3]), repeats = atoi(argv[4]);
     if (batch < 1 || steps < 1 || threads < 1 || repeats < 1) { fprintf(stderr, "all arguments must be >= 1\n"); return 2; }
+#ifdef _OPENMP
     omp_set_num_threads(threads);
+#else
+    threads = 1;  /* built without OpenMP: one thread */
+#endif
     const float dt = 1e-3f, w = (float)M_PI;
     int blocks = (batch + BLOCK - 1) / BLOCK, padded = blocks * BLOCK;
     float *kp = malloc(sizeof(float) * padded), *kv = malloc(sizeof(float) * padded), *cost = malloc(sizeof(float) * padded);
@@ -114,7 +120,7 @@ int main(int argc, char **argv) {
         clock_gettime(CLOCK_MONOTONIC, &b);
         times[r] = (b.tv_sec - a.tv_sec) + 1e-9 * (b.tv_nsec - a.tv_nsec);
     }
-    printf("{\"times_s\": [");
+    printf("{\"threads\": %d, \"times_s\": [", threads);
     for (int r = 0; r < repeats; r++) printf("%s%.6f", r ? ", " : "", times[r]);
     printf("], \"costs_sample\": [");
     int n = batch < 64 ? batch : 64;
