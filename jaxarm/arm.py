@@ -144,7 +144,7 @@ class TwoLinkArm(RigidArm):
 
     def mass_matrix(self, q):
         m1, m2, a1, a2 = self.m1, self.m2, self.a1, self.a2
-        c2 = cos(q[1])
+        c2 = cos(components(q)[1])
         m12 = m2 * a2**2 + m2 * a1 * a2 * c2
         m11 = (m1 + m2) * a1**2 + m2 * a2**2 + 2 * m2 * a1 * a2 * c2
         m22 = m2 * a2**2 * jnp.ones_like(c2)
@@ -152,21 +152,22 @@ class TwoLinkArm(RigidArm):
 
     def coriolis_matrix(self, q, qdot):
         """V_m(q, q') with V = V_m q'; M' - 2 V_m is skew-symmetric (Table 2.3-1)."""
-        h = self.m2 * self.a1 * self.a2 * sin(q[1])
+        h = self.m2 * self.a1 * self.a2 * sin(components(q)[1])
+        qd1, qd2 = components(qdot)
         z = jnp.zeros_like(h)
-        return jnp.stack(
-            [jnp.stack([-h * qdot[1], -h * (qdot[0] + qdot[1])]), jnp.stack([h * qdot[0], z])]
-        )
+        return jnp.stack([jnp.stack([-h * qd2, -h * (qd1 + qd2)]), jnp.stack([h * qd1, z])])
 
     def coriolis(self, q, qdot):
-        h = self.m2 * self.a1 * self.a2 * sin(q[1])
-        return jnp.stack([-h * (2 * qdot[0] * qdot[1] + qdot[1] ** 2), h * qdot[0] ** 2])
+        h = self.m2 * self.a1 * self.a2 * sin(components(q)[1])
+        qd1, qd2 = components(qdot)
+        return jnp.stack([-h * (2 * qd1 * qd2 + qd2**2), h * qd1**2])
 
     def gravity(self, q):
-        c12 = cos(q[0] + q[1])
+        q1, q2 = components(q)
+        c12 = cos(q1 + q2)
         return jnp.stack(
             [
-                (self.m1 + self.m2) * self.g * self.a1 * cos(q[0]) + self.m2 * self.g * self.a2 * c12,
+                (self.m1 + self.m2) * self.g * self.a1 * cos(q1) + self.m2 * self.g * self.a2 * c12,
                 self.m2 * self.g * self.a2 * c12,
             ]
         )

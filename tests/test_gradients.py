@@ -137,6 +137,8 @@ def test_components_transposes_to_one_concatenation():
     q, qd, u = jnp.asarray([0.3, -0.2]), jnp.asarray([0.1, 0.4]), jnp.asarray([5.0, -1.0])
     fd = lambda q, qd, u: jnp.sum(arm.forward_dynamics(q, qd, u) ** 2)
     assert "pad" not in _primitives(jax.make_jaxpr(jax.grad(fd, argnums=(0, 1, 2)))(q, qd, u).jaxpr)
-    sim = ja.book_simulation(ja.classical_pd, duration=0.05)
-    cost = lambda kp: jnp.sum(ja.evaluate(sim, ja.Gains(kp=kp, kv=jnp.asarray([20.0, 20.0]))).ise)
-    assert "pad" not in _primitives(jax.make_jaxpr(jax.grad(cost))(jnp.asarray([100.0, 100.0])).jaxpr)
+    two = jnp.asarray([20.0, 20.0])
+    for law in (ja.classical_pd, ja.classical_pid, ja.pd_gravity, ja.pid_computed_torque):  # M, V, G all used
+        sim = ja.book_simulation(law, duration=0.05, u_max=35.0)
+        cost = lambda kp: jnp.sum(ja.evaluate(sim, ja.Gains(kp=kp, kv=two, ki=two)).ise)
+        assert "pad" not in _primitives(jax.make_jaxpr(jax.grad(cost))(jnp.asarray([100.0, 100.0])).jaxpr), law
