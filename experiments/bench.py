@@ -245,6 +245,10 @@ def main(argv=None) -> int:
     npb = numpy_baseline(args.numpy_batch, args.steps, args.repeats)
     np_rate = args.numpy_batch * args.steps / npb["median_s"]
     print(f"numpy: batch {args.numpy_batch}: {np_rate:.3e} rollout-steps/s", flush=True)
+
+    def off_numpy(sample):  # largest relative difference of 64 costs from numpy's, the same rollouts
+        return float(np.max(np.abs(np.asarray(sample) / np.asarray(npb["costs_sample"]) - 1)))
+
     rows = []
     jobs = [("two_link", dtype, mode, b, args.steps, True) for dtype in args.dtypes for mode in args.modes
             for b in args.batches]
@@ -265,8 +269,7 @@ def main(argv=None) -> int:
             row["rollout_steps_per_s"] = b * steps / r["median_s"]
             row["ratio_to_numpy"] = row["rollout_steps_per_s"] / np_rate
             if arm == "two_link" and presharded and mode in ("forward", "naive") and b >= 8 and b == args.numpy_batch:
-                row["max_rel_diff_to_numpy"] = float(np.max(np.abs(np.asarray(r["costs_sample"]) /
-                                                                   np.asarray(npb["costs_sample"]) - 1)))
+                row["max_rel_diff_to_numpy"] = off_numpy(r["costs_sample"])
             print(f"{arm} {dtype} {mode:12s} batch {b:>7d}{'' if presharded else ' (inputs as given)'}: "
                   f"{row['rollout_steps_per_s']:.3e} rollout-steps/s, "
                   f"compile {r['compile_s']:.2f} s, peak {r['peak_rss_mb']:.0f} MB", flush=True)
@@ -280,8 +283,7 @@ def main(argv=None) -> int:
             print(f"C probe: skipped: {cpr['error']}", flush=True)
         else:
             if args.c_batch == args.numpy_batch and args.c_batch >= 8:
-                cpr["max_rel_diff_to_numpy"] = float(np.max(np.abs(np.asarray(cpr["costs_sample"]) /
-                                                                    np.asarray(npb["costs_sample"]) - 1)))
+                cpr["max_rel_diff_to_numpy"] = off_numpy(cpr["costs_sample"])
             print(f"C probe ({cpr['flags']}) batch {args.c_batch}: {cpr['rollout_steps_per_s']:.3e} rollout-steps/s",
                   flush=True)
     import jax

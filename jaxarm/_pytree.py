@@ -13,6 +13,7 @@ import math
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -146,7 +147,5 @@ def components(a):
     component, into which XLA duplicates the primal arithmetic.  ``lax.split``
     transposes to one concatenation of the components' cotangents.
     """
-    import jax.numpy as jnp
-
     a = jnp.asarray(a)
     return [jnp.squeeze(p, 0) for p in jax.lax.split(a, (1,) * a.shape[0])]

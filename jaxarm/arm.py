@@ -203,7 +203,7 @@ class TwoLinkArm(RigidArm):
         m22 = m2 * a2**2
         m12 = m22 + h * c2
         m11 = (m1 + m2) * a1**2 + m22 + 2 * h * c2
-        f1, f2 = components(jnp.broadcast_to(self.friction(qdot) + tau_d, (2,)))
+        f1, f2 = components(self.friction(qdot) + tau_d)
         b1 = u1 + h * s2 * (2 * qd1 * qd2 + qd2**2) - (m1 + m2) * g * a1 * c1 - m2 * g * a2 * c12 - f1
         b2 = u2 - h * s2 * qd1**2 - m2 * g * a2 * c12 - f2
         inv = 1.0 / (m11 * m22 - m12 * m12)

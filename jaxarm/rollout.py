@@ -32,8 +32,8 @@ import jax
 import jax.numpy as jnp
 
 from jaxarm import actuator as act
-from jaxarm._pytree import components
 from jaxarm import sensors
+from jaxarm._pytree import components
 from jaxarm.actuator import saturate
 from jaxarm.controllers import Observation
 from jaxarm.integrate import rk4_step

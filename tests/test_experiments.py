@@ -1,6 +1,7 @@
 """Every experiment runs end to end at a small size and writes its figures and numbers."""
 
 import json
+import shutil
 
 import pytest
 
@@ -94,8 +95,6 @@ def test_bench_quick(tmp_path):
     assert {"forward", "naive"} <= {r["mode"] for r in compared}  # the naive textbook rollout is checked too
     # the C probe computes the same costs where a compiler builds it, and says why not where none does
     probe = json.loads((tmp_path / "bench.json").read_text())["meta"]["c_probe"]
-    import shutil
-
     if shutil.which("cc") or shutil.which("gcc"):
         assert probe["max_rel_diff_to_numpy"] < 1e-5 and probe["rollout_steps_per_s"] > 0
     else:
