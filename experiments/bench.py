@@ -217,7 +217,8 @@ def main(argv=None) -> int:
                         "jit(vmap(scan)) of the textbook equations (also run once by --naive-batch)")
     p.add_argument("--dtypes", nargs="+", default=["float32", "float64"], choices=["float32", "float64"])
     p.add_argument("--chunk", type=int, default=10_000, help="rollouts per chunk (bounds memory)")
-    p.add_argument("--numpy-batch", dest="numpy_batch", type=int, default=10_000)
+    p.add_argument("--numpy-batch", dest="numpy_batch", type=int, default=10_000,
+                   help="batch of the numpy reference, the 'x numpy' column and the cost check (0 = none)")
     p.add_argument("--arm-batch", dest="arm_batch", type=int, default=10_000,
                    help="batch of the PUMA 560 rows (float32, forward and forward-mode gradient; 0 = none)")
     p.add_argument("--arm-steps", dest="arm_steps", type=int, default=200,
@@ -240,11 +241,13 @@ def main(argv=None) -> int:
         args.naive_batch, args.c_batch = min(args.naive_batch, 100), min(args.c_batch, 100)
     if args.steps < 1 or args.repeats < 1 or args.cores < 1 or any(b < 1 for b in args.batches):
         p.error("--steps, --repeats, --cores and --batches must be >= 1")
-    if min(args.naive_batch, args.c_batch, args.arm_batch, args.public_batch) < 0:
-        p.error("--naive-batch, --c-batch, --arm-batch and --public-batch must be >= 0 (0 = none)")
-    npb = numpy_baseline(args.numpy_batch, args.steps, args.repeats)
-    np_rate = args.numpy_batch * args.steps / npb["median_s"]
-    print(f"numpy: batch {args.numpy_batch}: {np_rate:.3e} rollout-steps/s", flush=True)
+    if min(args.naive_batch, args.c_batch, args.arm_batch, args.public_batch, args.numpy_batch) < 0:
+        p.error("--naive-batch, --c-batch, --arm-batch, --public-batch and --numpy-batch must be >= 0 (0 = none)")
+    npb, np_rate = {}, None
+    if args.numpy_batch:
+        npb = numpy_baseline(args.numpy_batch, args.steps, args.repeats)
+        np_rate = args.numpy_batch * args.steps / npb["median_s"]
+        print(f"numpy: batch {args.numpy_batch}: {np_rate:.3e} rollout-steps/s", flush=True)
 
     def off_numpy(sample):  # largest relative difference of 64 costs from numpy's, the same rollouts
         return float(np.max(np.abs(np.asarray(sample) / np.asarray(npb["costs_sample"]) - 1)))
@@ -267,7 +270,8 @@ def main(argv=None) -> int:
         row = {**cfg, **r}
         if "median_s" in r:
             row["rollout_steps_per_s"] = b * steps / r["median_s"]
-            row["ratio_to_numpy"] = row["rollout_steps_per_s"] / np_rate
+            if np_rate:
+                row["ratio_to_numpy"] = row["rollout_steps_per_s"] / np_rate
             if arm == "two_link" and presharded and mode in ("forward", "naive") and b >= 8 and b == args.numpy_batch:
                 row["max_rel_diff_to_numpy"] = off_numpy(r["costs_sample"])
             print(f"{arm} {dtype} {mode:12s} batch {b:>7d}{'' if presharded else ' (inputs as given)'}: "
@@ -293,7 +297,7 @@ def main(argv=None) -> int:
                                                                     "rollout_steps_per_s": np_rate},
             "c_probe": cpr}
     save_json(args.out, "bench.json", {"meta": meta, "rows": rows})
-    lines = [f"numpy (batch {args.numpy_batch}): {np_rate:.3e} rollout-steps/s", "",
+    lines = [f"numpy (batch {args.numpy_batch}): {np_rate:.3e} rollout-steps/s" if np_rate else "numpy: not run", "",
              "| arm | inputs | dtype | mode | batch | rollout-steps/s | x numpy | compile (s) | peak RSS (MB) | "
              "cost vs numpy |",
              "| --- | --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
@@ -301,9 +305,10 @@ def main(argv=None) -> int:
     for r in rows:
         if "rollout_steps_per_s" in r:
             diff = f"{r['max_rel_diff_to_numpy']:.1e}" if "max_rel_diff_to_numpy" in r else ""
+            ratio = f"{r['ratio_to_numpy']:.2f}" if "ratio_to_numpy" in r else ""
             lines.append(f"| {r['arm']} | {inputs(r)} | {r['dtype']} | {r['mode']} | {r['batch']} | "
-                         f"{r['rollout_steps_per_s']:.3e} | "
-                         f"{r['ratio_to_numpy']:.2f} | {r['compile_s']:.2f} | {r['peak_rss_mb']:.0f} | {diff} |")
+                         f"{r['rollout_steps_per_s']:.3e} | {ratio} | {r['compile_s']:.2f} | "
+                         f"{r['peak_rss_mb']:.0f} | {diff} |")
         else:
             lines.append(f"| {r['arm']} | {inputs(r)} | {r['dtype']} | {r['mode']} | {r['batch']} | failed | | | | |")
     two = {(r["mode"], r["batch"]): r.get("rollout_steps_per_s") for r in rows

@@ -99,3 +99,21 @@ def test_bench_quick(tmp_path):
         assert probe["max_rel_diff_to_numpy"] < 1e-5 and probe["rollout_steps_per_s"] > 0
     else:
         assert "compiler" in probe["error"]
+
+
+def test_bench_without_numpy_and_bad_batches(tmp_path):
+    from experiments import bench
+
+    with pytest.raises(SystemExit):
+        bench.main(["--numpy-batch", "-1", "--out", str(tmp_path / "bad")])
+    assert not (tmp_path / "bad").exists()
+    # --numpy-batch 0 skips the reference (and its column) instead of dividing by its zero rate
+    assert bench.main(["--steps", "50", "--repeats", "1", "--out", str(tmp_path), "--numpy-batch", "0",
+                       "--batches", "1", "--modes",
+                       "forward", "--dtypes", "float32", "--arm-batch", "0", "--public-batch", "0",
+                       "--naive-batch", "0", "--c-batch", "0"]) == 0
+    out = json.loads((tmp_path / "bench.json").read_text())
+    assert out["meta"]["numpy"]["rollout_steps_per_s"] is None
+    (row,) = out["rows"]
+    assert row["rollout_steps_per_s"] > 0 and "ratio_to_numpy" not in row
+    assert "numpy: not run" in (tmp_path / "bench.md").read_text()
