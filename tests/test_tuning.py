@@ -97,8 +97,36 @@ def test_parametrisation_round_trip():
     np.testing.assert_allclose(from_params(g, prob.space), prob.theta0, rtol=1e-6)
 
 
-def test_resume_gives_the_same_gains_as_an_uninterrupted_run(tmp_path):
+def test_restarts_move_stalled_trailing_starts_near_the_best_one():
+    from tuning.tuner import RESTART_RTOL, restarts
+
+    cfg = TuneConfig(restart_sigma=0.3, seed=7)
+    # five starts over four steps: 0 is the best; 1 has stalled 5 % above it; 2 has stalled within 1 % of it;
+    # 3 trails but still descends; 4 has stalled and trails but restarted after step 3
+    h = {"train_cost": [[2.0, 1.05, 1.0, 3.0, 9.0],
+                        [1.5, 1.05, 1.0, 2.0, 9.0],
+                        [1.2, 1.05 * (1 - RESTART_RTOL / 2), 1.005, 1.5, 9.0],
+                        [1.0, 1.05 * (1 - RESTART_RTOL / 2), 1.005, 1.2, 9.0]],
+         "restarts": [[3, 4]]}
+    thetas = np.arange(15.0).reshape(5, 3)
+    chosen, th = restarts(cfg, h, 4, thetas)
+    assert chosen == [1] and h["restarts"] == [[3, 4], [4, 1]]
+    want = thetas[0] + 0.3 * np.random.default_rng([7, 4]).normal(size=(1, 3))[0]
+    np.testing.assert_allclose(th[1], want)
+    np.testing.assert_array_equal(np.delete(th, 1, 0), np.delete(thetas, 1, 0))  # the others keep their points
+    # nothing stalled and trailing: no restart, nothing recorded
+    h2 = {"train_cost": [[1.0, 2.0], [0.9, 1.5], [0.8, 1.2]]}
+    assert restarts(cfg, h2, 3, thetas[:2]) is None and h2["restarts"] == []
+
+
+def test_resume_gives_the_same_gains_as_an_uninterrupted_run(tmp_path, monkeypatch):
+    from tuning import tuner
+
+    # every start but the best restarts whenever it may, so the resumed run must replay restarts too
+    monkeypatch.setattr(tuner, "RESTART_RTOL", 10.0)
+    monkeypatch.setattr(tuner, "RESTART_TRAIL", -1.0)
     whole = tune(TuneConfig(out=str(tmp_path / "whole"), **SHORT), log=quiet)
+    assert len(whole["history"]["restarts"]) >= 2
     cfg = TuneConfig(out=str(tmp_path / "split"), **SHORT)
     with pytest.raises(Interrupted):
         tune(cfg, log=quiet, stop_after=4)
@@ -108,6 +136,7 @@ def test_resume_gives_the_same_gains_as_an_uninterrupted_run(tmp_path):
     assert any("resuming from iteration 4" in s for s in lines)
     assert resumed["tuned"]["gains"] == whole["tuned"]["gains"]
     assert resumed["history"]["train_cost"] == whole["history"]["train_cost"]
+    assert resumed["history"]["restarts"] == whole["history"]["restarts"]
     # a different configuration in the same folder is refused, not mixed in
     with pytest.raises(ValueError, match="different configuration"):
         tune(TuneConfig(out=str(tmp_path / "split"), **{**SHORT, "lr": 0.3}), log=quiet)

@@ -123,6 +123,7 @@ class TuneConfig:
     spread: float = 0.5  # std of log-gain perturbation of the extra starts when explore = 0
     polish: int = 0  # evaluations of a local CMA-ES from the best gains after the steps (0 = none)
     polish_sigma: float = 0.3  # its initial step, log-gain units
+    restart_sigma: float = 0.3  # lm: a stalled start that trails the best restarts near it, this std away; 0 = never
     seed: int = 0
     train_saturation: str = "hard"  # the saturation model the optimiser sees ("smooth": a differentiable one;
     # "surrogate": the hard values with the smooth derivative)
@@ -238,6 +239,8 @@ class TuneConfig:
         positive("explore_span", upper=SPREAD_MAX * 2)
         integer("polish", 0, MAX_EXPLORE)
         positive("polish_sigma", upper=SPREAD_MAX)
+        if not 0.0 <= self.restart_sigma <= SPREAD_MAX:
+            raise ValueError(f"restart_sigma must be in [0, {SPREAD_MAX}] (got {self.restart_sigma})")
         if 0 < self.explore < self.starts:
             raise ValueError(f"explore must be 0 (no exploration) or at least starts = {self.starts} "
                              f"(got {self.explore})")

@@ -3,7 +3,8 @@
 :func:`tune` runs the whole job: it builds the problem from a
 :class:`~tuning.config.TuneConfig`, chooses the starts (the best of a
 Latin-hypercube sample around the initial gains, :mod:`tuning.lm`), runs the
-optimiser on every start at once, optionally polishes the best point with a
+optimiser on every start at once (restarting Levenberg-Marquardt starts that
+stall in a worse basin near the best one: :func:`restarts`), optionally polishes the best point with a
 local CMA-ES once the steps stall (``polish``), keeps the best gains as judged
 on the hard-saturation model (those meeting the constraints first),
 checkpoints as it goes and resumes from a checkpoint made with the same
@@ -336,7 +337,8 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
         state = {
             "iteration": 0, "thetas": thetas, "opt_state": opt_state, "mode": mode, "timings": timings,
             "history": {"iteration": [], "train_cost": [], "eval_iteration": [0], "eval_cost": [c0.tolist()],
-                        "eval_feasible": [ok0.tolist()], "initial": list(initial), "rollouts": [explored]},
+                        "eval_feasible": [ok0.tolist()], "initial": list(initial), "rollouts": [explored],
+                        "restarts": []},
             "best": pick(None, c0, ok0, to_host(thetas), 0),
             "elapsed": 0.0, "explore_s": explore_s, "stalled_at": None,
         }
@@ -385,6 +387,14 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
             h["eval_cost"].append(c.tolist())
             h.setdefault("eval_feasible", []).append(ok.tolist())
             state["best"] = pick(state["best"], c, ok, to_host(thetas), it)
+        if cfg.restart_sigma and cfg.optimizer == "lm" and it < cfg.iterations and not stop:
+            moved = restarts(cfg, h, it, to_host(thetas))
+            if moved is not None:
+                chosen, th = moved
+                lam = np.array(to_host(opt_state.lam))
+                lam[chosen] = lm.LAM0
+                state["thetas"] = place(jnp.asarray(th, dtype))
+                state["opt_state"] = lm.LMState(place(jnp.asarray(lam, lam.dtype)))
         state["elapsed"] = elapsed0 + time.perf_counter() - t_run
         log(
             f"iter {it:4d}/{cfg.iterations}  train cost {values.min():.4e} (best start)  "
@@ -466,6 +476,47 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     }
     result["_traces"] = (tr_before, tr_after)
     return result
+
+
+def restarts(cfg: TuneConfig, h: dict, it: int, thetas: np.ndarray):
+    """The LM starts to restart after step ``it``, and where: ``(indices, new thetas)``, or None.
+
+    A start restarts when it has stalled (its objective fell by at most
+    RESTART_RTOL of itself over the last ``lm.STALL_STEPS - 1`` steps) while it
+    trails the best start by more than RESTART_TRAIL: the steps it has left
+    would be spent in a basin already worse than the best one.  It restarts at
+    the best start's point plus a normal perturbation of std ``cfg.restart_sigma``
+    (log-gain units), so its steps search the neighbouring basins of the best
+    one, which on the hard-saturation cost are split by creases that the steps
+    cannot cross.  The best start itself is never moved, and a start restarted
+    less than ``lm.STALL_STEPS`` steps ago is left to descend.  Decided from the
+    history alone (the random numbers from ``(cfg.seed, it)``), so a resumed run
+    restarts the same starts at the same points.  Records ``[it, start]`` in
+    ``h["restarts"]``.
+    """
+    tc = np.asarray(h["train_cost"], float)
+    tc = np.where(np.isfinite(tc), tc, np.inf)
+    last = np.zeros(tc.shape[1], int)  # the step after which each start last restarted (0: never)
+    for i, j in h.setdefault("restarts", []):
+        last[j] = i
+    k = lm.STALL_STEPS - 1
+    cur = tc[-1]
+    best = int(np.argmin(cur))
+    chosen = [j for j in range(tc.shape[1])
+              if j != best and it - last[j] > k and len(tc) > k
+              and tc[-1 - k, j] - cur[j] <= RESTART_RTOL * abs(tc[-1 - k, j])
+              and cur[j] > (1 + RESTART_TRAIL) * cur[best]]
+    if not chosen:
+        return None
+    rng = np.random.default_rng([cfg.seed, it])
+    th = np.array(thetas, float)
+    th[chosen] = th[best] + cfg.restart_sigma * rng.normal(size=(len(chosen), th.shape[1]))
+    h["restarts"] += [[it, j] for j in chosen]
+    return chosen, th
+
+
+RESTART_RTOL = 1e-3  # a start has stalled when its objective fell by at most this share over STALL_STEPS - 1 steps
+RESTART_TRAIL = 0.01  # and trails when it is more than this share above the best start's
 
 
 def versions() -> dict:
