@@ -6,7 +6,8 @@ aggregate cost plus the margin penalty; for the one-loop problems, the cost
 plus the penalty that keeps the sampled loop stable), inside the box theta0 +-
 3 (a factor of 20 either way, or wider: below) for the baselines.  The tuner (exploration,
 then Levenberg-Marquardt; with ``--polish N``, Levenberg-Marquardt until it stalls and
-then a local CMA-ES of N evaluations from its best point; ``train_saturation = "hard"``,
+then a local CMA-ES of N evaluations from its best point; with ``--restart-sigma S``, restarts of
+stalled starts near the best one; ``train_saturation = "hard"``,
 so it sees this very function, or with ``--train-saturation surrogate`` the same values
 with the smooth clip's derivative) runs with seeds 0, 1, 2 (``--seeds N``: 0 .. N-1); each baseline gets, seed for seed, the
 tuner's number of evaluations (a forward-mode value and Jacobian counts 1 + P,
@@ -66,9 +67,9 @@ def _median(xs):
 
 
 def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log, polish: int = 0,
-                train_saturation: str = "hard", seeds=SEEDS):
+                train_saturation: str = "hard", seeds=SEEDS, restart_sigma: float = 0.0):
     seeds = tuple(seeds)[:1] if quick else tuple(seeds)
-    base = dict(HARD, polish=polish, train_saturation=train_saturation)
+    base = dict(HARD, polish=polish, train_saturation=train_saturation, restart_sigma=restart_sigma)
     if quick:
         base.update(horizon=1.0, iterations=3, starts=2, explore=8)
     cfg0 = TuneConfig(**{**base, **overrides, "out": f"{scratch}/{name}"})
@@ -185,6 +186,9 @@ def main(argv=None) -> int:
     p.add_argument("--train-saturation", dest="train_saturation", choices=("hard", "surrogate"), default="hard",
                    help="the saturation model the tuner's derivatives see (its values, and everything judged, "
                         "are the hard clip's either way: the objective is the same function)")
+    p.add_argument("--restart-sigma", dest="restart_sigma", type=float, default=0.0,
+                   help="the tuner's --restart-sigma (restarts of stalled starts that trail the best one; 0 = none, "
+                        "the tuner's default)")
     p.add_argument("--seeds", type=int, default=len(SEEDS),
                    help="seeds 0 .. N-1 for the tuner and for every baseline (medians over them); 1 to 50")
     args = p.parse_args(argv)
@@ -192,9 +196,11 @@ def main(argv=None) -> int:
         p.error(f"--polish must be >= 0 (got {args.polish})")
     if not 1 <= args.seeds <= 50:
         p.error(f"--seeds must be in [1, 50] (got {args.seeds})")
+    if not 0.0 <= args.restart_sigma <= 5.0:
+        p.error(f"--restart-sigma must be in [0, 5] (got {args.restart_sigma})")
     with tempfile.TemporaryDirectory() as scratch:  # the tuner's own checkpoints and files
         results = [run_problem(n, PROBLEMS[n], args.quick, scratch, print, args.polish, args.train_saturation,
-                               range(args.seeds)) for n in args.problems]
+                               range(args.seeds), args.restart_sigma) for n in args.problems]
     plot(results, args.out)
     save_json(args.out, "results.json", results)
     return report(args.out, "table.md", table(results).rstrip("\n").split("\n"))

@@ -125,9 +125,9 @@ def test_resume_gives_the_same_gains_as_an_uninterrupted_run(tmp_path, monkeypat
     # every start but the best restarts whenever it may, so the resumed run must replay restarts too
     monkeypatch.setattr(tuner, "RESTART_RTOL", 10.0)
     monkeypatch.setattr(tuner, "RESTART_TRAIL", -1.0)
-    whole = tune(TuneConfig(out=str(tmp_path / "whole"), **SHORT), log=quiet)
+    whole = tune(TuneConfig(out=str(tmp_path / "whole"), restart_sigma=0.3, **SHORT), log=quiet)
     assert len(whole["history"]["restarts"]) >= 2
-    cfg = TuneConfig(out=str(tmp_path / "split"), **SHORT)
+    cfg = TuneConfig(out=str(tmp_path / "split"), restart_sigma=0.3, **SHORT)
     with pytest.raises(Interrupted):
         tune(cfg, log=quiet, stop_after=4)
     assert os.path.exists(tmp_path / "split" / "checkpoint.npz")
@@ -139,7 +139,7 @@ def test_resume_gives_the_same_gains_as_an_uninterrupted_run(tmp_path, monkeypat
     assert resumed["history"]["restarts"] == whole["history"]["restarts"]
     # a different configuration in the same folder is refused, not mixed in
     with pytest.raises(ValueError, match="different configuration"):
-        tune(TuneConfig(out=str(tmp_path / "split"), **{**SHORT, "lr": 0.3}), log=quiet)
+        tune(TuneConfig(out=str(tmp_path / "split"), restart_sigma=0.3, **{**SHORT, "lr": 0.3}), log=quiet)
 
 
 def test_cli_writes_json_plots_and_a_repeatable_config(tmp_path, capsys):

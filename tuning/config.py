@@ -123,7 +123,7 @@ class TuneConfig:
     spread: float = 0.5  # std of log-gain perturbation of the extra starts when explore = 0
     polish: int = 0  # evaluations of a local CMA-ES from the best gains after the steps (0 = none)
     polish_sigma: float = 0.3  # its initial step, log-gain units
-    restart_sigma: float = 0.3  # lm: a stalled start that trails the best restarts near it, this std away; 0 = never
+    restart_sigma: float = 0.0  # lm: a stalled start that trails the best restarts near it, this std away; 0 = never
     seed: int = 0
     train_saturation: str = "hard"  # the saturation model the optimiser sees ("smooth": a differentiable one;
     # "surrogate": the hard values with the smooth derivative)

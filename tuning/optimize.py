@@ -160,7 +160,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"its initial step, log-gain units (default {d.polish_sigma:g})")
     g.add_argument("--restart-sigma", dest="restart_sigma", type=float,
                    help=f"lm: a start that has stalled more than 1 %% above the best one restarts at the best "
-                        f"point plus a log-normal perturbation of this std; 0 = never (default {d.restart_sigma:g})")
+                        f"point plus a normal perturbation of this std in log-gain units; 0 = never "
+                        f"(default {d.restart_sigma:g})")
     g.add_argument("--seed", type=int, help=f"random seed of the starts, restarts and polishing (default {d.seed})")
     g.add_argument("--train-saturation", dest="train_saturation", choices=SATURATION_MODELS,
                    help=f"saturation model the gradients see; results always use hard clipping (default {d.train_saturation})")

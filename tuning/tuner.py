@@ -3,8 +3,8 @@
 :func:`tune` runs the whole job: it builds the problem from a
 :class:`~tuning.config.TuneConfig`, chooses the starts (the best of a
 Latin-hypercube sample around the initial gains, :mod:`tuning.lm`), runs the
-optimiser on every start at once (restarting Levenberg-Marquardt starts that
-stall in a worse basin near the best one: :func:`restarts`), optionally polishes the best point with a
+optimiser on every start at once (optionally restarting Levenberg-Marquardt starts
+that stall in a worse basin near the best one: :func:`restarts`), optionally polishes the best point with a
 local CMA-ES once the steps stall (``polish``), keeps the best gains as judged
 on the hard-saturation model (those meeting the constraints first),
 checkpoints as it goes and resumes from a checkpoint made with the same
