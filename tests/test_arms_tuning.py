@@ -72,6 +72,7 @@ def test_cli_refuses_a_bad_arm_before_compiling(capsys, tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.slow
 def test_a_urdf_of_the_books_arm_gives_the_books_objective(tmp_path):
     """The tuner's objective through a URDF file of the book's arm (the general algorithm) equals the
     objective through the two-link closed form, scenario set and margins included."""
@@ -90,6 +91,7 @@ def test_a_urdf_of_the_books_arm_gives_the_books_objective(tmp_path):
     np.testing.assert_allclose(urdf.space.J, [5.0, 1.0], rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_puma_pid_gains_tuned_from_one_command(tmp_path, capsys):
     """The PUMA 560 from the command line: per-joint PID gains for 6 joints, margins met in every
     scenario, the set cost below the initial gains'."""

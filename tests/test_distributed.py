@@ -28,6 +28,7 @@ def _run(args, env, timeout=300):
     return r
 
 
+@pytest.mark.slow
 def test_two_processes_give_exactly_the_result_of_one(tmp_path):
     two, one, alone = tmp_path / "two.npz", tmp_path / "one.npz", tmp_path / "alone.npz"
     _run([sys.executable, "-m", "jaxarm.distributed", "--processes", "2", "--cores", "2", "--",
@@ -43,6 +44,7 @@ def test_two_processes_give_exactly_the_result_of_one(tmp_path):
             np.testing.assert_allclose(a[k], c[k], rtol=1e-12, atol=1e-300, err_msg=k)
 
 
+@pytest.mark.slow
 def test_a_sweep_runs_over_two_processes_and_process_0_writes_it(tmp_path):
     """experiments.gain_grids --quick launched as two processes: the same grids as one process."""
     out2, out1 = tmp_path / "two", tmp_path / "one"
@@ -93,6 +95,7 @@ def test_launcher_reports_a_failing_process():
         distributed.launch(["true"], processes=0)
 
 
+@pytest.mark.slow
 def test_the_tuner_over_two_processes_is_the_tuner_on_one(tmp_path):
     """python -m tuning.optimize launched as two processes: the same search, step for step, as one process
     with the same two devices; process 0 alone writes the folder."""

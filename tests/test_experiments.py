@@ -21,6 +21,7 @@ def run(module, tmp_path, *extra):
     return {p.name for p in tmp_path.iterdir()}
 
 
+@pytest.mark.slow
 def test_example_3_4_4(tmp_path):
     files = run(example_3_4_4, tmp_path)
     assert {"claims.md", "results.json", "fig_3_4_13_pd_errors.png", "fig_3_4_16_pid_sat_error.png"} <= files
@@ -29,6 +30,7 @@ def test_example_3_4_4(tmp_path):
     assert len(claims) == 8 and all(c["verdict"].split(":")[0] in ("agrees", "partly", "disagrees") for c in claims)
 
 
+@pytest.mark.slow
 def test_gain_grids(tmp_path):
     files = run(gain_grids, tmp_path)
     assert {"pd_grid_heatmaps.png", "pid_grid_heatmaps.png", "pid_stability_slices.png", "results.json"} <= files
@@ -37,22 +39,26 @@ def test_gain_grids(tmp_path):
     assert res["pid_stability"]["linear_agrees_with_routh"] > 0.9
 
 
+@pytest.mark.slow
 def test_theorem_3_4_2(tmp_path):
     files = run(theorem_3_4_2, tmp_path)
     assert {"theorem_3_4_2.png", "results.json", "table.md"} <= files
 
 
+@pytest.mark.slow
 def test_steady_state(tmp_path):
     run(steady_state, tmp_path)
     res = json.loads((tmp_path / "results.json").read_text())
     assert all(r["within_bound"] for r in res.values())
 
 
+@pytest.mark.slow
 def test_digital_control(tmp_path):
     files = run(digital_control, tmp_path)
     assert {"digital_computed_torque.png", "digital_pid_antiwindup.png", "results.json"} <= files
 
 
+@pytest.mark.slow
 def test_real_loop(tmp_path):
     files = run(real_loop, tmp_path)
     assert {"torque_zoom.png", "table.md", "results.json"} <= files

@@ -213,6 +213,7 @@ def test_ctrl_c_at_start_up_exits_130_and_writes_nothing(tmp_path):
     assert not out.exists() or not [f for f in os.listdir(out) if f != ".lock"]
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_the_run_exits_130_with_a_resume_hint_and_no_debris(tmp_path):
     out = tmp_path / "run"
     p = _spawn(out, "--horizon", "0.5", "--iterations", "100000", "--starts", "2", "--scenario-set", "nominal",

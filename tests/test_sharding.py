@@ -7,6 +7,7 @@ import sys
 import textwrap
 
 import numpy as np
+import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -81,6 +82,7 @@ def test_the_installed_jaxlib_runs_with_the_cpu_flags():
     assert all(f in run.stdout for f in CPU_FLAGS), run.stdout
 
 
+@pytest.mark.slow
 def test_cpu_code_generation_flags_do_not_change_results():
     def run(mode):
         env = dict(os.environ, JAX_PLATFORMS="cpu", JAXARM_XLA_FLAGS="0" if mode == "default" else "1")
@@ -94,6 +96,7 @@ def test_cpu_code_generation_flags_do_not_change_results():
     np.testing.assert_allclose(run("tuned"), run("default"), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_two_device_sweep_equals_single_device():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
     out = subprocess.run([sys.executable, "-c", SCRIPT], cwd=ROOT, env=env, capture_output=True, text=True,
