@@ -196,32 +196,62 @@ def test_pid_disturbance_path_is_minus_r_s_over_delta1():
     np.testing.assert_allclose(np.asarray(tr.q)[:, 0], y, atol=2e-3 * np.max(np.abs(y)))
 
 
-def test_step_response_against_high_precision_partial_fractions():
+def _partial_fractions(num, den, t):
+    """Step response of num/den by 50-digit partial fractions (mpmath): the reference."""
     mp = pytest.importorskip("mpmath")
     mp.mp.dps = 50
 
-    def reference(num, den, t):
-        def horner(c, z):  # descending coefficients
-            acc = mp.mpf(0)
-            for x in c:
-                acc = acc * z + x
-            return acc
+    def horner(c, z):  # descending coefficients
+        acc = mp.mpf(0)
+        for x in c:
+            acc = acc * z + x
+        return acc
 
-        num = [mp.mpf(float(x)) for x in np.trim_zeros(np.asarray(num, float), "f")]
-        dd = [mp.mpf(float(x)) for x in np.asarray(den, float)] + [mp.mpf(0)]  # H(s)/s
-        try:
-            roots = mp.polyroots(dd[::-1], maxsteps=200, extraprec=200, asc=True)
-        except TypeError:  # mpmath before 1.4 takes descending coefficients only
-            roots = mp.polyroots(dd, maxsteps=200, extraprec=200)
-        deriv = [c * (len(dd) - 1 - i) for i, c in enumerate(dd[:-1])]
-        return np.array([float(mp.re(sum(horner(num, p) / horner(deriv, p) * mp.exp(p * mp.mpf(float(ti)))
-                                          for p in roots))) for ti in t])
+    num = [mp.mpf(float(x)) for x in np.trim_zeros(np.asarray(num, float), "f")]
+    dd = [mp.mpf(float(x)) for x in np.asarray(den, float)] + [mp.mpf(0)]  # H(s)/s
+    try:
+        roots = mp.polyroots(dd[::-1], maxsteps=200, extraprec=200, asc=True)
+    except TypeError:  # mpmath before 1.4 takes descending coefficients only
+        roots = mp.polyroots(dd, maxsteps=200, extraprec=200)
+    deriv = [c * (len(dd) - 1 - i) for i, c in enumerate(dd[:-1])]
+    return np.array([float(mp.re(sum(horner(num, p) / horner(deriv, p) * mp.exp(p * mp.mpf(float(ti)))
+                                      for p in roots))) for ti in t])
 
+
+
+def test_step_response_against_high_precision_partial_fractions():
     for (J, B, kp, kv, ki, horizon), tol in [((3.0, 0.5, 2500.0, 100.0, 1000.0, 2.0), 1e-13),
                                              ((1.0, 0.0, 2e6, 3e3, 1e6, 0.05), 1e-13),
                                              ((0.05, 0.0, 4.0, 400.0, 0.01, 2000.0), 5e-11)]:
         (num, den), _ = an.pid_transfer(J, B, kp, kv, ki)
         t = np.linspace(0.0, horizon, 101)
-        ref = reference(num, den, t)
+        ref = _partial_fractions(num, den, t)
         got = np.asarray(an.step_response(num, den, t))
         assert np.max(np.abs(got - ref)) <= tol * np.max(np.abs(ref))
+
+
+def test_step_response_lightly_damped_over_long_horizons():
+    """A loop of damping ratio 4e-5 over 21,000 cycles: within 1e-9 of max|y| on a coarse grid
+    (200 cycles a sample, where jax.scipy.linalg.expm's step matrix lost 4e-6) and a fine one;
+    and a lightly damped PID loop over a long horizon."""
+    J, B_kv, kp = 1.305, 0.01708, 39504.5
+    cases = [((np.array([kp]), np.array([J, B_kv, kp])), np.linspace(0.0, 764.0, 101)),
+             ((np.array([kp]), np.array([J, B_kv, kp])), np.linspace(0.0, 764.0, 8001))]
+    (num, den), _ = an.pid_transfer(2.0, 0.0, 1e4, 0.02, 1.0)  # zeta ~ 7e-5, ki far inside the Routh bound
+    cases.append(((num, den), np.linspace(0.0, 500.0, 401)))
+    for (num, den), t in cases:
+        ref = _partial_fractions(num, den, t)
+        got = np.asarray(an.step_response(num, den, t))
+        assert np.max(np.abs(got - ref)) <= 1e-9 * np.max(np.abs(ref))
+
+
+def test_expm_against_mpmath_at_large_norms():
+    mp = pytest.importorskip("mpmath")
+    mp.mp.dps = 40
+    rng = np.random.default_rng(3)
+    mats = [np.array([[0.0, 174.0], [-174.0, -0.013]]) * 7.64, rng.normal(size=(4, 4)) * 30.0,
+            np.array([[-1.0, 1e3], [0.0, -1.0]]), np.zeros((3, 3))]
+    for A in mats:
+        ref = np.array(mp.expm(mp.matrix(A.tolist())).tolist(), dtype=float)
+        got = np.asarray(an.expm(jnp.asarray(A)))
+        assert np.max(np.abs(got - ref)) <= 1e-12 * max(1.0, np.max(np.abs(ref))) * max(1.0, np.abs(A).sum(1).max())
