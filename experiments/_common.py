@@ -39,6 +39,9 @@ def parser(name: str, doc: str) -> Parser:
     from jaxarm.parallel import use_host_cores
 
     use_host_cores()  # before JAX starts: one CPU device per core, batches are split over them
+    from jaxarm import cache
+
+    cache.enable()  # JAX's persistent compilation cache (JAXARM_CACHE=0: off)
     p = Parser(prog=f"python -m experiments.{name}", description=doc,
                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--out", default=os.path.join(ROOT, name), help="output folder")

@@ -15,6 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 
 
+from jaxarm.linalg import expm, host_radius, lu_solve, power_radius  # noqa: F401  (public here too)
+
+
 def _stack(*coeffs):
     return jnp.stack(jnp.broadcast_arrays(*[jnp.asarray(c, dtype=jnp.result_type(float, *coeffs)) for c in coeffs]),
                      axis=-1)
@@ -151,29 +154,6 @@ def frequency_response(num, den, omega):
     return horner(jnp.asarray(num)) / horner(jnp.asarray(den))
 
 
-def expm(M, degree: int = 24, target: float = 2.0):
-    """Matrix exponential by scaling and squaring with a Taylor polynomial, accurate for large norms.
-
-    M / 2^s with s the smallest power that brings ||M||_inf to at most ``target``,
-    the degree-``degree`` Taylor polynomial there (truncation error below 2^25/25!,
-    1e-18), then s squarings: few squarings, since their rounding is what grows
-    with the norm.  ``jax.scipy.linalg.expm`` loses far more on a lightly damped
-    rotation of large angle (1e-6 at ||M|| ~ 1,300, against below 1e-12 here; tested
-    against mpmath).
-    """
-    M = jnp.asarray(M)
-    n = M.shape[-1]
-    norm = jnp.max(jnp.sum(jnp.abs(M), -1))
-    tiny = jnp.finfo(M.dtype).tiny
-    s = jnp.maximum(0.0, jnp.ceil(jnp.log2(jnp.maximum(norm, tiny) / target))).astype(jnp.int32)
-    X = M / 2.0 ** s.astype(M.dtype)
-    eye = jnp.eye(n, dtype=M.dtype)
-    E = eye
-    for k in range(degree, 0, -1):  # Horner: I + X (I + X/2 (I + X/3 (...)))
-        E = eye + X @ E / k
-    return jax.lax.fori_loop(0, s, lambda _, E: E @ E, E)
-
-
 def step_response(num, den, t):
     """Unit-step response of num/den (strictly proper or proper) on the uniform grid t (t[0] = 0).
 
@@ -266,10 +246,10 @@ def zoh_arm(M, B, T):
     """
     M, B = jnp.asarray(M), jnp.asarray(B)
     n = M.shape[-1]
-    Minv = jnp.linalg.inv(M)
+    Minv = lu_solve(M, jnp.eye(n, dtype=M.dtype))  # no LAPACK call (jaxarm.linalg)
     z, eye = jnp.zeros((n, n), M.dtype), jnp.eye(n, dtype=M.dtype)
     aug = jnp.block([[z, eye, z], [z, -Minv @ B, Minv], [z, z, z]])
-    E = jax.scipy.linalg.expm(aug * T)
+    E = expm(aug * T)
     return E[: 2 * n, : 2 * n], E[: 2 * n, 2 * n:]
 
 
@@ -343,39 +323,19 @@ def sampled_loop_matrix(J, B, kp, kv, ki, T, *, delay=0, velocity="measured", ra
                        integral=integral, line=line)
 
 
-def _rho(A):
-    return jnp.max(jnp.abs(jnp.linalg.eigvals(A)))
-
-
-def power_radius(A, squarings: int = 24):
-    """Spectral radius as lim ||A^N||^(1/N), N = 2^squarings, by normalised repeated squaring.
-
-    Matrix products only (no eigensolver call), so it runs wherever XLA runs,
-    inside sharded computations too, and is smooth to differentiate.  With
-    s_k = ||A_k||_F, A_{k+1} = (A_k / s_k)^2: log rho ~ sum_k 2^-k log s_k; the
-    bias is the transient factor C^(1/N) of a non-normal A (about 1e-6 relative
-    for N = 2^24 and C up to 1e7, e.g. a Jordan block's N^(m-1)).
-    """
-    def body(k, carry):
-        A, log_r = carry
-        s = jnp.sqrt(jnp.sum(A * A, axis=(-2, -1)))
-        s = jnp.where(s > 0, s, 1.0)
-        A = A / s[..., None, None]
-        return A @ A, log_r + jnp.log(s) * 2.0 ** (-k.astype(A.dtype))
-
-    _, log_r = jax.lax.fori_loop(0, squarings + 1, body, (A, jnp.zeros(A.shape[:-2], A.dtype)))
-    return jnp.exp(log_r)
-
-
 def spectral_radius(J, B, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pole=0.0, integral=True):
-    """max |eig| of the sampled joint loop (< 1: stable), vectorised over broadcast J, B, gains, T."""
+    """max |eig| of the sampled joint loop (< 1: stable), vectorised over broadcast J, B, gains, T.
+
+    A numpy array: the loop matrices are built by JAX, their eigenvalues found on the
+    host (:func:`host_radius`), so this is not traceable; :func:`power_radius` is the
+    differentiable radius."""
     _check_loop(delay, velocity)
 
     def one(J, B, kp, kv, ki, T, p):
-        return _rho(sampled_loop_matrix(J, B, kp, kv, ki, T, delay=delay, velocity=velocity, rate_pole=p,
-                                        integral=integral))
+        return sampled_loop_matrix(J, B, kp, kv, ki, T, delay=delay, velocity=velocity, rate_pole=p,
+                                   integral=integral)
 
-    return jnp.vectorize(one)(J, B, kp, kv, ki, T, rate_pole)
+    return host_radius(jnp.vectorize(one, signature="(),(),(),(),(),(),()->(k,k)")(J, B, kp, kv, ki, T, rate_pole))
 
 
 GAIN_GRID = (1e-3, 1e3, 121)  # log-spaced factors searched for the gain margins (1 is a grid point)
@@ -409,47 +369,65 @@ def sampled_margins(J, B, kp, kv, ki, T, *, delay=0, velocity="measured", rate_p
     return {k: o.reshape(shape) for k, o in zip(MARGIN_KEYS, out)}
 
 
-@functools.partial(jax.jit, static_argnames=("delay", "velocity", "integral", "max_extra_delay", "bisections"))
+@functools.partial(jax.jit, static_argnames=("delay", "velocity", "integral", "line"))
+def _closed_loops(Ad, Bd, kp, kv, ki, T, rate_pole, factors, delays, *, delay, velocity, integral, line):
+    """:func:`loop_matrix` of loops batched along axis 0 of every argument, each at the gain factors
+    ``factors[i]`` (axis 1) and, where ``line`` is given, the delays ``delays[i]`` (same axis)."""
+    def one(Ad, Bd, kp, kv, ki, T, p, gs, ds):
+        def at(g, d):
+            return loop_matrix(Ad, Bd, g * kp, g * kv, g * ki, T, delay=delay if line is None else d,
+                               velocity=velocity, rate_pole=p, integral=integral, line=line)
+
+        return jax.vmap(at)(gs, ds)
+
+    return jax.vmap(one)(Ad, Bd, kp, kv, ki, T, rate_pole, factors, delays)
+
+
 def _margins(Ad, Bd, kp, kv, ki, T, rate_pole, *, delay, velocity, integral, max_extra_delay, bisections):
-    """:data:`MARGIN_KEYS` of loops batched along the first axis of every argument."""
+    """:data:`MARGIN_KEYS` of loops batched along the first axis of every argument (numpy arrays).
+
+    The closed-loop matrices come from one compiled program per shape (:func:`_closed_loops`), their
+    radii from the host (:func:`host_radius`): the gain grid, then the three log-bisections (upper
+    and lower gain margin, or the stable factor of an unstable loop) side by side, then the delays."""
     lo, hi, num = GAIN_GRID
     centre = num // 2
+    P = Ad.shape[0]
+    dtype = Ad.dtype
+    loops = functools.partial(_closed_loops, Ad, Bd, kp, kv, ki, T, rate_pole, delay=delay, velocity=velocity,
+                              integral=integral)
+    no_delays = lambda shape: jnp.zeros(shape, jnp.int32)  # noqa: E731
 
-    def one(Ad, Bd, kp, kv, ki, T, p):
-        def rho(g):
-            return _rho(loop_matrix(Ad, Bd, g * kp, g * kv, g * ki, T, delay=delay, velocity=velocity,
-                                    rate_pole=p, integral=integral))
+    def radius(factors):
+        factors = np.asarray(factors)
+        return host_radius(loops(jnp.asarray(factors, dtype), no_delays(factors.shape), line=None))
 
-        def bisect(a, b, stable_at_a):
-            """log-bisection between factors a and b (stability differs) for the switch point."""
-            def body(_, ab):
-                a, b = ab
-                mid = jnp.sqrt(a * b)
-                same = (rho(mid) < 1) == stable_at_a
-                return jnp.where(same, mid, a), jnp.where(same, b, mid)
-
-            a, b = jax.lax.fori_loop(0, bisections, body, (a, b))
-            return jnp.sqrt(a * b)
-
-        g = jnp.logspace(np.log10(lo), np.log10(hi), num, dtype=Ad.dtype)
-        stable = jax.vmap(lambda gi: rho(gi) < 1)(g)
-        idx = jnp.arange(num)
-        nominal = stable[centre]
-        up = jnp.min(jnp.where((idx > centre) & ~stable, idx, num))  # first unstable factor above 1
-        down = jnp.max(jnp.where((idx < centre) & ~stable, idx, -1))  # last unstable factor below 1
-        back = jnp.max(jnp.where((idx < centre) & stable, idx, -1))  # unstable nominal: last stable below 1
-        at = lambda i: g[jnp.clip(i, 0, num - 1)]
-        gm_stable = jnp.where(up < num, bisect(at(up - 1), at(up), True), jnp.inf)
-        lgm = jnp.where(down >= 0, bisect(at(down), at(down + 1), False), 0.0)
-        gm_unstable = jnp.where(back >= 0, bisect(at(back), at(back + 1), True), 0.0)
-        # one matrix size for every extra delay: a line of delay + max_extra_delay taps
-        ok = jax.vmap(lambda j: _rho(loop_matrix(
-            Ad, Bd, kp, kv, ki, T, delay=delay + j, velocity=velocity, rate_pole=p, integral=integral,
-            line=delay + max_extra_delay)) < 1)(jnp.arange(max_extra_delay + 1))
-        dm = jnp.where(nominal, jnp.sum(jnp.cumprod(ok)) - 1, -1)
-        return rho(1.0), jnp.where(nominal, gm_stable, gm_unstable), jnp.where(nominal, lgm, 0.0), dm
-
-    return jax.vmap(one)(Ad, Bd, kp, kv, ki, T, rate_pole)
+    g = np.logspace(np.log10(lo), np.log10(hi), num)
+    g[centre] = 1.0
+    rho_grid = radius(np.broadcast_to(g, (P, num)))
+    stable = rho_grid < 1
+    idx = np.arange(num)
+    nominal = stable[:, centre]
+    up = np.min(np.where((idx > centre) & ~stable, idx, num), axis=1)  # first unstable factor above 1
+    down = np.max(np.where((idx < centre) & ~stable, idx, -1), axis=1)  # last unstable factor below 1
+    back = np.max(np.where((idx < centre) & stable, idx, -1), axis=1)  # unstable nominal: last stable below 1
+    at = lambda i: g[np.clip(i, 0, num - 1)]  # noqa: E731
+    a = np.stack([at(up - 1), at(down), at(back)], axis=1)  # (P, 3): stability differs between a and b
+    b = np.stack([at(up), at(down + 1), at(back + 1)], axis=1)
+    stable_at_a = np.array([True, False, True])
+    for _ in range(bisections):
+        mid = np.sqrt(a * b)
+        same = (radius(mid) < 1) == stable_at_a
+        a, b = np.where(same, mid, a), np.where(same, b, mid)
+    switch = np.sqrt(a * b)
+    gm_stable = np.where(up < num, switch[:, 0], np.inf)
+    lgm = np.where(down >= 0, switch[:, 1], 0.0)
+    gm_unstable = np.where(back >= 0, switch[:, 2], 0.0)
+    # one matrix size for every extra delay: a line of delay + max_extra_delay taps
+    js = np.broadcast_to(np.arange(max_extra_delay + 1), (P, max_extra_delay + 1))
+    ok = host_radius(loops(jnp.ones(js.shape, dtype), jnp.asarray(delay + js, jnp.int32),
+                           line=delay + max_extra_delay)) < 1
+    dm = np.where(nominal, np.sum(np.cumprod(ok, axis=1), axis=1) - 1, -1)
+    return (rho_grid[:, centre], np.where(nominal, gm_stable, gm_unstable), np.where(nominal, lgm, 0.0), dm)
 
 
 @functools.partial(jax.jit, static_argnames="bisections")
@@ -654,17 +632,24 @@ def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 
                  velocity=sensor.velocity, integral=lin.integral, max_extra_delay=int(max_extra_delay), bisections=40)
     d = dict(zip(MARGIN_KEYS, d))
     # continuous counterpart: each joint's gains on every mode's inertia (exact for equal gains)
-    lam = jnp.linalg.eigvals(lin.M).real.reshape(-1, 1)  # (P n, 1) modal inertias
-    c = continuous_margins(lam, jnp.broadcast_to(lin.B, (lam.shape[0], n)), kp, kv, ki)
-    lo, hi = inertia_range(sim.plant, lin.qs) if lin.kind == "independent" else (jnp.ones(n), jnp.ones(n))
+    # the modal inertias: eigenvalues of b^-1 M(q) (similar to b^-1/2 M b^-1/2, so real), on the host
+    M = np.asarray(lin.M, np.float64)
+    lam = np.sort(np.linalg.eigvals(M).real, axis=-1)  # (P, n)
+    c = continuous_margins(jnp.asarray(lam.reshape(-1, 1), lin.Ad.dtype),
+                           jnp.broadcast_to(lin.B, (lam.size, n)), kp, kv, ki)
+    if lin.kind == "independent":  # inertia_range's (J_low, J_high), from the same matrices
+        lo = np.full(n, lam.min())
+        hi = np.max(np.diagonal(M, axis1=-2, axis2=-1), axis=0)
+    else:
+        lo, hi = np.ones(n), np.ones(n)
     return {
         "J_low": lo, "J_high": hi,
-        "spectral_radius": jnp.max(d["spectral_radius"]),
-        "gain_margin": jnp.min(d["gain_margin"]),
-        "lower_gain_margin": jnp.max(d["lower_gain_margin"]),
-        "delay_margin": jnp.min(d["delay_margin"]),
-        "phase_margin_deg": jnp.min(c["phase_margin_deg"], 0),
-        "delay_margin_s": jnp.min(c["delay_margin_s"], 0),
+        "spectral_radius": np.max(d["spectral_radius"]),
+        "gain_margin": np.min(d["gain_margin"]),
+        "lower_gain_margin": np.max(d["lower_gain_margin"]),
+        "delay_margin": np.min(d["delay_margin"]),
+        "phase_margin_deg": np.min(c["phase_margin_deg"], 0),
+        "delay_margin_s": np.min(c["delay_margin_s"], 0),
     }
 
 

@@ -44,6 +44,7 @@ import numpy as np
 
 from jaxarm._pytree import check_finite, check_positive, check_shape, is_concrete, pytree_dataclass
 from jaxarm.arm import RigidArm
+from jaxarm.linalg import cholesky_solve  # noqa: F401  (jaxarm.chain.cholesky_solve, as before)
 from jaxarm.trig import sincos
 
 JOINT_TYPES = ("revolute", "prismatic")
@@ -285,28 +286,6 @@ class SerialArm(RigidArm):
         """A sampled estimate of max |G_i(q)| (the exact bound of Table 2.3-1 has no closed form here)."""
         qs = jax.random.uniform(jax.random.PRNGKey(seed), (samples, self.n_joints), minval=-math.pi, maxval=math.pi)
         return jnp.max(jnp.abs(jax.vmap(self.gravity)(qs)), axis=0)
-
-
-def cholesky_solve(A, b):
-    """x = A^-1 b for a symmetric positive definite (n, n) ``A`` by A = L L^T, unrolled entry by entry.
-
-    For the small n of an arm this is a few dozen multiply-adds that vectorise over a
-    batch, where a LAPACK call per matrix would not."""
-    n = A.shape[0]
-    L = [[None] * n for _ in range(n)]
-    inv = [None] * n
-    for j in range(n):
-        d = jnp.sqrt(A[j, j] - sum((L[j][k] ** 2 for k in range(j)), 0.0))
-        L[j][j], inv[j] = d, 1.0 / d
-        for i in range(j + 1, n):
-            L[i][j] = (A[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), 0.0)) * inv[j]
-    y = [None] * n
-    for i in range(n):
-        y[i] = (b[i] - sum((L[i][k] * y[k] for k in range(i)), 0.0)) * inv[i]
-    x = [None] * n
-    for i in reversed(range(n)):
-        x[i] = (y[i] - sum((L[k][i] * x[k] for k in range(i + 1, n)), 0.0)) * inv[i]
-    return jnp.stack(x)
 
 
 def add_payload(arm: SerialArm, mass, com=(0.0, 0.0, 0.0), inertia=None) -> SerialArm:

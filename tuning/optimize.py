@@ -302,7 +302,9 @@ def main(argv=None) -> int:
         from jaxarm.parallel import use_host_cores
 
         use_host_cores()  # one CPU device per core: the starts run in parallel
-        from jaxarm import distributed
+        from jaxarm import cache, distributed
+
+        cache.enable()  # a second run of the same problem loads its programs instead of compiling them
 
         try:  # several processes (JAX_COORDINATOR_ADDRESS ... or --distributed): join them first
             distributed.initialize(cluster=flags.distributed)

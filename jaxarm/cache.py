@@ -1,0 +1,89 @@
+"""JAX's persistent compilation cache, for the command-line tools and the experiments.
+
+A second run of the same problem loads its compiled programs from disk instead of
+compiling them again.  :func:`enable` points JAX's own cache
+(``jax_compilation_cache_dir``) at a folder under the user's cache directory
+(``$XDG_CACHE_HOME/jaxarm/xla``, else ``~/.cache/jaxarm/xla``), with every program
+admitted whatever its compile time.  The environment variable ``JAXARM_CACHE``
+chooses: ``0`` (or ``off``) leaves the cache off, a path puts it there.
+
+Entries are keyed by JAX on the program, the jaxlib version, the XLA flags and the
+devices, so processes with different settings never load each other's programs.
+Several processes may share the folder: an entry is written once by whoever
+compiles it first, and a reader that meets an entry still being written gets a
+warning from JAX and compiles the program itself (tested in ``tests/test_cache.py``).
+Tracing and lowering to HLO are never cached; only XLA's compilation is.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Optional
+
+import jax
+
+ENV = "JAXARM_CACHE"
+OFF = ("0", "off", "false", "no")
+COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # one per XLA compilation (none on a cache hit)
+
+
+def default_dir() -> Path:
+    """``$XDG_CACHE_HOME/jaxarm/xla``, or ``~/.cache/jaxarm/xla``."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "jaxarm" / "xla"
+
+
+def enable(path: Optional[str] = None) -> Optional[str]:
+    """Turn JAX's persistent compilation cache on; returns its folder, or None when it stays off.
+
+    ``path`` None: ``$JAXARM_CACHE`` if set (``0``/``off``: stay off), else :func:`default_dir`.
+    An explicit ``path`` wins over the environment; ``path="off"`` leaves it off.  A folder
+    that cannot be created leaves the cache off with a warning: a run never fails for it.
+    A cache directory the user already gave JAX (``JAX_COMPILATION_CACHE_DIR``) is kept.
+    """
+    choice = path if path is not None else os.environ.get(ENV, "")
+    if str(choice).strip().lower() in OFF:
+        return None
+    if path is None and not choice and jax.config.jax_compilation_cache_dir:
+        folder = Path(jax.config.jax_compilation_cache_dir)
+    else:
+        folder = Path(choice) if choice else default_dir()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        import warnings
+
+        warnings.warn(f"jaxarm: compilation cache off: cannot create {folder} ({exc})", stacklevel=2)
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    # every program, however quickly it compiled: a run is made of many small ones
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return str(folder)
+
+
+class CompileCounter:
+    """Counts XLA backend compilations while it is open (``with CompileCounter() as c: ...; c.count``).
+
+    A program loaded from the persistent cache is not compiled, so it is not counted.
+    """
+
+    def __init__(self):
+        self.count = 0
+        self._open = False
+
+    def _listen(self, event, duration, **_):
+        if self._open and event == COMPILE_EVENT:
+            self.count += 1
+
+    def __enter__(self):
+        self._open = True
+        if not getattr(self, "_registered", False):
+            jax.monitoring.register_event_duration_secs_listener(self._listen)
+            self._registered = True
+        return self
+
+    def __exit__(self, *exc):
+        self._open = False
+        return False
