@@ -25,7 +25,7 @@ import jax
 
 ENV = "JAXARM_CACHE"
 OFF = ("0", "off", "false", "no")
-COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # one per XLA compilation (none on a cache hit)
+COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # one per program compiled or loaded from the cache
 
 
 def default_dir() -> Path:
@@ -63,27 +63,52 @@ def enable(path: Optional[str] = None) -> Optional[str]:
     return str(folder)
 
 
-class CompileCounter:
-    """Counts XLA backend compilations while it is open (``with CompileCounter() as c: ...; c.count``).
+HIT_EVENT = "/jax/compilation_cache/cache_hits"  # one per program loaded from the persistent cache
 
-    A program loaded from the persistent cache is not compiled, so it is not counted.
+
+class CompileCounter:
+    """Counts XLA backend compilations, and programs loaded from the persistent cache, while open.
+
+    ``with CompileCounter() as c: ...`` then ``c.compiled``, ``c.loaded``.  Listeners are
+    registered once per process and count only while a counter is open (counters may nest).
     """
 
-    def __init__(self):
-        self.count = 0
-        self._open = False
+    _open: list = []
+    _registered = False
 
-    def _listen(self, event, duration, **_):
-        if self._open and event == COMPILE_EVENT:
-            self.count += 1
+    def __init__(self):
+        self.requests = 0  # programs compiled or loaded
+        self.loaded = 0
+
+    @property
+    def compiled(self) -> int:
+        """Programs XLA compiled (those not loaded from the persistent cache)."""
+        return self.requests - self.loaded
+
+    @classmethod
+    def _register(cls):
+        if cls._registered:
+            return
+
+        def duration(event, _secs, **_):
+            if event == COMPILE_EVENT:
+                for c in cls._open:
+                    c.requests += 1
+
+        def event(name, **_):
+            if name == HIT_EVENT:
+                for c in cls._open:
+                    c.loaded += 1
+
+        jax.monitoring.register_event_duration_secs_listener(duration)
+        jax.monitoring.register_event_listener(event)
+        cls._registered = True
 
     def __enter__(self):
-        self._open = True
-        if not getattr(self, "_registered", False):
-            jax.monitoring.register_event_duration_secs_listener(self._listen)
-            self._registered = True
+        self._register()
+        CompileCounter._open.append(self)
         return self
 
     def __exit__(self, *exc):
-        self._open = False
+        CompileCounter._open.remove(self)
         return False

@@ -270,6 +270,10 @@ def format_report(r: dict) -> str:
     polished = f", polish {t['polish']:.1f} s" if r["history"].get("polish") else ""
     lines.append(f"cost reduced {ratio:.2f}x; time {t['total']:.1f} s (optimisation {t['optimisation']:.1f} s"
                  f"{polished})")
+    progs = r.get("compilations")
+    if progs:
+        lines.append(f"programs: {progs['compiled']} compiled, {progs['loaded_from_cache']} loaded from the "
+                     "compilation cache")
     return "\n".join(lines)
 
 

@@ -26,6 +26,7 @@ import optax
 
 import jaxarm as ja
 from jaxarm import analysis
+from jaxarm.cache import CompileCounter
 from jaxarm.distributed import global_array, is_multiprocess, is_writer, to_host
 from jaxarm.parallel import batch_sharding
 from tuning import costs, io, lm
@@ -250,11 +251,16 @@ def tune(
     filesystem all of them read.
     """
     cfg.validate()
-    if not is_writer():
-        return _tune(cfg, fresh=fresh, log=log, notice=notice or log, stop_after=stop_after)
-    io.prepare_folder(cfg.out)
-    with io.FolderLock(cfg.out):
-        return _tune(cfg, fresh=fresh, log=log, notice=notice or log, stop_after=stop_after)
+    with CompileCounter() as programs:
+        if not is_writer():
+            result = _tune(cfg, fresh=fresh, log=log, notice=notice or log, stop_after=stop_after)
+        else:
+            io.prepare_folder(cfg.out)
+            with io.FolderLock(cfg.out):
+                result = _tune(cfg, fresh=fresh, log=log, notice=notice or log, stop_after=stop_after)
+    # XLA compilations of this run, and programs loaded from the persistent cache instead (jaxarm.cache)
+    result["compilations"] = {"compiled": programs.compiled, "loaded_from_cache": programs.loaded}
+    return result
 
 
 def _tune(cfg, *, fresh, log, notice, stop_after):
