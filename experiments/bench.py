@@ -116,9 +116,17 @@ else:  # forward mode: the two tangents (kp, kv) of every rollout in one pass, a
         return jax.vmap(lambda a, b: jax.jvp(costs, (kp, kv), (a, b))[1])(*tangents)  # (2, B): d cost_i / d (kp_i, kv_i)
     fn = jax.jit(fwd)
 t0 = time.perf_counter()
-fn = fn.lower(kp, kv).compile()  # tracing, lowering and XLA compilation
-compile_s = time.perf_counter() - t0
-out = jax.block_until_ready(fn(kp, kv))  # a first run, not timed
+if cfg["mode"].startswith("eager"):  # evaluate_batch called as the README shows it, no jit of the caller's
+    fields = ("ise", "window_time") if cfg["mode"] == "eager_fields" else None
+    def fn(kp, kv):
+        s = ja.evaluate_batch(sim, ja.Gains(kp, kv), chunk_size=chunk, fields=fields)
+        return jnp.sum(s.ise, 1) / s.window_time
+    out = jax.block_until_ready(fn(kp, kv))  # the first call compiles: its time is the compile row
+    compile_s = time.perf_counter() - t0
+else:
+    fn = fn.lower(kp, kv).compile()  # tracing, lowering and XLA compilation
+    compile_s = time.perf_counter() - t0
+    out = jax.block_until_ready(fn(kp, kv))  # a first run, not timed
 times = []
 for _ in range(cfg["repeats"]):
     t0 = time.perf_counter()
@@ -126,7 +134,7 @@ for _ in range(cfg["repeats"]):
     times.append(time.perf_counter() - t0)
 res = {"compile_s": compile_s, "times_s": times, "median_s": float(np.median(times)),
        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
-if cfg["mode"] in ("forward", "forward_summary", "naive"):
+if cfg["mode"] in ("forward", "forward_summary", "naive", "eager_fields", "eager_full"):
     res["costs_sample"] = np.asarray(out, float)[np.linspace(0, B - 1, min(B, 64)).astype(int)].tolist()
     res["finite"] = bool(np.all(np.isfinite(np.asarray(out))))
 else:
@@ -211,10 +219,13 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=10_000, help="RK4 steps per rollout (10 s at 1 ms)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--modes", nargs="+", default=["forward", "grad_forward", "grad_reverse"],
-                   choices=["forward", "forward_summary", "grad_forward", "grad_reverse", "naive"],
+                   choices=["forward", "forward_summary", "grad_forward", "grad_reverse", "naive", "eager_fields",
+                            "eager_full"],
                    help="forward: the cost only; forward_summary: every Summary statistic read (what the ones "
                         "a cost does not read would cost); grad_*: the gradient by forward or reverse mode; naive: "
-                        "jit(vmap(scan)) of the textbook equations (also run once by --naive-batch)")
+                        "jit(vmap(scan)) of the textbook equations (also run once by --naive-batch); eager_fields / eager_full: "
+                        "evaluate_batch called eagerly on inputs as a user has them, with fields=('ise', "
+                        "'window_time') or every statistic (also run by --public-batch)")
     p.add_argument("--dtypes", nargs="+", default=["float32", "float64"], choices=["float32", "float64"])
     p.add_argument("--chunk", type=int, default=10_000, help="rollouts per chunk (bounds memory)")
     p.add_argument("--numpy-batch", dest="numpy_batch", type=int, default=10_000,
@@ -258,6 +269,8 @@ def main(argv=None) -> int:
     if args.public_batch:
         jobs += [("two_link", "float32", mode, args.public_batch, args.steps, False)
                  for mode in args.modes if mode in ("forward", "grad_forward")]
+        jobs += [("two_link", "float32", mode, args.public_batch, args.steps, False)
+                 for mode in ("eager_fields", "eager_full") if mode not in args.modes]
     if args.naive_batch:
         jobs += [("two_link", "float32", "naive", args.naive_batch, args.steps, True)]
     if args.arm_batch:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import Optional, Sequence
 
 import jax
@@ -19,9 +20,15 @@ MIN_PER_DEVICE = 64
 
 
 def evaluate_batch(
-    sim: Simulation, gains, chunk_size: Optional[int] = None, devices: Optional[Sequence] = None
+    sim: Simulation, gains, chunk_size: Optional[int] = None, devices: Optional[Sequence] = None,
+    fields: Optional[Sequence[str]] = None,
 ) -> Summary:
     """``vmap`` of :func:`evaluate` over the leading axis of every gain leaf.
+
+    ``fields`` (names of :class:`Summary` fields, e.g. ``("ise",)``): compute only
+    those statistics; the others come back as ``None``.  Called eagerly, the
+    compiled program is then the rollout and the statistics asked for, nothing
+    else (inside the caller's ``jit`` XLA drops unread statistics by itself).
 
     The batch is split over ``devices`` with ``jax.sharding`` (default: as
     many of ``jax.devices()`` as give each at least ``MIN_PER_DEVICE``
@@ -37,6 +44,7 @@ def evaluate_batch(
     computes its own devices' share, and the summaries are gathered once, so
     every process returns the whole batch, equal to one process's result.
     """
+    fields = _check_fields(fields)
     gains = batch_gains(validated(sim, gains, check=False))
     validated(sim, jax.tree.map(lambda a: a[0], gains))
     if chunk_size is not None and (int(chunk_size) != chunk_size or chunk_size < 1):
@@ -80,7 +88,7 @@ def evaluate_batch(
         gains = jax.device_put(gains, batch_sharding(width, devices, axis=1))
     elif devices[0] != jax.devices()[0] and not traced:
         gains = jax.device_put(gains, devices[0])
-    out = _evaluate_chunks(sim, gains)
+    out = _evaluate_chunks(sim, gains, fields)
     if spread:  # gathered once, the whole batch on every process
         out = jax.tree.map(jnp.asarray, to_host(out))
     return jax.tree.map(lambda a: a.swapaxes(0, 1).reshape((padded,) + a.shape[2:])[:batch], out)
@@ -111,9 +119,27 @@ def batch_gains(gains):
     return treedef.unflatten([a if a.ndim > 0 else jnp.full((b,), a) for a in leaves])
 
 
-@jax.jit
-def _evaluate_chunks(sim, gains):
-    one = jax.vmap(lambda g: run(sim, g, False))
+def _check_fields(fields):
+    if fields is None:
+        return None
+    if isinstance(fields, str):
+        fields = (fields,)
+    fields = tuple(fields)
+    unknown = [f for f in fields if f not in Summary._fields]
+    if unknown or not fields:
+        raise ValueError(f"fields must name Summary fields, one or more of {', '.join(Summary._fields)} "
+                         f"(got {list(fields) if fields else 'none'})")
+    return tuple(f for f in Summary._fields if f in fields)  # one order: one compiled program per set
+
+
+def _only(summary: Summary, fields):
+    return summary if fields is None else Summary(**{f: getattr(summary, f) if f in fields else None
+                                                     for f in Summary._fields})
+
+
+@functools.partial(jax.jit, static_argnames="fields")
+def _evaluate_chunks(sim, gains, fields=None):
+    one = jax.vmap(lambda g: _only(run(sim, g, False), fields))
     if jax.tree.leaves(gains)[0].shape[0] == 1:  # a single chunk: no outer loop (it costs about 40 %)
         return jax.tree.map(lambda a: a[None], one(jax.tree.map(lambda a: a[0], gains)))
     return jax.lax.map(one, gains)

@@ -183,3 +183,23 @@ def test_bad_gains(gains, match):
 def test_nan_gains_rejected():
     with pytest.raises(ValueError, match="ki"):
         ja.Gains(ki=float("nan"))
+
+
+def test_fields_summaries_equal_the_full_summaries_fields():
+    """evaluate_batch(fields=...) computes only the statistics asked for, each equal bit for bit to the
+    full summary's; the others are None; an unknown name is refused by name."""
+    sim = ja.book_simulation(ja.classical_pid, u_max=35.0, duration=0.3,
+                             sensor=ja.Sensor(quantum=1e-4, noise_std=1e-4, delay=1))
+    g = ja.Gains(jnp.linspace(500.0, 9000.0, 6), jnp.linspace(20.0, 300.0, 6), jnp.full(6, 800.0))
+    full = ja.evaluate_batch(sim, g, chunk_size=4)
+    for fields in (("ise",), ("torque_variation", "ise", "chatter"), ("diverged_at", "peak_applied")):
+        part = ja.evaluate_batch(sim, g, chunk_size=4, fields=fields)
+        for f in ja.Summary._fields:
+            if f in fields:
+                np.testing.assert_array_equal(np.asarray(getattr(part, f)), np.asarray(getattr(full, f)))
+            else:
+                assert getattr(part, f) is None
+    assert ja.evaluate_batch(sim, g, fields="ise").effort is None
+    for bad in (("isee",), ()):
+        with pytest.raises(ValueError, match="fields must name Summary fields"):
+            ja.evaluate_batch(sim, g, fields=bad)
