@@ -26,7 +26,7 @@ from jaxarm.controllers import (
     resolve_params,
 )
 from jaxarm.digital import DigitalPID, digital_pid, position_only
-from jaxarm.laws import LAWS, get_law
+from jaxarm.laws import LAWS, get_law, register as register_law
 from jaxarm.motor import JointModel, Motor, MotorDrivenArm, decoupled_joint_model
 from jaxarm.actuator import saturate
 from jaxarm.batch import batch_gains, evaluate_batch
@@ -66,6 +66,7 @@ __all__ = [
     "classical_pd",
     "classical_pid",
     "get_law",
+    "register_law",
     "gains_of",
     "resolve_params",
     "pd_computed_torque",

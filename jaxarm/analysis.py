@@ -465,13 +465,6 @@ def continuous_margins(J, B, kp, kv, ki=0.0, *, bisections=80):
 # From a Simulation: inertia range, margins of its loop, torque feasibility
 # ---------------------------------------------------------------------------
 
-# Laws whose linearised loop is the decoupled joint J theta'' = u with PD/PID on
-# the arm's own inertia, and laws that make the loop a unit-inertia one.
-INDEPENDENT_JOINT_LAWS = ("classical_pd", "classical_pid", "pd_gravity", "acceleration_feedforward",
-                          "approximate_computed_torque")
-COMPUTED_TORQUE_LAWS = ("pd_computed_torque", "pid_computed_torque")
-
-
 @functools.partial(jax.jit, static_argnames="points")
 def configurations(sim, points: int = 256):
     """Joint configurations the loop passes through: q_d on a grid over the horizon, and x0."""
@@ -492,12 +485,15 @@ def inertia_range(plant, qs):
 
 
 def _law_kind(controller):
-    base = controller.name.split("+")[0]
-    if base in INDEPENDENT_JOINT_LAWS:
-        return "independent"
-    if base in COMPUTED_TORQUE_LAWS:
-        return "computed_torque"
-    return None
+    """The law's declared linear-loop model (``Controller.loop_model``): "independent", "computed_torque",
+    or None (no model: the margins are not available)."""
+    from jaxarm.controllers import LOOP_MODELS
+
+    model = getattr(controller, "loop_model", None)
+    if model is not None and model not in LOOP_MODELS:
+        raise ValueError(f"controller {controller.name!r}: loop_model must be one of {LOOP_MODELS} or None "
+                         f"(got {model!r})")
+    return model
 
 
 class _Linear(NamedTuple):

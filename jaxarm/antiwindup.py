@@ -85,7 +85,7 @@ def clamping(controller: Controller) -> Controller:
         return v, new._replace(eps=jnp.where(winding, state.eps, new.eps))
 
     return Controller(controller.init, step, f"{controller.name}+clamping", integrating=True,
-                      params=controller.params, lift=controller.lift)
+                      params=controller.params, lift=controller.lift, loop_model=controller.loop_model)
 
 
 def _correcting(controller, kind, name, value, gain_fn, suffix):
@@ -100,7 +100,7 @@ def _correcting(controller, kind, name, value, gain_fn, suffix):
 
     return Controller(controller.init, step, f"{controller.name}+{suffix}", integrating=True,
                       params=kind(controller.params, value),
-                      lift=lambda p: kind(resolve_params(controller, p), value))
+                      lift=lambda p: kind(resolve_params(controller, p), value), loop_model=controller.loop_model)
 
 
 @functools.cache

@@ -53,6 +53,12 @@ __all__ = [
 ]
 
 
+LOOP_MODELS = ("independent", "computed_torque")
+"""The linear-loop models the sampled-loop analysis has (:func:`jaxarm.analysis.loop_margins`):
+``independent``, per-joint PD/PID on the arm's own inertia (the decoupled joint (3.4-53) at each
+configuration); ``computed_torque``, PD/PID on the unit-inertia loop the law makes (3.4-39)."""
+
+
 class Controller(NamedTuple):
     init: Callable
     step: Callable
@@ -60,6 +66,7 @@ class Controller(NamedTuple):
     integrating: bool = False
     params: Any = None  # the default parameter pytree the step takes (None: any pytree)
     lift: Optional[Callable] = None  # a wrapper's: the wrapped law's parameters -> these
+    loop_model: Optional[str] = None  # one of LOOP_MODELS, or None: no linear-loop model (margins not available)
 
 
 def _same_structure(a, b) -> bool:
@@ -183,12 +190,16 @@ def _pid_ct_step(gains, state, plant, obs, ref, dt):
     return _computed_torque(_exact_M, _exact_N, plant, obs, ref, outer), PIDState(eps=state.eps + dt * e)
 
 
-classical_pd = Controller(_no_state, _pd_step, "classical_pd", params=Gains())
-classical_pid = Controller(_pid_state, _pid_step, "classical_pid", integrating=True, params=Gains())
-pd_gravity = Controller(_no_state, _pd_gravity_step, "pd_gravity", params=Gains())
-acceleration_feedforward = Controller(_no_state, _feedforward_step, "acceleration_feedforward", params=Gains())
-pd_computed_torque = Controller(_no_state, _ct_step, "pd_computed_torque", params=Gains())
-pid_computed_torque = Controller(_pid_state, _pid_ct_step, "pid_computed_torque", integrating=True, params=Gains())
+classical_pd = Controller(_no_state, _pd_step, "classical_pd", params=Gains(), loop_model="independent")
+classical_pid = Controller(_pid_state, _pid_step, "classical_pid", integrating=True, params=Gains(),
+                           loop_model="independent")
+pd_gravity = Controller(_no_state, _pd_gravity_step, "pd_gravity", params=Gains(), loop_model="independent")
+acceleration_feedforward = Controller(_no_state, _feedforward_step, "acceleration_feedforward", params=Gains(),
+                                      loop_model="independent")
+pd_computed_torque = Controller(_no_state, _ct_step, "pd_computed_torque", params=Gains(),
+                                loop_model="computed_torque")
+pid_computed_torque = Controller(_pid_state, _pid_ct_step, "pid_computed_torque", integrating=True, params=Gains(),
+                                 loop_model="computed_torque")
 
 
 def identity_mass(plant, q):
@@ -215,4 +226,7 @@ def approximate_computed_torque(M_hat: Callable = identity_mass, N_hat: Callable
         e, edot = _errors(obs, ref)
         return _computed_torque(M_hat, N_hat, plant, obs, ref, gains.kv * edot + gains.kp * e), state
 
-    return Controller(_no_state, step, "approximate_computed_torque", params=Gains())
+    # with the defaults the loop is independent joint PD (3.4-51); another estimate M_hat makes the
+    # loop M^-1 M_hat, which the linear-loop analysis does not model
+    model = "independent" if M_hat is identity_mass and N_hat is minus_desired_acceleration else None
+    return Controller(_no_state, step, "approximate_computed_torque", params=Gains(), loop_model=model)

@@ -1,10 +1,14 @@
 """The registry of control laws by name (what the tuner's ``law`` key and the experiments name).
 
 It sits above the law modules: it imports :mod:`jaxarm.controllers` and
-:mod:`jaxarm.digital`, and neither imports it back.
+:mod:`jaxarm.digital`, and neither imports it back.  A law of one's own reaches the
+tuner by :func:`register`; whether its margins can be computed is what it declares in
+``Controller.loop_model``, not its name.
 """
 
 from __future__ import annotations
+
+from typing import Callable, Union
 
 from jaxarm.controllers import (
     Controller, acceleration_feedforward, classical_pd, classical_pid, pd_computed_torque, pd_gravity,
@@ -24,6 +28,24 @@ LAWS = {
         digital_pid(),
     )
 }
+
+
+def register(name: str, law: Union[Controller, Callable[[], Controller]], *, replace: bool = False) -> Controller:
+    """Make ``law`` (a :class:`Controller`, or a factory called once with no arguments) known by ``name``.
+
+    Returns the registered Controller.  A name already taken is refused unless ``replace``.
+    The tuner then takes ``law = name`` like a bundled law: its parameters must hold
+    :class:`~jaxarm.controllers.Gains`, and its ``loop_model`` says whether the margins apply.
+    """
+    if not isinstance(name, str) or not name.strip():
+        raise ValueError(f"name must be a non-empty string (got {name!r})")
+    if name in LAWS and not replace:
+        raise ValueError(f"law {name!r} is registered already (pass replace=True to replace it)")
+    controller = law if isinstance(law, Controller) else law()
+    if not isinstance(controller, Controller):
+        raise TypeError(f"law must be a jaxarm Controller or a function returning one (got {type(controller).__name__})")
+    LAWS[name] = controller
+    return controller
 
 
 def get_law(name: str) -> Controller:

@@ -119,3 +119,40 @@ def test_law_registry():
     assert "digital_pid" in ja.LAWS
     with pytest.raises(ValueError, match="law must be one of"):
         ja.get_law("bang_bang")
+
+
+def test_registered_law_reaches_the_tuner_with_its_declared_loop_model():
+    """laws.register: a law of one's own by name; the margins follow its declared loop_model, not its name."""
+    from jaxarm import analysis, laws
+    from tuning.config import TuneConfig
+    from tuning.problem import build_problem
+
+    mine = ja.register_law("test_my_pd", ja.classical_pd._replace(name="test_my_pd"), replace=True)
+    opaque = ja.register_law("test_opaque_pd", lambda: ja.classical_pd._replace(name="test_opaque_pd",
+                                                                               loop_model=None), replace=True)
+    try:
+        assert ja.get_law("test_my_pd") is mine and mine.loop_model == "independent"
+        with pytest.raises(ValueError, match="registered already"):
+            ja.register_law("test_my_pd", mine)
+        with pytest.raises(TypeError, match="Controller"):
+            ja.register_law("test_bad", lambda: 3)
+        sim = ja.book_simulation(opaque, u_max=35.0, duration=0.2)
+        assert analysis.loop_margins(sim, ja.Gains(2500.0, 100.0)) is None  # no model: not available
+        sim = ja.book_simulation(mine, u_max=35.0, duration=0.2)
+        assert analysis.loop_margins(sim, ja.Gains(2500.0, 100.0))["gain_margin"] > 1
+        common = dict(horizon=0.2, kp=[2500.0], kv=[100.0], ki=[0.0], scenario_set="nominal")
+        assert build_problem(TuneConfig(law="test_my_pd", **common)).constraints.arms is not None
+        assert build_problem(TuneConfig(law="test_opaque_pd", **common)).constraints.arms is None
+    finally:
+        for name in ("test_my_pd", "test_opaque_pd"):
+            laws.LAWS.pop(name, None)
+
+
+def test_approximate_computed_torque_declares_a_model_only_for_the_books_estimates():
+    assert ja.approximate_computed_torque().loop_model == "independent"  # (3.4-50): independent joint PD
+    custom = ja.approximate_computed_torque(lambda plant, q: plant.mass_matrix(q))
+    assert custom.loop_model is None
+    for law in ja.LAWS.values():
+        assert law.loop_model in (None, "independent", "computed_torque")
+    assert ja.with_antiwindup(ja.classical_pid, "clamping").loop_model == "independent"
+    assert ja.digital_pid().loop_model is None
