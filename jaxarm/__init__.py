@@ -10,7 +10,7 @@ from jaxarm.antiwindup import (
     BackCalculation, ObserverPolynomial, back_calculation, clamping, observer_polynomial, with_antiwindup,
 )
 from jaxarm.arm import RigidArm, TwoLinkArm
-from jaxarm.chain import SerialArm, add_payload, from_dh, from_urdf, to_urdf
+from jaxarm.plants import SerialArm, add_payload, from_dh, from_urdf, to_urdf
 from jaxarm.controllers import (
     Controller,
     Gains,
@@ -30,6 +30,7 @@ from jaxarm.laws import LAWS, get_law, register as register_law
 from jaxarm.motor import JointModel, Motor, MotorDrivenArm, decoupled_joint_model
 from jaxarm.actuator import saturate
 from jaxarm.batch import batch_gains, evaluate_batch
+from jaxarm.book import BOOK_X0, book_simulation
 from jaxarm.rollout import evaluate, rollout
 from jaxarm.simulation import Simulation, enable_float64
 from jaxarm.summary import Summary, Trace
@@ -95,13 +96,3 @@ __all__ = [
     "BOOK_X0",
     "book_simulation",
 ]
-
-BOOK_X0 = (0.1, 0.0, 0.0, 0.0)
-"""Initial state of the book's Examples 3.4-1 ... 3.4-4 (inferred from reproductions)."""
-
-
-def book_simulation(controller=classical_pid, u_max=float("inf"), **overrides) -> Simulation:
-    """Example 3.4-4's setup: book arm and sinusoid, x0 = BOOK_X0, dt = 1 ms, 10 s."""
-    kw = dict(controller=controller, x0=BOOK_X0, dt=1e-3, duration=10.0, u_max=u_max)
-    kw.update(overrides)
-    return Simulation(**kw)

@@ -11,7 +11,7 @@ laws, the analysis and the rollout use and nothing else: ``n_joints``,
 specific) and the shared ``friction``, ``viscous``, ``nonlinear`` (the bias N),
 ``forward_dynamics``, ``inverse_dynamics``, ``input_gain``, ``nominal_inertia``
 and ``inertia_bounds`` (the shared friction reads the fields ``fv``, ``fc``,
-``fc_width``, which every arm has).  :class:`jaxarm.chain.SerialArm` is the
+``fc_width``, which every arm has).  :class:`jaxarm.plants.SerialArm` is the
 general n-joint arm, :class:`jaxarm.motor.MotorDrivenArm` wraps any arm with
 its motors.
 """

@@ -1,4 +1,4 @@
-"""Bundled arms with their published parameters (SI units), as :class:`~jaxarm.chain.SerialArm`.
+"""Bundled arms with their published parameters (SI units), as :class:`~jaxarm.plants.SerialArm`.
 
 - :func:`two_link`: the book's two-link planar elbow arm (Example 3.2-2: point masses at
   the link ends, q1 from the horizontal), the general algorithm's counterpart of
@@ -23,7 +23,7 @@ import warnings
 
 import numpy as np
 
-from jaxarm.chain import STANDARD_GRAVITY, SerialArm, from_dh
+from jaxarm.plants import STANDARD_GRAVITY, SerialArm, from_dh
 
 BUNDLED = ("two_link", "puma560", "panda")
 

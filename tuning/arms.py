@@ -17,6 +17,8 @@ import math
 import os
 import warnings
 
+from jaxarm import BOOK_X0
+
 
 BOOK = "two_link"
 
@@ -39,7 +41,7 @@ BOOK_DEFAULTS = {
     "phase": [0.0, math.pi / 2],
     "offset": [0.0, 0.0],
     "target": [0.5, 0.5],
-    "x0": [0.1, 0.0, 0.0, 0.0],  # the book's initial error on joint 1
+    "x0": list(BOOK_X0),  # the book's initial error on joint 1
     "u_max": [35.0, 35.0],
     "disturbance": [0.0, 0.0],
     "fv": [0.0, 0.0],
@@ -67,7 +69,7 @@ def check_name(arm) -> None:
 @functools.lru_cache(maxsize=16)
 def _load(arm: str, tip: str, stamp):
     from jaxarm import models
-    from jaxarm.chain import from_urdf
+    from jaxarm.plants import from_urdf
 
     if is_urdf(arm):
         return from_urdf(arm, tip=tip or None)
@@ -92,7 +94,7 @@ def n_joints(arm: str, tip: str = "") -> int:
 
 @functools.lru_cache(maxsize=16)
 def _effort(path: str, tip: str, stamp):
-    from jaxarm.chain import urdf_effort_limits
+    from jaxarm.plants import urdf_effort_limits
 
     vals = urdf_effort_limits(path, tip=tip or None)
     return None if any(v is None for v in vals) else tuple(vals)

@@ -15,9 +15,11 @@ from typing import Any
 from jaxarm.antiwindup import SCHEMES
 from tuning import arms
 from tuning.arms import ARM_KEYS
+from jaxarm.actuator import SATURATIONS
 from jaxarm.laws import LAWS
+from jaxarm.sensors import VELOCITY_SOURCES
 from tuning.costs import ERROR_TERMS
-from tuning.scenarios import AGGREGATES
+from tuning.scenarios import AGGREGATES, validate_scenarios
 
 SCENARIO_SETS = ("default", "nominal")
 # law parameters that can be tuned with the gains, and the setting each belongs to
@@ -27,11 +29,10 @@ ALSO_TUNE = {"tracking_time": ("antiwindup", "back_calculation"), "alpha": ("ant
 PLAIN = dict(scenario_set="nominal", min_gain_margin=0.0, min_delay_margin=0, tv_weight=0.0, max_chatter=1.0)
 
 TRAJECTORIES = ("sinusoid", "book", "setpoint", "quintic")  # "book" = the sinusoid with the book's parameters
-VELOCITY_SOURCES = ("measured", "difference")
 OPTIMIZERS = ("lm", "adam", "adamw", "sgd", "rmsprop")  # lm: tuning.lm (Levenberg-Marquardt)
 SCHEDULES = ("constant", "cosine", "exponential")
 GRAD_MODES = ("auto", "forward", "reverse")
-SATURATION_MODELS = ("smooth", "hard", "surrogate")
+SATURATION_MODELS = SATURATIONS  # the training saturation models: the simulator's own
 LR_MAX = 10.0
 SPREAD_MAX = 5.0
 MAX_DELAY = 1000
@@ -312,7 +313,6 @@ class TuneConfig:
         if not isinstance(self.out, str) or not self.out:
             raise ValueError("out must be a folder path")
         if self.scenarios:
-            from tuning.scenarios import validate_scenarios
 
             validate_scenarios(self.scenarios, self)
         return self

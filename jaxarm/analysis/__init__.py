@@ -1,0 +1,34 @@
+"""Classical and sampled-loop analysis (re-exports; one topic per module).
+
+- :mod:`jaxarm.analysis.continuous`: the continuous decoupled joint (3.4-53): characteristic
+  polynomials, the Routh bound, poles, transfer functions, step and frequency responses,
+  continuous margins.
+- :mod:`jaxarm.analysis.sampled`: the joint under zero-order hold at the control period, with
+  delay and rate estimation: loop matrices, spectral radius, gain and delay margins.
+- :mod:`jaxarm.analysis.simulation`: a whole Simulation: the configurations of its motion, the
+  inertia range, the coupled loop's margins over the motion, torque feasibility.
+"""
+
+from jaxarm.analysis.continuous import (
+    continuous_margins, critical_gains, frequency_response, natural_frequency_damping, pd_characteristic,
+    pd_transfer, pid_characteristic, pid_transfer, poles, routh_hurwitz_stable, routh_ki_bound, step_response,
+    steady_state_error_bound,
+)
+from jaxarm.analysis.sampled import (
+    GAIN_GRID, MARGIN_KEYS, loop_matrix, sampled_loop_matrix, sampled_margins, spectral_radius, zoh_arm,
+    zoh_joint,
+)
+from jaxarm.analysis.simulation import (
+    SampledArm, configurations, feasibility, inertia_range, loop_margins, loop_radius, required_torque,
+    sampled_arm, sampled_radius,
+)
+from jaxarm.linalg import expm, host_radius, power_radius
+
+__all__ = [
+    "GAIN_GRID", "MARGIN_KEYS", "SampledArm", "configurations", "continuous_margins", "critical_gains", "expm",
+    "feasibility", "frequency_response", "host_radius", "inertia_range", "loop_margins", "loop_matrix",
+    "loop_radius", "natural_frequency_damping", "pd_characteristic", "pd_transfer", "pid_characteristic",
+    "pid_transfer", "poles", "power_radius", "required_torque", "routh_hurwitz_stable", "routh_ki_bound",
+    "sampled_arm", "sampled_loop_matrix", "sampled_margins", "sampled_radius", "spectral_radius",
+    "step_response", "steady_state_error_bound", "zoh_arm", "zoh_joint",
+]

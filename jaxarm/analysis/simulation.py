@@ -1,0 +1,234 @@
+"""Analysis of a whole :class:`~jaxarm.simulation.Simulation`: the configurations its motion passes
+through, the inertia range, the coupled sampled loop's margins over the motion, torque feasibility."""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxarm.analysis.continuous import continuous_margins
+from jaxarm.analysis.sampled import MARGIN_KEYS, _margins, loop_matrix, zoh_arm
+from jaxarm.linalg import power_radius
+
+
+@functools.partial(jax.jit, static_argnames="points")
+def configurations(sim, points: int = 256):
+    """Joint configurations the loop passes through: q_d on a grid over the horizon, and x0."""
+    t = jnp.linspace(0.0, sim.duration, points)
+    n = sim.plant.n_joints
+    qs = jax.vmap(lambda t: sim.trajectory(t).q * jnp.ones(n))(t)
+    if sim.x0 is not None:
+        qs = jnp.concatenate([qs, jnp.asarray(sim.x0, qs.dtype)[None, :n]])
+    return qs
+
+
+@jax.jit
+def inertia_range(plant, qs):
+    """(J_low, J_high) per joint, in plant-input units (M / input gain), over configurations ``qs``:
+    the plant's :meth:`~jaxarm.arm.RigidArm.inertia_bounds` (J_low the smallest eigenvalue of
+    b^-1/2 M(q) b^-1/2, J_high each joint's largest M_ii(q)/b_i; the range of (3.4-53) over the motion)."""
+    return plant.inertia_bounds(qs)
+
+
+def _law_kind(controller):
+    """The law's declared linear-loop model (``Controller.loop_model``): "independent", "computed_torque",
+    or None (no model: the margins are not available)."""
+    from jaxarm.controllers import LOOP_MODELS
+
+    model = getattr(controller, "loop_model", None)
+    if model is not None and model not in LOOP_MODELS:
+        raise ValueError(f"controller {controller.name!r}: loop_model must be one of {LOOP_MODELS} or None "
+                         f"(got {model!r})")
+    return model
+
+
+class _Linear(NamedTuple):
+    Ad: Any  # (P, 2n, 2n) per configuration
+    Bd: Any  # (P, 2n, n)
+    T: Any
+    M: Any  # (P, n, n), b^-1 M(q) or I
+    qs: Any  # (P, n) configurations
+    B: Any  # (n,) damping credited, input units
+    kind: str
+    integral: bool
+
+
+def _gains(gains, n, integral, dtype):
+    from jaxarm.controllers import gains_of
+
+    found = gains_of(gains)
+    if found is None:
+        raise TypeError(f"gains: the sampled-loop analysis needs the law's Gains (kp, kv, ki) in its parameters "
+                        f"(got {type(gains).__name__})")
+    gains = found
+    vec = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (n,))  # noqa: E731
+    return vec(gains.kp), vec(gains.kv), (vec(gains.ki) if integral else jnp.zeros(n, dtype))
+
+
+def _linearised(sim, points, B) -> Optional[_Linear]:
+    """The ZOH-discretised linearised arm of ``sim`` at ``points`` configurations of its motion."""
+    kind = _law_kind(sim.controller)
+    if kind is None:
+        return None
+    n = sim.plant.n_joints
+    dtype = jnp.result_type(float)
+    vec = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (n,))  # noqa: E731
+    integral = bool(sim.controller.integrating)
+    qs = configurations(sim, points)
+    b = vec(sim.plant.input_gain())
+    if kind == "independent":
+        M = jax.vmap(sim.plant.mass_matrix)(qs.astype(dtype)) / b[:, None]  # b^-1 M: input units
+    else:
+        M = jnp.broadcast_to(jnp.eye(n, dtype=dtype), (qs.shape[0], n, n))
+    Bm = jnp.broadcast_to(jnp.diag(vec(B) / b), M.shape)
+    T = jnp.asarray(sim.period, dtype)
+    Ad, Bd = _zoh_arms(M, Bm, T)
+    return _Linear(Ad, Bd, T, M, qs, vec(B) / b, kind, integral)
+
+
+_zoh_arms = jax.jit(jax.vmap(zoh_arm, in_axes=(0, 0, None)))  # one compiled program per shape, not eager ops
+
+
+class SampledArm(NamedTuple):
+    """The linearised arm of a Simulation under ZOH at its control period, at configurations of its motion,
+    with its sensor's delay and rate source: what :func:`sampled_radius` closes with gains."""
+
+    Ad: Any  # (P, 2n, 2n)
+    Bd: Any  # (P, 2n, n)
+    T: float
+    delay: int
+    velocity: str
+    rate_pole: float
+    integral: bool
+
+
+def sampled_arm(sim, *, points: int = 16, B=0.0) -> Optional[SampledArm]:
+    """:class:`SampledArm` of ``sim`` (``None`` for a law outside the PD/PID family)."""
+    lin = _linearised(sim, points, B)
+    if lin is None:
+        return None
+    s = sim.sensor
+    return SampledArm(lin.Ad, lin.Bd, float(sim.period), int(np.asarray(s.delay)), s.velocity,
+                      float(np.asarray(s.rate_pole)), lin.integral)
+
+
+def sampled_radius(arm: SampledArm, gains, *, gain_factor=1.0, extra_delay: int = 0):
+    """Largest spectral radius of the closed sampled loop over the configurations (:func:`power_radius`)."""
+    kp, kv, ki = (gain_factor * k for k in _gains(gains, arm.Bd.shape[-1], arm.integral, arm.Ad.dtype))
+
+    def one(Ad, Bd):
+        A = loop_matrix(Ad, Bd, kp, kv, ki, arm.T, delay=arm.delay + int(extra_delay),
+                        velocity=arm.velocity, rate_pole=arm.rate_pole, integral=arm.integral)
+        return power_radius(A)
+
+    return jnp.max(jax.vmap(one)(arm.Ad, arm.Bd))
+
+
+def loop_radius(sim, gains, *, gain_factor=1.0, extra_delay: int = 0, points: int = 16, B=0.0):
+    """Largest spectral radius of ``sim``'s sampled loop over the motion's configurations, differentiable.
+
+    With ``gain_factor`` g the gains are scaled by g, with ``extra_delay`` the
+    sensor's delay grows by that many samples: ``loop_radius(sim, gains, gain_factor=2) < 1``
+    and ``loop_radius(sim, gains, extra_delay=1) < 1`` are the constraints "gain
+    margin >= 2" and "delay margin >= 1 sample" in a form a gradient can follow
+    (:func:`power_radius`: matrix products only, so it also runs on sharded
+    batches).  ``None`` for a law outside the PD/PID family.
+    """
+    arm = sampled_arm(sim, points=points, B=B)
+    return None if arm is None else sampled_radius(arm, gains, gain_factor=gain_factor, extra_delay=extra_delay)
+
+
+def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 10):
+    """Worst-case margins of ``sim``'s sampled loop with ``gains`` over the configurations of its motion.
+
+    At each of ``points`` configurations along the desired trajectory (and x0)
+    the arm is linearised to M(q) q'' + B q' = b u (gravity and Coriolis terms
+    dropped: they are compensated or slow against the loop), discretised
+    exactly under zero-order hold at the control period (:func:`zoh_arm`), and
+    closed with the per-joint PD/PID law, the sensor's delay and rate source
+    (:func:`loop_matrix`); computed-torque laws close the unit-inertia outer
+    loop instead.  The coupled n-joint loop is analysed, so per-joint gains
+    meet the arm's real modes (with equal gains it is the decoupled joint of
+    (3.4-53) at each eigenvalue of M).  ``B`` (default 0, per joint) is the
+    viscous damping credited: leaving friction out is the conservative choice.
+    Not modelled: quantisation and noise (no effect on a linear loop), the
+    actuator's rate limit and lag, and saturation.  Returns ``None`` for a
+    law outside Table 3.4-1's PD/PID family (e.g. ``digital_pid``).
+
+    Keys (worst over the configurations): spectral_radius (max), gain_margin
+    (min), lower_gain_margin (max), delay_margin (min, extra samples), and for
+    comparison the continuous loop's phase_margin_deg and delay_margin_s (min,
+    per joint's gains, over the modal inertias: the eigenvalues of b^-1 M(q));
+    J_low, J_high: :func:`inertia_range`.
+    """
+    lin = _linearised(sim, points, B)
+    if lin is None:
+        return None
+    n = sim.plant.n_joints
+    kp, kv, ki = _gains(gains, n, lin.integral, lin.Ad.dtype)
+    P = lin.qs.shape[0]
+    tile = lambda a: jnp.broadcast_to(a, (P,) + a.shape)  # noqa: E731
+    sensor = sim.sensor
+    d = _margins(lin.Ad, lin.Bd, tile(kp), tile(kv), tile(ki), jnp.full(P, lin.T),
+                 jnp.full(P, float(np.asarray(sensor.rate_pole)), lin.Ad.dtype), delay=int(np.asarray(sensor.delay)),
+                 velocity=sensor.velocity, integral=lin.integral, max_extra_delay=int(max_extra_delay), bisections=40)
+    d = dict(zip(MARGIN_KEYS, d))
+    # continuous counterpart: each joint's gains on every mode's inertia (exact for equal gains)
+    # the modal inertias: eigenvalues of b^-1 M(q) (similar to b^-1/2 M b^-1/2, so real), on the host
+    M = np.asarray(lin.M, np.float64)
+    lam = np.sort(np.linalg.eigvals(M).real, axis=-1)  # (P, n)
+    c = continuous_margins(jnp.asarray(lam.reshape(-1, 1), lin.Ad.dtype),
+                           jnp.broadcast_to(lin.B, (lam.size, n)), kp, kv, ki)
+    if lin.kind == "independent":  # inertia_range's (J_low, J_high), from the same matrices
+        lo = np.full(n, lam.min())
+        hi = np.max(np.diagonal(M, axis1=-2, axis2=-1), axis=0)
+    else:
+        lo, hi = np.ones(n), np.ones(n)
+    return {
+        "J_low": lo, "J_high": hi,
+        "spectral_radius": np.max(d["spectral_radius"]),
+        "gain_margin": np.min(d["gain_margin"]),
+        "lower_gain_margin": np.max(d["lower_gain_margin"]),
+        "delay_margin": np.min(d["delay_margin"]),
+        "phase_margin_deg": np.min(c["phase_margin_deg"], 0),
+        "delay_margin_s": np.min(c["delay_margin_s"], 0),
+    }
+
+
+def required_torque(sim, points_per_second: int = 1000):
+    """Peak |u| per joint the plant needs to follow the desired trajectory exactly (inverse dynamics).
+
+    u(t) = b^-1 (M(q_d) q_d'' + N(q_d, q_d') + tau_d) on a grid over the horizon,
+    in plant-input units; the initial error of x0 is not included.
+    """
+    steps = max(2, int(round(sim.duration * points_per_second)) + 1)
+    t = jnp.linspace(0.0, sim.duration, steps)
+    n = sim.plant.n_joints
+    tau_d = jnp.broadcast_to(jnp.asarray(sim.tau_d, float), (n,))
+
+    def one(t):
+        ref = sim.trajectory(t)
+        q, qd, qdd = (jnp.broadcast_to(a, (n,)) for a in ref)
+        dist = tau_d if sim.disturbance_fn is None else tau_d + sim.disturbance_fn(t)
+        return sim.plant.inverse_dynamics(q, qd, qdd, dist)
+
+    return jnp.max(jnp.abs(jax.vmap(one)(t)), axis=0)
+
+
+def feasibility(sim) -> dict:
+    """Whether the actuator limits can deliver the trajectory's inverse-dynamics torque, with the numbers.
+
+    Returns {"feasible": bool, "required": peak |u| per joint, "u_max": limit
+    per joint, "headroom": u_max / required per joint}.  Infeasible means no
+    gains can track the motion exactly: the tuner says so before it starts.
+    """
+    need = np.asarray(required_torque(sim), float)
+    u_max = np.broadcast_to(np.asarray(sim.u_max, float), need.shape)
+    with np.errstate(divide="ignore"):
+        headroom = np.where(need > 0, u_max / np.where(need > 0, need, 1.0), np.inf)
+    return {"feasible": bool(np.all(need <= u_max)), "required": need.tolist(), "u_max": u_max.tolist(),
+            "headroom": headroom.tolist()}
