@@ -14,7 +14,8 @@ from tuning import arms
 from tuning.config import TuneConfig
 from tuning.scenarios import DEFAULT_SET
 from tuning.optimize import main
-from tuning.problem import build_problem, build_simulation, objective
+from tuning.build import build_simulation
+from tuning.problem import build_problem, objective
 
 PLANAR_URDF = os.path.join(os.path.dirname(__file__), "data", "planar_two_link.urdf")
 

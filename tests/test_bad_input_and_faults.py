@@ -229,3 +229,29 @@ def test_ctrl_c_during_the_run_exits_130_with_a_resume_hint_and_no_debris(tmp_pa
     assert "Traceback" not in err and "rerun the same command to resume" in err
     assert (out / "checkpoint.npz").exists() and not (out / ".lock").exists()
     assert not [f for f in os.listdir(out) if f.startswith(".tmp-")]
+
+
+def test_a_report_that_never_returns_is_given_up_and_the_results_are_written(tmp_path, monkeypatch, capsys):
+    """A margins computation that blocks for ever (as the LAPACK deadlock did) costs the report its margins,
+    never the run: past the deadline the result is written with the margins marked not available."""
+    import threading
+
+    from tuning import report
+    from tuning.optimize import main
+
+    release = threading.Event()
+    monkeypatch.setattr(report.analysis, "loop_margins", lambda *a, **k: release.wait())
+    monkeypatch.setenv(report.DEADLINE_ENV, "0.5")
+    monkeypatch.setattr(report, "STUCK", [])
+    out = tmp_path / "r"
+    try:
+        code = main(["--horizon", "0.2", "--iterations", "1", "--explore", "4", "--starts", "2",
+                     "--scenario-set", "nominal", "--out", str(out)])
+    finally:
+        release.set()
+    assert code == 0
+    r = json.loads((out / "result.json").read_text())
+    assert "not_available" in r["tuned"]["margins"] and "not_available" in r["initial"]["margins"]
+    assert r["tuned"]["scenarios"][0]["gain_margin"] is None
+    assert report.STUCK
+    assert "margins not reported" in capsys.readouterr().out

@@ -98,7 +98,7 @@ def test_parametrisation_round_trip():
 
 
 def test_restarts_move_stalled_trailing_starts_near_the_best_one():
-    from tuning.tuner import RESTART_RTOL, restarts
+    from tuning.lm import RESTART_RTOL, restarts
 
     cfg = TuneConfig(restart_sigma=0.3, seed=7)
     # five starts over four steps: 0 is the best; 1 has stalled 5 % above it; 2 has stalled within 1 % of it;

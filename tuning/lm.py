@@ -35,6 +35,7 @@ import jaxarm as ja
 from tuning import costs, scenarios
 from tuning.cma import CMA
 from tuning.params import to_params
+from tuning.problem import penalty_residuals
 
 SQUARED_TERMS = ("mse", "ise")  # error terms that are sums of squares
 DAMPING_FACTORS = (0.01, 0.1, 1.0, 10.0, 100.0)  # trials per step (one batch): lam times these
@@ -79,7 +80,6 @@ def _residuals(sim: ja.Simulation, tr: ja.Trace, spec: costs.CostSpec):
 def objective_with_residuals(target, space, spec: costs.CostSpec, constraints=None) -> Callable:
     """theta -> (objective, residuals): the objective of :func:`tuning.problem.objective` (same value),
     and the weighted residuals whose Jacobian gives the Gauss-Newton matrix."""
-    from tuning.problem import penalty_residuals
 
     if spec.kind not in SQUARED_TERMS:
         raise ValueError(f"optimizer 'lm' needs a sum-of-squares cost, one of {SQUARED_TERMS} (got {spec.kind!r}); "
@@ -252,3 +252,45 @@ def polish(judge: Callable, theta: np.ndarray, budget: int, sigma: float, batch:
         hist["best_cost"].append(best[1])
         hist["sigma"].append(es.sigma)
     return best, hist
+
+
+def restarts(cfg, h: dict, it: int, thetas: np.ndarray):
+    """The LM starts to restart after step ``it``, and where: ``(indices, new thetas)``, or None
+    (``cfg``: the run's TuneConfig, read for ``seed`` and ``restart_sigma``).
+
+    A start restarts when it has stalled (its objective fell by at most
+    RESTART_RTOL of itself over the last ``lm.STALL_STEPS - 1`` steps) while it
+    trails the best start by more than RESTART_TRAIL: the steps it has left
+    would be spent in a basin already worse than the best one.  It restarts at
+    the best start's point plus a normal perturbation of std ``cfg.restart_sigma``
+    (log-gain units), so its steps search the neighbouring basins of the best
+    one, which on the hard-saturation cost are split by creases that the steps
+    cannot cross.  The best start itself is never moved, and a start restarted
+    less than ``lm.STALL_STEPS`` steps ago is left to descend.  Decided from the
+    history alone (the random numbers from ``(cfg.seed, it)``), so a resumed run
+    restarts the same starts at the same points.  Records ``[it, start]`` in
+    ``h["restarts"]``.
+    """
+    tc = np.asarray(h["train_cost"], float)
+    tc = np.where(np.isfinite(tc), tc, np.inf)
+    last = np.zeros(tc.shape[1], int)  # the step after which each start last restarted (0: never)
+    for i, j in h.setdefault("restarts", []):
+        last[j] = i
+    k = STALL_STEPS - 1
+    cur = tc[-1]
+    best = int(np.argmin(cur))
+    chosen = [j for j in range(tc.shape[1])
+              if j != best and it - last[j] > k and len(tc) > k
+              and tc[-1 - k, j] - cur[j] <= RESTART_RTOL * abs(tc[-1 - k, j])
+              and cur[j] > (1 + RESTART_TRAIL) * cur[best]]
+    if not chosen:
+        return None
+    rng = np.random.default_rng([cfg.seed, it])
+    th = np.array(thetas, float)
+    th[chosen] = th[best] + cfg.restart_sigma * rng.normal(size=(len(chosen), th.shape[1]))
+    h["restarts"] += [[it, j] for j in chosen]
+    return chosen, th
+
+
+RESTART_RTOL = 1e-3  # a start has stalled when its objective fell by at most this share over STALL_STEPS - 1 steps
+RESTART_TRAIL = 0.01  # and trails when it is more than this share above the best start's

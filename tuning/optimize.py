@@ -192,7 +192,7 @@ def _fmt_list(v, fmt):
 
 
 def _margin(m, key, fmt):
-    if m is None:
+    if m is None or "not_available" in m:
         return "n/a"
     return "inf" if m[key] is None else fmt(m[key])
 
@@ -364,4 +364,12 @@ def _run(cfg, flags) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    from tuning.report import STUCK
+
+    if STUCK:  # a report that never returned holds a thread XLA may wait on at exit: leave without it
+        sys.stderr.write(f"{PROG}: gave up waiting for {', '.join(STUCK)}; the results were written without it\n")
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Callable, NamedTuple
+from typing import TYPE_CHECKING, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -22,9 +22,12 @@ import numpy as np
 
 import jaxarm as ja
 from jaxarm import analysis
-from tuning import arms, costs, scenarios
-from tuning.config import TuneConfig
+from tuning import costs, scenarios
+from tuning.build import build_simulation
 from tuning.params import EXTRA_LEAVES, ParamSpace, from_params, gain_space, to_params
+
+if TYPE_CHECKING:
+    from tuning.config import TuneConfig
 
 
 CONSTRAINT_POINTS = 8  # configurations along the motion at which each scenario's loop is linearised
@@ -51,72 +54,6 @@ class Problem(NamedTuple):
     train_set: scenarios.Scenarios = None  # the objective's scenarios, training model
     final_set: scenarios.Scenarios = None  # the same, hard clipping
     constraints: Constraints = None
-
-
-def build_controller(cfg: TuneConfig) -> ja.Controller:
-    law = ja.get_law(cfg.law)
-    if cfg.antiwindup != "none" and not law.integrating:
-        raise ValueError(f"antiwindup {cfg.antiwindup!r} needs an integrating law; {cfg.law!r} has no integrator")
-    return ja.with_antiwindup(law, cfg.antiwindup, tracking_time=cfg.tracking_time, alpha=cfg.alpha)
-
-
-def _joints(cfg: TuneConfig, v):
-    return np.broadcast_to(np.asarray(v, float), (cfg.n_joints,))
-
-
-def build_trajectory(cfg: TuneConfig):
-    """The desired motion: a sinusoid about ``offset``, or a setpoint/quintic move from ``offset`` to ``target``."""
-    vec = lambda v: _joints(cfg, v)  # noqa: E731
-    if cfg.trajectory in ("sinusoid", "book"):
-        return ja.Sinusoid(amplitude=vec(cfg.amplitude), period=cfg.period, phase=vec(cfg.phase),
-                           offset=vec(cfg.offset))
-    if cfg.trajectory == "setpoint":
-        return ja.SetPoint(q_final=vec(cfg.target), q_initial=vec(cfg.offset))
-    return ja.Quintic(q0=vec(cfg.offset), qf=vec(cfg.target), duration=cfg.move_time)
-
-
-def build_plant(cfg: TuneConfig) -> ja.RigidArm:
-    """The configured arm: the book's (masses, lengths, gravity, friction of the config) or a model
-    (bundled or URDF, :mod:`tuning.arms`), with ``mass_scale`` on its links and ``payload`` at the end."""
-    if cfg.arm == arms.BOOK:
-        return ja.TwoLinkArm(m1=cfg.m1 * cfg.mass_scale, m2=cfg.m2 * cfg.mass_scale + cfg.payload, a1=cfg.a1,
-                             a2=cfg.a2, g=cfg.g, fv=_joints(cfg, cfg.fv))
-    arm = arms.scaled(arms.load(cfg.arm, cfg.tip), cfg.mass_scale)
-    if cfg.fv:
-        arm = dataclasses.replace(arm, fv=_joints(cfg, cfg.fv))
-    return ja.add_payload(arm, cfg.payload) if cfg.payload else arm
-
-
-def build_sensor(cfg: TuneConfig) -> ja.Sensor:
-    return ja.Sensor(quantum=cfg.quantum or None, noise_std=cfg.noise or None, rate_noise_std=cfg.rate_noise or None,
-                     delay=cfg.delay, velocity=cfg.velocity, rate_pole=cfg.rate_pole)
-
-
-def build_actuator(cfg: TuneConfig) -> ja.Actuator:
-    return ja.Actuator(rate_limit=None if cfg.rate_limit == float("inf") else cfg.rate_limit,
-                       time_constant=cfg.lag or None)
-
-
-def build_simulation(cfg: TuneConfig, saturation: str = "hard") -> ja.Simulation:
-    """The configured closed loop: law, plant, trajectory, control period T and plant step dt, sensors, actuator."""
-    return ja.Simulation(
-        controller=build_controller(cfg),
-        plant=build_plant(cfg),
-        trajectory=build_trajectory(cfg),
-        x0=np.asarray(cfg.x0) if cfg.x0 else None,
-        dt=cfg.dt,
-        duration=cfg.horizon,
-        control_period=cfg.control_period,
-        u_max=_joints(cfg, cfg.u_max),
-        saturation=saturation,
-        sensor=build_sensor(cfg),
-        actuator=build_actuator(cfg),
-        key=jax.random.PRNGKey(cfg.noise_seed),
-        tau_d=_joints(cfg, cfg.disturbance),
-        cost_window=tuple(cfg.window),
-        chatter_jump=cfg.chatter_jump or None,
-        dtype="float64" if cfg.float64 else "float32",
-    )
 
 
 def build_problem(cfg: TuneConfig) -> Problem:

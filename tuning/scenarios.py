@@ -4,7 +4,7 @@ A :class:`Scenario` names the changes from the configured loop: payload, link
 masses, friction, sensor quantisation, noise and delay, the noise
 realisation, control period, torque limit, trajectory amplitude.  Each
 becomes a :class:`jaxarm.Simulation` through the tuner's one builder
-(:func:`tuning.problem.build_simulation`); scenarios whose simulations share
+(:func:`tuning.build.build_simulation`); scenarios whose simulations share
 a structure (the same control period, sensor layout, ...) are stacked leaf by
 leaf and evaluated by one ``vmap``, so a set of S scenarios over B gain sets
 is a batch of S x B rollouts, not S programs.
@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from tuning import arms
+from tuning.build import build_simulation
 
 AGGREGATES = ("mean", "worst", "cvar")
 ENCODER_QUANTUM = 2 * math.pi / 2**16  # a 16-bit encoder
@@ -120,7 +121,6 @@ class Scenarios(NamedTuple):
 
 def build(cfg, saturation: str, items: Optional[list] = None) -> Scenarios:
     """The scenario set of ``cfg`` (``items`` overrides ``cfg.scenarios``/``cfg.scenario_set``)."""
-    from tuning.problem import build_simulation
 
     if items is None:
         items = scenario_items(cfg)

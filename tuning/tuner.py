@@ -14,7 +14,6 @@ configuration.  It runs on one process or, after
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 from typing import Callable, Optional
@@ -31,9 +30,11 @@ from jaxarm.distributed import global_array, is_multiprocess, is_writer, to_host
 from jaxarm.parallel import batch_sharding
 from tuning import costs, io, lm
 from tuning.config import TuneConfig
+from tuning.lm import restarts
 from tuning.params import as_dict, law_params, to_params
+from tuning.report import checks_report, margins_report, scenarios_report, trace_report
 from tuning.problem import (
-    Problem, batched_judge, batched_value_and_grad, build_problem, choose_grad_mode, objective, scenario_costs,
+    Problem, batched_judge, batched_value_and_grad, build_problem, choose_grad_mode, objective,
 )
 
 CHECKPOINT = "checkpoint.npz"
@@ -144,87 +145,6 @@ def _clear_outputs(out: str) -> None:
             os.unlink(os.path.join(out, name))
         except FileNotFoundError:
             pass
-
-
-def deployability(summary: ja.Summary) -> dict:
-    """The applied-torque metrics of a rollout, for JSON."""
-    diverged = bool(summary.diverged)
-    return {
-        "torque_variation": np.asarray(summary.torque_variation).tolist(),  # N m/s, per joint
-        "saturated_fraction": np.asarray(summary.saturated_fraction).tolist(),
-        "chatter": np.asarray(summary.chatter).tolist(),  # jumps > chatter_jump per control sample
-        "peak_command": np.asarray(summary.peak_command).tolist(),
-        "peak_applied": np.asarray(summary.peak_applied).tolist(),
-        "diverged": diverged,
-        "diverged_at": float(summary.diverged_at) if diverged else None,
-    }
-
-
-def trace_report(sim: ja.Simulation, gains: ja.Gains) -> tuple[dict, ja.Trace]:
-    tr = ja.rollout(sim, gains)
-    s = tr.summary
-    return {
-        "worst_error": float(np.max(np.asarray(s.max_abs_error))),
-        "rms_error": np.sqrt(np.asarray(s.ise) / max(float(s.window_time), 1e-12)).tolist(),
-        **deployability(s),
-    }, tr
-
-
-def margins_report(sim: ja.Simulation, gains: ja.Gains) -> Optional[dict]:
-    """Worst-case sampled-loop margins over the motion's configurations (jaxarm.analysis.loop_margins)."""
-    m = analysis.loop_margins(sim, gains)
-    if m is None:
-        return None
-    finite = lambda x: float(x) if np.isfinite(x) else None  # an infinite margin is null  # noqa: E731
-    out = {}
-    for k, v in m.items():
-        v = np.asarray(v, float)
-        out[k] = finite(v) if v.ndim == 0 else [finite(x) for x in v]
-    return out
-
-
-def scenarios_report(problem: Problem, gains: ja.Gains, judged=None) -> list:
-    """Cost, torque metrics and margins of ``gains`` in every scenario of the set (hard-limit model).
-
-    ``judged``: the (per-scenario costs, Summaries) the judge already computed for these gains."""
-    c, s = scenario_costs(problem.final_set, gains, problem.spec) if judged is None else judged
-    out = []
-    for i, (name, sim) in enumerate(zip(problem.final_set.names, problem.final_set.sims)):
-        one = jax.tree.map(lambda a: a[i], s)
-        m = margins_report(sim, gains)
-        out.append({"name": name, "cost": float(c[i]),
-                    "mse": float(np.sum(np.asarray(one.ise)) / max(float(one.window_time), 1e-12)),
-                    **deployability(one),
-                    "gain_margin": None if m is None else m["gain_margin"],
-                    "delay_margin": None if m is None else m["delay_margin"]})
-    return out
-
-
-def checks_report(problem: Problem, gains: ja.Gains) -> dict:
-    """The gains again on variations of the loop: plant accuracy, sample rate, no torque limit.
-
-    fine_dt: the plant integrated at dt/4, the law still at T (a large change means
-    the plant step is too coarse, not the controller); period_x2: the law at 2T
-    (sample-rate sensitivity); no_limit: the torque clip removed (gains that are
-    stable only because the clip bounds them diverge here).
-    """
-    sim = problem.final
-    variants = {
-        "fine_dt": dict(dt=sim.dt / 4),
-        "period_x2": dict(control_period=2 * sim.period),
-        "no_limit": dict(u_max=np.inf),
-    }
-    out = {}
-    for name, change in variants.items():
-        try:
-            v = dataclasses.replace(sim, **change)
-        except ValueError as exc:  # e.g. a horizon that is not a whole number of 2T periods
-            out[name] = {"skipped": str(exc)}
-            continue
-        s = ja.evaluate(v, gains)
-        out[name] = {"dt": v.dt, "control_period": v.period,
-                     "cost": float(costs.cost(s, problem.spec, v.duration)), **deployability(s)}
-    return out
 
 
 def tune(
@@ -451,6 +371,8 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     for report, gains, tr, ok, judged in ((before, init_gains, tr_before, met[0], judged[0]),
                                           (after, best_gains, tr_after, met[1], judged[1])):
         report["margins"] = margins_report(problem.final, gains)
+        if report["margins"] and "not_available" in report["margins"]:
+            notice(f"margins not reported: {report['margins']['not_available']}")
         report["checks"] = checks_report(problem, gains)
         report["scenarios"] = scenarios_report(problem, gains, judged)
         report["nominal_cost"] = float(costs.cost(tr.summary, problem.spec, cfg.horizon))
@@ -482,47 +404,6 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     }
     result["_traces"] = (tr_before, tr_after)
     return result
-
-
-def restarts(cfg: TuneConfig, h: dict, it: int, thetas: np.ndarray):
-    """The LM starts to restart after step ``it``, and where: ``(indices, new thetas)``, or None.
-
-    A start restarts when it has stalled (its objective fell by at most
-    RESTART_RTOL of itself over the last ``lm.STALL_STEPS - 1`` steps) while it
-    trails the best start by more than RESTART_TRAIL: the steps it has left
-    would be spent in a basin already worse than the best one.  It restarts at
-    the best start's point plus a normal perturbation of std ``cfg.restart_sigma``
-    (log-gain units), so its steps search the neighbouring basins of the best
-    one, which on the hard-saturation cost are split by creases that the steps
-    cannot cross.  The best start itself is never moved, and a start restarted
-    less than ``lm.STALL_STEPS`` steps ago is left to descend.  Decided from the
-    history alone (the random numbers from ``(cfg.seed, it)``), so a resumed run
-    restarts the same starts at the same points.  Records ``[it, start]`` in
-    ``h["restarts"]``.
-    """
-    tc = np.asarray(h["train_cost"], float)
-    tc = np.where(np.isfinite(tc), tc, np.inf)
-    last = np.zeros(tc.shape[1], int)  # the step after which each start last restarted (0: never)
-    for i, j in h.setdefault("restarts", []):
-        last[j] = i
-    k = lm.STALL_STEPS - 1
-    cur = tc[-1]
-    best = int(np.argmin(cur))
-    chosen = [j for j in range(tc.shape[1])
-              if j != best and it - last[j] > k and len(tc) > k
-              and tc[-1 - k, j] - cur[j] <= RESTART_RTOL * abs(tc[-1 - k, j])
-              and cur[j] > (1 + RESTART_TRAIL) * cur[best]]
-    if not chosen:
-        return None
-    rng = np.random.default_rng([cfg.seed, it])
-    th = np.array(thetas, float)
-    th[chosen] = th[best] + cfg.restart_sigma * rng.normal(size=(len(chosen), th.shape[1]))
-    h["restarts"] += [[it, j] for j in chosen]
-    return chosen, th
-
-
-RESTART_RTOL = 1e-3  # a start has stalled when its objective fell by at most this share over STALL_STEPS - 1 steps
-RESTART_TRAIL = 0.01  # and trails when it is more than this share above the best start's
 
 
 def versions() -> dict:

@@ -1,0 +1,132 @@
+"""What the tuner reports of a set of gains: tracking and deployability of the nominal loop, its
+sampled-loop margins, every scenario's numbers, and the checks on variations of the loop."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import threading
+from typing import Optional
+
+import jax
+import numpy as np
+
+import jaxarm as ja
+from jaxarm import analysis
+from tuning import costs
+from tuning.problem import Problem, scenario_costs
+
+
+def deployability(summary: ja.Summary) -> dict:
+    """The applied-torque metrics of a rollout, for JSON."""
+    diverged = bool(summary.diverged)
+    return {
+        "torque_variation": np.asarray(summary.torque_variation).tolist(),  # N m/s, per joint
+        "saturated_fraction": np.asarray(summary.saturated_fraction).tolist(),
+        "chatter": np.asarray(summary.chatter).tolist(),  # jumps > chatter_jump per control sample
+        "peak_command": np.asarray(summary.peak_command).tolist(),
+        "peak_applied": np.asarray(summary.peak_applied).tolist(),
+        "diverged": diverged,
+        "diverged_at": float(summary.diverged_at) if diverged else None,
+    }
+
+
+def trace_report(sim: ja.Simulation, gains: ja.Gains) -> tuple[dict, ja.Trace]:
+    tr = ja.rollout(sim, gains)
+    s = tr.summary
+    return {
+        "worst_error": float(np.max(np.asarray(s.max_abs_error))),
+        "rms_error": np.sqrt(np.asarray(s.ise) / max(float(s.window_time), 1e-12)).tolist(),
+        **deployability(s),
+    }, tr
+
+
+DEADLINE_ENV = "JAXARM_REPORT_DEADLINE"  # seconds a report may take before it is given up (default 900)
+STUCK: list = []  # the reports given up in this process: their threads may never return
+
+
+def within_deadline(fn, *args, seconds: Optional[float] = None):
+    """``(True, fn(*args))`` if it returns within ``seconds`` (default ``$JAXARM_REPORT_DEADLINE`` or 900),
+    else ``(False, None)``: the call is left running in a daemon thread, named in :data:`STUCK`, and the run
+    goes on to write its results instead of waiting for ever.  An exception of ``fn`` is raised here."""
+    if seconds is None:
+        seconds = float(os.environ.get(DEADLINE_ENV, "900"))
+    box = {}
+
+    def run():
+        try:
+            box["value"] = fn(*args)
+        except BaseException as exc:  # handed to the caller's thread
+            box["error"] = exc
+
+    worker = threading.Thread(target=run, name=f"jaxarm-report-{getattr(fn, '__name__', 'call')}", daemon=True)
+    worker.start()
+    worker.join(seconds)
+    if worker.is_alive():
+        STUCK.append(worker.name)
+        return False, None
+    if "error" in box:
+        raise box["error"]
+    return True, box["value"]
+
+
+def margins_report(sim: ja.Simulation, gains: ja.Gains) -> Optional[dict]:
+    """Worst-case sampled-loop margins over the motion's configurations (jaxarm.analysis.loop_margins).
+
+    None when the law declares no linear-loop model; ``{"not_available": reason}`` when the
+    computation did not finish within the report deadline (:func:`within_deadline`)."""
+    done, m = within_deadline(analysis.loop_margins, sim, gains)
+    if not done:
+        return {"not_available": f"the margins did not finish within the report deadline (${DEADLINE_ENV})"}
+    if m is None:
+        return None
+    finite = lambda x: float(x) if np.isfinite(x) else None  # an infinite margin is null  # noqa: E731
+    out = {}
+    for k, v in m.items():
+        v = np.asarray(v, float)
+        out[k] = finite(v) if v.ndim == 0 else [finite(x) for x in v]
+    return out
+
+
+def scenarios_report(problem: Problem, gains: ja.Gains, judged=None) -> list:
+    """Cost, torque metrics and margins of ``gains`` in every scenario of the set (hard-limit model).
+
+    ``judged``: the (per-scenario costs, Summaries) the judge already computed for these gains."""
+    c, s = scenario_costs(problem.final_set, gains, problem.spec) if judged is None else judged
+    out = []
+    for i, (name, sim) in enumerate(zip(problem.final_set.names, problem.final_set.sims)):
+        one = jax.tree.map(lambda a: a[i], s)
+        m = margins_report(sim, gains)
+        out.append({"name": name, "cost": float(c[i]),
+                    "mse": float(np.sum(np.asarray(one.ise)) / max(float(one.window_time), 1e-12)),
+                    **deployability(one),
+                    "gain_margin": None if m is None else m.get("gain_margin"),
+                    "delay_margin": None if m is None else m.get("delay_margin")})
+    return out
+
+
+def checks_report(problem: Problem, gains: ja.Gains) -> dict:
+    """The gains again on variations of the loop: plant accuracy, sample rate, no torque limit.
+
+    fine_dt: the plant integrated at dt/4, the law still at T (a large change means
+    the plant step is too coarse, not the controller); period_x2: the law at 2T
+    (sample-rate sensitivity); no_limit: the torque clip removed (gains that are
+    stable only because the clip bounds them diverge here).
+    """
+    sim = problem.final
+    variants = {
+        "fine_dt": dict(dt=sim.dt / 4),
+        "period_x2": dict(control_period=2 * sim.period),
+        "no_limit": dict(u_max=np.inf),
+    }
+    out = {}
+    for name, change in variants.items():
+        try:
+            v = dataclasses.replace(sim, **change)
+        except ValueError as exc:  # e.g. a horizon that is not a whole number of 2T periods
+            out[name] = {"skipped": str(exc)}
+            continue
+        s = ja.evaluate(v, gains)
+        out[name] = {"dt": v.dt, "control_period": v.period,
+                     "cost": float(costs.cost(s, problem.spec, v.duration)), **deployability(s)}
+    return out
