@@ -120,11 +120,11 @@ def test_restarts_move_stalled_trailing_starts_near_the_best_one():
 
 
 def test_resume_gives_the_same_gains_as_an_uninterrupted_run(tmp_path, monkeypatch):
-    from tuning import tuner
+    from tuning import lm
 
     # every start but the best restarts whenever it may, so the resumed run must replay restarts too
-    monkeypatch.setattr(tuner, "RESTART_RTOL", 10.0)
-    monkeypatch.setattr(tuner, "RESTART_TRAIL", -1.0)
+    monkeypatch.setattr(lm, "RESTART_RTOL", 10.0)
+    monkeypatch.setattr(lm, "RESTART_TRAIL", -1.0)
     whole = tune(TuneConfig(out=str(tmp_path / "whole"), restart_sigma=0.3, **SHORT), log=quiet)
     assert len(whole["history"]["restarts"]) >= 2
     cfg = TuneConfig(out=str(tmp_path / "split"), restart_sigma=0.3, **SHORT)

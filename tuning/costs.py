@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 ERROR_TERMS = ("mse", "ise", "itae", "max_abs")
@@ -59,3 +60,12 @@ def cost(summary, spec: CostSpec, duration: float):
         c = c + spec.tv_weight * jnp.sum(summary.torque_variation)
     c = jnp.where(jnp.isfinite(c), c, DIVERGED_COST)
     return c + jnp.where(summary.diverged, DIVERGED_COST, 0.0)
+
+
+def reported_cost(summary, spec: CostSpec, duration: float) -> float:
+    """:func:`cost` of one rollout's Summary as a float, by one compiled program per spec and horizon
+    (the reports call it on many summaries; eagerly each of its operations would be its own program)."""
+    return float(_cost_jit(summary, spec, float(duration)))
+
+
+_cost_jit = jax.jit(cost, static_argnums=(1, 2))

@@ -114,10 +114,12 @@ def checks_report(problem: Problem, gains: ja.Gains) -> dict:
     stable only because the clip bounds them diverge here).
     """
     sim = problem.final
+    u_max = np.asarray(sim.u_max)
     variants = {
         "fine_dt": dict(dt=sim.dt / 4),
         "period_x2": dict(control_period=2 * sim.period),
-        "no_limit": dict(u_max=np.inf),
+        # the limit as a value of the same shape and dtype: the nominal trace's program runs it
+        "no_limit": dict(u_max=np.full(u_max.shape, np.inf, u_max.dtype)),
     }
     out = {}
     for name, change in variants.items():
@@ -126,7 +128,8 @@ def checks_report(problem: Problem, gains: ja.Gains) -> dict:
         except ValueError as exc:  # e.g. a horizon that is not a whole number of 2T periods
             out[name] = {"skipped": str(exc)}
             continue
-        s = ja.evaluate(v, gains)
+        # no_limit differs from the nominal loop only in values: the program trace_report compiled
+        s = ja.rollout(v, gains).summary if name == "no_limit" else ja.evaluate(v, gains)
         out[name] = {"dt": v.dt, "control_period": v.period,
-                     "cost": float(costs.cost(s, problem.spec, v.duration)), **deployability(s)}
+                     "cost": costs.reported_cost(s, problem.spec, v.duration), **deployability(s)}
     return out

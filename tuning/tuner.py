@@ -375,7 +375,7 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
             notice(f"margins not reported: {report['margins']['not_available']}")
         report["checks"] = checks_report(problem, gains)
         report["scenarios"] = scenarios_report(problem, gains, judged)
-        report["nominal_cost"] = float(costs.cost(tr.summary, problem.spec, cfg.horizon))
+        report["nominal_cost"] = costs.reported_cost(tr.summary, problem.spec, cfg.horizon)
         report["constraints_met"] = ok
     c = problem.constraints
     enforced = c.arms is not None

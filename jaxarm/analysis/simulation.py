@@ -27,6 +27,13 @@ def configurations(sim, points: int = 256):
 
 
 @jax.jit
+def _mass_matrices(plant, qs):
+    """M(q) at every configuration of ``qs``: one compiled program per plant structure (the plant's
+    values are arguments), where the eager vmap traced a serial chain's recursion op by op."""
+    return jax.vmap(plant.mass_matrix)(qs)
+
+
+@jax.jit
 def inertia_range(plant, qs):
     """(J_low, J_high) per joint, in plant-input units (M / input gain), over configurations ``qs``:
     the plant's :meth:`~jaxarm.arm.RigidArm.inertia_bounds` (J_low the smallest eigenvalue of
@@ -81,7 +88,7 @@ def _linearised(sim, points, B) -> Optional[_Linear]:
     qs = configurations(sim, points)
     b = vec(sim.plant.input_gain())
     if kind == "independent":
-        M = jax.vmap(sim.plant.mass_matrix)(qs.astype(dtype)) / b[:, None]  # b^-1 M: input units
+        M = _mass_matrices(sim.plant, qs.astype(dtype)) / b[:, None]  # b^-1 M: input units
     else:
         M = jnp.broadcast_to(jnp.eye(n, dtype=dtype), (qs.shape[0], n, n))
     Bm = jnp.broadcast_to(jnp.diag(vec(B) / b), M.shape)

@@ -1,0 +1,74 @@
+"""One compiled program per problem: a scenario set whose plants differ runs as one program, the
+no-limit check reuses the nominal trace's program, and the margins compile once per loop structure."""
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+import jaxarm as ja
+from jaxarm import analysis
+from jaxarm.cache import CompileCounter
+from tuning.config import TuneConfig
+from tuning.problem import batched_judge, build_problem, scenario_costs
+from tuning.report import checks_report, margins_report, trace_report
+
+SHORT = dict(horizon=0.3, scenarios=[{"name": "nominal"}, {"name": "light", "payload": -0.2},
+                                     {"name": "heavy", "mass_scale": 1.1}, {"name": "lighter", "payload": -0.4}])
+
+
+def test_a_scenario_set_whose_plants_differ_is_one_program_equal_to_per_scenario_programs():
+    problem = build_problem(TuneConfig(**SHORT))
+    judge = batched_judge(problem)
+    theta = np.repeat(np.asarray(problem.theta0, np.float32)[None], 2, 0)
+    theta[1] += 0.2
+    x = jnp.asarray(theta)
+    with CompileCounter() as c:
+        agg, ok, per, summaries = judge(x)
+        per.block_until_ready()
+    assert c.requests == 1, c.requests  # the whole set, 4 plants, in one program
+    for i, sim in enumerate(problem.final_set.sims):  # each scenario alone, its own program
+        for j in range(2):
+            gains = ja.Gains(*(jnp.asarray(x) for x in _gains(problem, theta[j])))
+            cost = scenario_costs(_one(problem.final_set, i), gains, problem.spec)[0][0]
+            np.testing.assert_allclose(float(per[j, i]), float(cost), rtol=2e-6)
+
+
+def _gains(problem, theta):
+    from tuning.params import to_params
+
+    g = to_params(jnp.asarray(theta), problem.space)
+    return g.kp, g.kv, g.ki
+
+
+def _one(scen, i):
+    from tuning import scenarios
+
+    sim = scen.sims[i]
+    stacked = ((0,), _stack(sim))
+    return scenarios.Scenarios((scen.names[i],), np.ones(1), (sim,), (stacked,), "mean", scen.alpha)
+
+
+def _stack(sim):
+    import jax
+
+    return jax.tree.map(lambda a: jnp.asarray(a)[None], sim)
+
+
+def test_the_no_limit_check_reuses_the_nominal_program_and_margins_compile_once_per_structure():
+    problem = build_problem(TuneConfig(horizon=0.3))
+    gains = ja.Gains(jnp.array([2500.0, 2000.0]), jnp.array([100.0, 80.0]), jnp.array([1000.0, 900.0]))
+    trace_report(problem.final, gains)
+    with CompileCounter() as checks:
+        out = checks_report(problem, gains)
+    assert set(out) == {"fine_dt", "period_x2", "no_limit"}
+    assert checks.requests <= 3, checks.requests  # dt/4, 2T and the cost; no_limit runs the nominal program
+    with CompileCounter() as again:
+        checks_report(problem, gains)
+    assert again.requests == 0
+    sims = [s for s in problem.final_set.sims]
+    margins_report(sims[0], gains)
+    with CompileCounter() as other:  # another scenario of the same loop structure (a lighter payload)
+        m = margins_report(dataclasses.replace(sims[0], plant=sims[1].plant), gains)
+    assert m["gain_margin"] > 1 and other.requests == 0, other.requests
+    assert analysis.loop_margins(sims[0], gains) is not None
