@@ -1,4 +1,5 @@
 import atexit
+import os
 import shutil
 import tempfile
 
@@ -18,6 +19,11 @@ _CACHE = tempfile.mkdtemp(prefix="jaxarm-test-xla-cache-")
 atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+# The command lines the tests run (python -m tuning.optimize, the experiments) share a cache folder
+# of this test run's own, not the user's (jaxarm.cache reads JAXARM_CACHE).
+_SUBPROCESS_CACHE = tempfile.mkdtemp(prefix="jaxarm-test-cli-cache-")
+atexit.register(shutil.rmtree, _SUBPROCESS_CACHE, ignore_errors=True)
+os.environ.setdefault("JAXARM_CACHE", _SUBPROCESS_CACHE)
 
 
 @pytest.fixture

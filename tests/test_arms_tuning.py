@@ -108,3 +108,24 @@ def test_puma_pid_gains_tuned_from_one_command(tmp_path, capsys):
     assert r["tuned"]["constraints_met"] and r["tuned"]["margins"]["gain_margin"] >= 2.0
     assert len(r["tuned"]["torque_variation"]) == 6
     assert "arm puma560" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_the_puma_pd_gravity_command_that_hung_finishes(tmp_path):
+    """The command that hung in its margins report (two LAPACK eigenvalue calls side by side in one
+    program): its flags, a small budget, run as a user runs it, in a process that may not wait for ever."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "puma"
+    cmd = [sys.executable, "-m", "tuning.optimize", "--arm", "puma560", "--law", "pd_gravity", "--trajectory",
+           "quintic", "--move-time", "0.6", "--horizon", "1", "--u-max", "50,100,50,10,10,10",
+           "--iterations", "2", "--explore", "4", "--starts", "2", "--quiet", "--out", str(out)]
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    done = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=1800)
+    assert done.returncode == 0, done.stderr[-3000:]
+    r = json.loads((out / "result.json").read_text())
+    for which in ("initial", "tuned"):
+        m = r[which]["margins"]
+        assert "not_available" not in m and m["gain_margin"] > 1 and m["delay_margin"] >= 0
+        assert all(s["gain_margin"] is not None for s in r[which]["scenarios"])
