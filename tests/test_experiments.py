@@ -12,6 +12,7 @@ from experiments import (
     real_loop,
     steady_state,
     theorem_3_4_2,
+    time_to_result,
     tuning_baselines,
 )
 
@@ -123,3 +124,15 @@ def test_bench_without_numpy_and_bad_batches(tmp_path):
     (row,) = out["rows"]
     assert row["rollout_steps_per_s"] > 0 and "ratio_to_numpy" not in row
     assert "numpy: not run" in (tmp_path / "bench.md").read_text()
+
+
+@pytest.mark.slow
+def test_time_to_result(tmp_path):
+    """Cold and warm command-line runs at a small size: the warm one loads its programs, same gains."""
+    files = run(time_to_result, tmp_path, "--runs", "1", "--puma-runs", "0")
+    assert {"table.md", "results.json"} <= files
+    res = json.loads((tmp_path / "results.json").read_text())["runs"]
+    cold, warm = res["default_cold"][0], res["default_warm"][0]
+    assert warm["compilations"]["compiled"] <= 2 < cold["compilations"]["compiled"]
+    assert warm["tuned_gains"] == cold["tuned_gains"]
+    assert "same tuned gains: True" in (tmp_path / "table.md").read_text()
