@@ -64,15 +64,21 @@ def main(argv=None) -> int:
         for i in range(args.puma_runs):
             rows["puma_cold"].append(cli_run(puma, os.path.join(tmp, f"pcache{i}"), os.path.join(tmp, f"puma{i}")))
             print(f"puma {i}: cold {rows['puma_cold'][-1]['wall_s']:.1f} s", flush=True)
-    errors = [r["error"] for rs in rows.values() for r in rs if "error" in r]
-    save_json(args.out, "results.json", {"c_probe": probe, "runs": rows, "quick": args.quick})
-    if errors:
-        print(errors[0], file=sys.stderr)
-        return 1
+    save_json(args.out, "results.json", {"c_probe": probe, "runs": rows, "quick": args.quick, "steps": steps})
+    code = report(args.out, "table.md", table(rows, probe, steps))
+    return 1 if any("error" in r for rs in rows.values() for r in rs) else code
+
+
+def table(rows: dict, probe: dict, steps: int) -> list:
+    """The Markdown table of :func:`main`'s runs (medians over the runs that finished)."""
     med = lambda rs, f: float(np.median([f(r) for r in rs])) if rs else float("nan")  # noqa: E731
     lines = ["| run | runs | wall s (median) | in the tuner s | compiling s | optimising s | compiled | loaded |",
              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    for name, rs in rows.items():
+    for name, all_rs in rows.items():
+        rs = [r for r in all_rs if "error" not in r]
+        failed = len(all_rs) - len(rs)
+        if failed:
+            lines.append(f"| {name} | {failed} | did not finish: {all_rs[0].get('error', '')[-200:]!r} | | | | | |")
         if not rs:
             continue
         lines.append(f"| {name} | {len(rs)} | {med(rs, lambda r: r['wall_s']):.1f} | "
@@ -80,15 +86,15 @@ def main(argv=None) -> int:
                      f"{med(rs, lambda r: r['time_s']['optimisation']):.1f} | "
                      f"{med(rs, lambda r: r['compilations']['compiled']):.0f} | "
                      f"{med(rs, lambda r: r['compilations']['loaded_from_cache']):.0f} |")
-    same = all(r["tuned_gains"] == rows["default_cold"][0]["tuned_gains"] for r in rows["default_cold"] +
-               rows["default_warm"])
+    done = [r for r in rows["default_cold"] + rows["default_warm"] if "error" not in r]
+    same = all(r["tuned_gains"] == done[0]["tuned_gains"] for r in done) if done else False
     lines += ["", f"every default run gave the same tuned gains: {same}"]
     if "median_s" in probe:
         lines.append(f"C probe in the same session: {probe['batch']} rollouts x {steps} steps in "
                      f"{probe['median_s']:.3f} s ({probe['rollout_steps_per_s']:.3e} rollout-steps/s)")
     else:
         lines.append(f"C probe: {probe.get('error')}")
-    return report(args.out, "table.md", lines)
+    return lines
 
 
 if __name__ == "__main__":
