@@ -26,6 +26,7 @@ import jax
 ENV = "JAXARM_CACHE"
 OFF = ("0", "off", "false", "no")
 COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # one per program compiled or loaded from the cache
+HIT_EVENT = "/jax/compilation_cache/cache_hits"  # one per program loaded from the persistent cache
 
 
 def default_dir() -> Path:
@@ -61,9 +62,6 @@ def enable(path: Optional[str] = None) -> Optional[str]:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return str(folder)
-
-
-HIT_EVENT = "/jax/compilation_cache/cache_hits"  # one per program loaded from the persistent cache
 
 
 class CompileCounter:

@@ -313,7 +313,6 @@ class TuneConfig:
         if not isinstance(self.out, str) or not self.out:
             raise ValueError("out must be a folder path")
         if self.scenarios:
-
             validate_scenarios(self.scenarios, self)
         return self
 

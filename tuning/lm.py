@@ -80,7 +80,6 @@ def _residuals(sim: ja.Simulation, tr: ja.Trace, spec: costs.CostSpec):
 def objective_with_residuals(target, space, spec: costs.CostSpec, constraints=None) -> Callable:
     """theta -> (objective, residuals): the objective of :func:`tuning.problem.objective` (same value),
     and the weighted residuals whose Jacobian gives the Gauss-Newton matrix."""
-
     if spec.kind not in SQUARED_TERMS:
         raise ValueError(f"optimizer 'lm' needs a sum-of-squares cost, one of {SQUARED_TERMS} (got {spec.kind!r}); "
                          "use optimizer adam for it")

@@ -121,7 +121,6 @@ class Scenarios(NamedTuple):
 
 def build(cfg, saturation: str, items: Optional[list] = None) -> Scenarios:
     """The scenario set of ``cfg`` (``items`` overrides ``cfg.scenarios``/``cfg.scenario_set``)."""
-
     if items is None:
         items = scenario_items(cfg)
     cfgs = [scenario_config(cfg, it) for it in items]
