@@ -253,5 +253,5 @@ def test_a_report_that_never_returns_is_given_up_and_the_results_are_written(tmp
     r = json.loads((out / "result.json").read_text())
     assert "not_available" in r["tuned"]["margins"] and "not_available" in r["initial"]["margins"]
     assert r["tuned"]["scenarios"][0]["gain_margin"] is None
-    assert report.STUCK
+    assert len(report.STUCK) == 1  # the later margins reports did not wait again
     assert "margins not reported" in capsys.readouterr().out

@@ -74,7 +74,11 @@ def margins_report(sim: ja.Simulation, gains: ja.Gains) -> Optional[dict]:
     """Worst-case sampled-loop margins over the motion's configurations (jaxarm.analysis.loop_margins).
 
     None when the law declares no linear-loop model; ``{"not_available": reason}`` when the
-    computation did not finish within the report deadline (:func:`within_deadline`)."""
+    computation did not finish within the report deadline (:func:`within_deadline`), or was
+    not started because an earlier report had not finished: the deadline bounds a run's whole
+    wait, not each of its (up to 2 + 2 x scenarios) margins reports."""
+    if STUCK:
+        return {"not_available": f"not computed: an earlier report ({STUCK[0]}) did not finish"}
     done, m = within_deadline(analysis.loop_margins, sim, gains)
     if not done:
         return {"not_available": f"the margins did not finish within the report deadline (${DEADLINE_ENV})"}
