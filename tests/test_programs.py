@@ -9,7 +9,9 @@ import numpy as np
 import jaxarm as ja
 from jaxarm import analysis
 from jaxarm.cache import CompileCounter
+from tuning import scenarios
 from tuning.config import TuneConfig
+from tuning.params import to_params
 from tuning.problem import batched_judge, build_problem, scenario_costs
 from tuning.report import checks_report, margins_report, trace_report
 
@@ -27,32 +29,13 @@ def test_a_scenario_set_whose_plants_differ_is_one_program_equal_to_per_scenario
         agg, ok, per, summaries = judge(x)
         per.block_until_ready()
     assert c.requests == 1, c.requests  # the whole set, 4 plants, in one program
-    for i, sim in enumerate(problem.final_set.sims):  # each scenario alone, its own program
+    cfg = TuneConfig(**SHORT)
+    for i, item in enumerate(SHORT["scenarios"]):  # each scenario alone, its own program
+        alone = scenarios.build(cfg, "hard", items=[item])
         for j in range(2):
-            gains = ja.Gains(*(jnp.asarray(x) for x in _gains(problem, theta[j])))
-            cost = scenario_costs(_one(problem.final_set, i), gains, problem.spec)[0][0]
+            gains = to_params(jnp.asarray(theta[j]), problem.space)
+            cost = scenario_costs(alone, gains, problem.spec)[0][0]
             np.testing.assert_allclose(float(per[j, i]), float(cost), rtol=2e-6)
-
-
-def _gains(problem, theta):
-    from tuning.params import to_params
-
-    g = to_params(jnp.asarray(theta), problem.space)
-    return g.kp, g.kv, g.ki
-
-
-def _one(scen, i):
-    from tuning import scenarios
-
-    sim = scen.sims[i]
-    stacked = ((0,), _stack(sim))
-    return scenarios.Scenarios((scen.names[i],), np.ones(1), (sim,), (stacked,), "mean", scen.alpha)
-
-
-def _stack(sim):
-    import jax
-
-    return jax.tree.map(lambda a: jnp.asarray(a)[None], sim)
 
 
 def test_the_no_limit_check_reuses_the_nominal_program_and_margins_compile_once_per_structure():
