@@ -109,6 +109,12 @@ elif cfg["mode"] == "forward_summary":  # every Summary statistic read: what an 
     fn = jax.jit(every)
 elif cfg["mode"] == "grad_reverse":
     fn = jax.jit(jax.grad(lambda kp, kv: jnp.sum(costs(kp, kv)), argnums=(0, 1)))
+elif cfg["mode"].startswith("eager"):  # evaluate_batch called as the README shows it, no jit of the caller's
+    fields = ("ise", "window_time") if cfg["mode"] == "eager_fields" else None
+
+    def fn(kp, kv):
+        s = ja.evaluate_batch(sim, ja.Gains(kp, kv), chunk_size=chunk, fields=fields)
+        return jnp.sum(s.ise, 1) / s.window_time
 else:  # forward mode: the two tangents (kp, kv) of every rollout in one pass, as the tuner's forward mode
     def fwd(kp, kv):
         one, zero = jnp.ones_like(kp), jnp.zeros_like(kp)
@@ -116,11 +122,7 @@ else:  # forward mode: the two tangents (kp, kv) of every rollout in one pass, a
         return jax.vmap(lambda a, b: jax.jvp(costs, (kp, kv), (a, b))[1])(*tangents)  # (2, B): d cost_i / d (kp_i, kv_i)
     fn = jax.jit(fwd)
 t0 = time.perf_counter()
-if cfg["mode"].startswith("eager"):  # evaluate_batch called as the README shows it, no jit of the caller's
-    fields = ("ise", "window_time") if cfg["mode"] == "eager_fields" else None
-    def fn(kp, kv):
-        s = ja.evaluate_batch(sim, ja.Gains(kp, kv), chunk_size=chunk, fields=fields)
-        return jnp.sum(s.ise, 1) / s.window_time
+if cfg["mode"].startswith("eager"):
     out = jax.block_until_ready(fn(kp, kv))  # the first call compiles: its time is the compile row
     compile_s = time.perf_counter() - t0
 else:
