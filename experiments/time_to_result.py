@@ -47,7 +47,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.runs < 1 or args.puma_runs < 0:
         p.error("--runs must be >= 1 and --puma-runs >= 0")
-    quick = ["--horizon", "0.5", "--iterations", "2", "--explore", "8", "--starts", "2"] if args.quick else []
+    quick = ["--duration", "0.5", "--iterations", "2", "--explore", "8", "--starts", "2"] if args.quick else []
     from experiments.bench import c_probe
 
     steps = 1000 if args.quick else 10_000

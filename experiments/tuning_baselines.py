@@ -43,13 +43,13 @@ PROBLEMS = {
     "book_pid_35Nm": dict(PLAIN, per_joint=False),
     "book_pid_per_joint_35Nm": dict(PLAIN, per_joint=True),
     "pd_gravity_per_joint_35Nm": dict(PLAIN, law="pd_gravity", per_joint=True, kp=[100.0], kv=[20.0]),
-    "ex342_disturbance_pid_ct": dict(PLAIN, per_joint=False, law="pid_computed_torque", disturbance=[1.0],
+    "ex342_disturbance_pid_ct": dict(PLAIN, per_joint=False, law="pid_computed_torque", tau_d=[1.0],
                                      kp=[100.0], kv=[20.0], ki=[500.0], u_max=[math.inf]),
     # held out from the design of the tuner: another arm, a point-to-point move
     "other_arm_pid_per_joint": dict(PLAIN, per_joint=True, m1=1.5, m2=0.5, a1=0.7, a2=0.5, fv=[0.5, 0.2],
                                     u_max=[25.0, 8.0], kp=[400.0], kv=[40.0], ki=[400.0]),
     "quintic_move_pid_per_joint": dict(PLAIN, per_joint=True, trajectory="quintic", target=[0.6, -0.6],
-                                       move_time=1.5, horizon=2.5, x0=[]),
+                                       move_time=1.5, duration=2.5, x0=[]),
     # the robust default: four scenarios, gain margin 2, delay margin 1, torque-variation term
     "robust_default_per_joint": dict(per_joint=True),
     "robust_default_shared": dict(per_joint=False),
@@ -71,7 +71,7 @@ def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log, poli
     seeds = tuple(seeds)[:1] if quick else tuple(seeds)
     base = dict(HARD, polish=polish, train_saturation=train_saturation, restart_sigma=restart_sigma)
     if quick:
-        base.update(horizon=1.0, iterations=3, starts=2, explore=8)
+        base.update(duration=1.0, iterations=3, starts=2, explore=8)
     cfg0 = TuneConfig(**{**base, **overrides, "out": f"{scratch}/{name}"})
     problem = build_problem(cfg0)
     fn = baselines.problem_objective(problem)

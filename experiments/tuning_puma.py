@@ -21,12 +21,12 @@ from tuning.config import TuneConfig
 from tuning.problem import build_problem
 from tuning.tuner import tune
 
-PROBLEM = dict(arm="puma560", u_max=[50.0, 100.0, 50.0, 10.0, 10.0, 10.0], horizon=0.5, train_saturation="hard")
+PROBLEM = dict(arm="puma560", u_max=[50.0, 100.0, 50.0, 10.0, 10.0, 10.0], duration=0.5, train_saturation="hard")
 
 
 def main(argv=None) -> int:
     args = parser("tuning_puma", __doc__).parse_args(argv)
-    over = dict(PROBLEM, **(dict(horizon=0.1, iterations=2, starts=2, explore=4) if args.quick else {}))
+    over = dict(PROBLEM, **(dict(duration=0.1, iterations=2, starts=2, explore=4) if args.quick else {}))
     seeds = (0,) if args.quick else (0, 1, 2)
     with tempfile.TemporaryDirectory() as scratch:
         cfg = TuneConfig(**{**over, "out": scratch})

@@ -78,7 +78,7 @@ def test_a_urdf_of_the_books_arm_gives_the_books_objective(tmp_path):
     """The tuner's objective through a URDF file of the book's arm (the general algorithm) equals the
     objective through the two-link closed form, scenario set and margins included."""
     path = PLANAR_URDF
-    common = dict(horizon=0.5, u_max=[35.0], x0=[0.1, 0.0, 0.0, 0.0], amplitude=[0.1], phase=[0.0, math.pi / 2],
+    common = dict(duration=0.5, u_max=[35.0], x0=[0.1, 0.0, 0.0, 0.0], amplitude=[0.1], phase=[0.0, math.pi / 2],
                   scenarios=[dict(x) for x in DEFAULT_SET])  # the book's set (another arm's default adds 1 kg)
     book = build_problem(TuneConfig(g=chain.STANDARD_GRAVITY, **common))
     urdf = build_problem(TuneConfig(arm=path, tip="hand", **common))  # the hand ends link 2 (the payload's place)
@@ -97,7 +97,7 @@ def test_puma_pid_gains_tuned_from_one_command(tmp_path, capsys):
     """The PUMA 560 from the command line: per-joint PID gains for 6 joints, margins met in every
     scenario, the set cost below the initial gains'."""
     out = tmp_path / "puma"
-    code = main(["--arm", "puma560", "--horizon", "0.3", "--iterations", "2", "--explore", "4", "--starts", "2",
+    code = main(["--arm", "puma560", "--duration", "0.3", "--iterations", "2", "--explore", "4", "--starts", "2",
                  "--u-max", "100,200,100,30,30,30", "--quiet", "--out", str(out)])
     assert code in (0, None)
     r = json.loads((out / "result.json").read_text())
@@ -119,7 +119,7 @@ def test_the_puma_pd_gravity_command_that_hung_finishes(tmp_path):
 
     out = tmp_path / "puma"
     cmd = [sys.executable, "-m", "tuning.optimize", "--arm", "puma560", "--law", "pd_gravity", "--trajectory",
-           "quintic", "--move-time", "0.6", "--horizon", "1", "--u-max", "50,100,50,10,10,10",
+           "quintic", "--move-time", "0.6", "--duration", "1", "--u-max", "50,100,50,10,10,10",
            "--iterations", "2", "--explore", "4", "--starts", "2", "--quiet", "--out", str(out)]
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     done = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=1800)

@@ -18,7 +18,7 @@ from tuning.optimize import main
 from tuning.tuner import Interrupted, tune
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TINY = dict(horizon=0.2, iterations=2, starts=2, eval_every=1, checkpoint_every=1, grad_mode="forward",
+TINY = dict(duration=0.2, iterations=2, starts=2, eval_every=1, checkpoint_every=1, grad_mode="forward",
             scenario_set="nominal")
 
 
@@ -56,10 +56,10 @@ def test_api_bad_input_is_refused_where_the_object_is_made(make, error, needle):
 @pytest.mark.parametrize(
     "argv, needle",
     [
-        (["--window", "5,6", "--horizon", "1"], "window"),
-        (["--window", "0.2,inf", "--horizon", "0.2"], "window"),
+        (["--cost-window", "5,6", "--duration", "1"], "window"),
+        (["--cost-window", "0.2,inf", "--duration", "0.2"], "window"),
         (["--seed", "-5"], "seed"),
-        (["--horizon", "inf"], "horizon"),
+        (["--duration", "inf"], "duration"),
         (["--lr", "inf"], "lr"),
         (["--lr", "1e308"], "lr"),
         (["--spread", "inf"], "spread"),
@@ -79,9 +79,9 @@ def test_cli_input_that_used_to_escape(argv, needle, tmp_path, capsys):
 @pytest.mark.parametrize(
     "text, needle",
     [
-        ("kp = true\n", "kp"),
-        ('law = ["classical_pid"]\n', "law"),
-        ('kp = "abc"\n', "kp"),
+        ("[gains]\nkp = true\n", "kp"),
+        ('[loop]\nlaw = ["classical_pid"]\n', "law"),
+        ('[gains]\nkp = "abc"\n', "kp"),
         (b"\x7fELF\x02\x01\x01\x00\xff\xfe", "not UTF-8"),
     ],
 )
@@ -100,7 +100,7 @@ def test_out_that_cannot_be_a_folder_is_refused_before_running(tmp_path, capsys)
     afile.write_text("x")
     for out in (afile, afile / "under"):
         t0 = time.perf_counter()
-        assert main(["--out", str(out), "--horizon", "0.2"]) == 2
+        assert main(["--out", str(out), "--duration", "0.2"]) == 2
         err = capsys.readouterr().err
         assert "out:" in err and len(err.strip().splitlines()) == 1
         assert time.perf_counter() - t0 < 30  # refused before compiling anything heavy
@@ -172,7 +172,7 @@ def test_a_second_run_on_a_folder_in_use_is_refused_and_a_dead_owner_does_not_bl
 
 def test_leftover_temporary_files_are_cleaned_and_fresh_leaves_no_stale_results(tmp_path):
     out = tmp_path / "run"
-    assert main(["--out", str(out), "--quiet", "--horizon", "0.2", "--iterations", "1", "--starts", "2",
+    assert main(["--out", str(out), "--quiet", "--duration", "0.2", "--iterations", "1", "--starts", "2",
                  "--grad-mode", "forward", "--scenario-set", "nominal"]) == 0
     assert (out / "result.json").exists()
     (out / ".tmp-abc123checkpoint.npz").write_bytes(b"half")
@@ -187,7 +187,7 @@ def test_leftover_temporary_files_are_cleaned_and_fresh_leaves_no_stale_results(
 
 def test_written_config_records_the_mode_that_ran_and_no_folder(tmp_path):
     out = tmp_path / "run"
-    assert main(["--out", str(out), "--quiet", "--horizon", "0.2", "--iterations", "1", "--starts", "2",
+    assert main(["--out", str(out), "--quiet", "--duration", "0.2", "--iterations", "1", "--starts", "2",
                  "--scenario-set", "nominal", "--grad-mode", "auto"]) == 0
     cfg = TuneConfig.from_toml(str(out / "config.toml"))
     r = json.loads((out / "result.json").read_text())
@@ -204,7 +204,7 @@ def _spawn(out, *extra):
 
 def test_ctrl_c_at_start_up_exits_130_and_writes_nothing(tmp_path):
     out = tmp_path / "run"
-    p = _spawn(out, "--horizon", "0.2")
+    p = _spawn(out, "--duration", "0.2")
     time.sleep(1.0)  # inside JAX's start-up
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=120)
@@ -216,7 +216,7 @@ def test_ctrl_c_at_start_up_exits_130_and_writes_nothing(tmp_path):
 @pytest.mark.slow
 def test_ctrl_c_during_the_run_exits_130_with_a_resume_hint_and_no_debris(tmp_path):
     out = tmp_path / "run"
-    p = _spawn(out, "--horizon", "0.5", "--iterations", "100000", "--starts", "2", "--scenario-set", "nominal",
+    p = _spawn(out, "--duration", "0.5", "--iterations", "100000", "--starts", "2", "--scenario-set", "nominal",
                "--checkpoint-every", "1")
     seen = 0
     for line in p.stdout:  # the second progress line: iteration 1's checkpoint is on disk
@@ -245,7 +245,7 @@ def test_a_report_that_never_returns_is_given_up_and_the_results_are_written(tmp
     monkeypatch.setattr(report, "STUCK", [])
     out = tmp_path / "r"
     try:
-        code = main(["--horizon", "0.2", "--iterations", "1", "--explore", "4", "--starts", "2",
+        code = main(["--duration", "0.2", "--iterations", "1", "--explore", "4", "--starts", "2",
                      "--scenario-set", "nominal", "--out", str(out)])
     finally:
         release.set()

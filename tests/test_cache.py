@@ -55,7 +55,7 @@ def test_counter_counts_compilations_and_nests():
 def _cli(tmp_path, name):
     out = tmp_path / name
     env = dict(os.environ, JAXARM_CACHE=str(tmp_path / "xla"))
-    args = ["--horizon", "0.5", "--iterations", "2", "--explore", "8", "--starts", "2", "--quiet",
+    args = ["--duration", "0.5", "--iterations", "2", "--explore", "8", "--starts", "2", "--quiet",
             "--out", str(out)]
     done = subprocess.run([sys.executable, "-m", "tuning.optimize", *args], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=900)

@@ -140,7 +140,7 @@ def test_registered_law_reaches_the_tuner_with_its_declared_loop_model():
         assert analysis.loop_margins(sim, ja.Gains(2500.0, 100.0)) is None  # no model: not available
         sim = ja.book_simulation(mine, u_max=35.0, duration=0.2)
         assert analysis.loop_margins(sim, ja.Gains(2500.0, 100.0))["gain_margin"] > 1
-        common = dict(horizon=0.2, kp=[2500.0], kv=[100.0], ki=[0.0], scenario_set="nominal")
+        common = dict(duration=0.2, kp=[2500.0], kv=[100.0], ki=[0.0], scenario_set="nominal")
         assert build_problem(TuneConfig(law="test_my_pd", **common)).constraints.arms is not None
         assert build_problem(TuneConfig(law="test_opaque_pd", **common)).constraints.arms is None
     finally:

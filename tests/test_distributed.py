@@ -99,7 +99,7 @@ def test_launcher_reports_a_failing_process():
 def test_the_tuner_over_two_processes_is_the_tuner_on_one(tmp_path):
     """python -m tuning.optimize launched as two processes: the same search, step for step, as one process
     with the same two devices; process 0 alone writes the folder."""
-    args = ["-m", "tuning.optimize", "--quiet", "--horizon", "0.3", "--iterations", "4", "--starts", "2",
+    args = ["-m", "tuning.optimize", "--quiet", "--duration", "0.3", "--iterations", "4", "--starts", "2",
             "--explore", "8", "--polish", "32", "--eval-every", "2"]  # the robust default: 4 scenarios, margins
     out2, out1 = tmp_path / "two", tmp_path / "one"
     _run([sys.executable, "-m", "jaxarm.distributed", "--processes", "2", "--cores", "2", "--",

@@ -19,7 +19,7 @@ def f64():
 
 
 def _problem(**kw):
-    base = dict(PLAIN, horizon=0.5, float64=True, per_joint=False, train_saturation="hard")
+    base = dict(PLAIN, duration=0.5, float64=True, per_joint=False, train_saturation="hard")
     return build_problem(TuneConfig(**{**base, **kw}))
 
 

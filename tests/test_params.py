@@ -120,7 +120,7 @@ def test_the_tuner_tunes_the_tracking_time_beside_the_gains(tmp_path):
     from tuning.config import PLAIN, TuneConfig
     from tuning.tuner import tune
 
-    cfg = TuneConfig(antiwindup="back_calculation", also_tune=["tracking_time"], horizon=1.0, iterations=3,
+    cfg = TuneConfig(antiwindup="back_calculation", also_tune=["tracking_time"], duration=1.0, iterations=3,
                      explore=4, starts=2, out=str(tmp_path), **PLAIN)
     r = tune(cfg, log=lambda _: None)
     assert set(r["tuned"]["law_params"]) == {"tracking_time"}

@@ -15,7 +15,7 @@ from tuning.params import to_params
 from tuning.problem import batched_judge, build_problem, scenario_costs
 from tuning.report import checks_report, margins_report, trace_report
 
-SHORT = dict(horizon=0.3, scenarios=[{"name": "nominal"}, {"name": "light", "payload": -0.2},
+SHORT = dict(duration=0.3, scenarios=[{"name": "nominal"}, {"name": "light", "payload": -0.2},
                                      {"name": "heavy", "mass_scale": 1.1}, {"name": "lighter", "payload": -0.4}])
 
 
@@ -39,7 +39,7 @@ def test_a_scenario_set_whose_plants_differ_is_one_program_equal_to_per_scenario
 
 
 def test_the_no_limit_check_reuses_the_nominal_program_and_margins_compile_once_per_structure():
-    problem = build_problem(TuneConfig(horizon=0.3))
+    problem = build_problem(TuneConfig(duration=0.3))
     gains = ja.Gains(jnp.array([2500.0, 2000.0]), jnp.array([100.0, 80.0]), jnp.array([1000.0, 900.0]))
     trace_report(problem.final, gains)
     with CompileCounter() as checks:

@@ -188,7 +188,7 @@ def test_feasibility_against_numpy_inverse_dynamics():
 
 def test_tuner_reports_an_infeasible_trajectory_before_tuning(tmp_path):
     lines = []
-    cfg = TuneConfig(out=str(tmp_path), horizon=0.2, iterations=1, starts=2, eval_every=1, scenario_set="nominal",
+    cfg = TuneConfig(out=str(tmp_path), duration=0.2, iterations=1, starts=2, eval_every=1, scenario_set="nominal",
                      amplitude=[1.0, 1.0], period=0.5, u_max=[30.0, 30.0])
     r = tune(cfg, log=lines.append)
     assert any(line.startswith("infeasible") and "[30.0, 30.0]" in line for line in lines)

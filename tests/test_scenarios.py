@@ -13,7 +13,7 @@ from tuning.params import to_params
 from tuning.problem import build_problem, constraint_radii, objective, penalty
 from tuning.tuner import Interrupted, tune
 
-SHORT = dict(horizon=0.3, iterations=6, starts=2, eval_every=2, checkpoint_every=2)
+SHORT = dict(duration=0.3, iterations=6, starts=2, eval_every=2, checkpoint_every=2)
 
 
 def quiet(_):
@@ -22,16 +22,16 @@ def quiet(_):
 
 @pytest.mark.parametrize("aggregate, alpha", [("mean", 0.5), ("worst", 0.5), ("cvar", 0.5), ("cvar", 0.0)])
 def test_set_objective_equals_a_python_loop_over_the_scenarios(aggregate, alpha):
-    cfg = TuneConfig(horizon=0.3, aggregate=aggregate, cvar_alpha=alpha,
+    cfg = TuneConfig(duration=0.3, aggregate=aggregate, cvar_alpha=alpha,
                      scenarios=[{"name": "a"}, {"name": "light", "payload": -0.3, "weight": 2.0},
-                                {"name": "noisy", "noise": 1e-4, "noise_seed": 3},
+                                {"name": "noisy", "noise_std": 1e-4, "noise_seed": 3},
                                 {"name": "late", "delay": 2}, {"name": "slow", "control_period": 2e-3}])
     prob = build_problem(cfg)
     assert len(prob.final_set.groups) < prob.final_set.size  # stacked: fewer programs than scenarios
     theta = jnp.asarray(prob.theta0) + 0.05
     gains = to_params(theta, prob.space)
     got = objective(prob.final_set, prob.space, prob.spec)(theta)
-    loop = np.array([float(costs.cost(ja.evaluate(sim, gains), prob.spec, cfg.horizon)) for sim in prob.final_set.sims])
+    loop = np.array([float(costs.cost(ja.evaluate(sim, gains), prob.spec, cfg.duration)) for sim in prob.final_set.sims])
     w = np.array([1, 2, 1, 1, 1]) / 6
     want = {"mean": np.sum(w * loop), "worst": np.max(loop),
             "cvar": np.mean(np.sort(loop)[::-1][:int(np.ceil((1 - alpha) * 5))])}[aggregate]
@@ -43,7 +43,7 @@ def test_set_objective_equals_a_python_loop_over_the_scenarios(aggregate, alpha)
 
 
 def test_constraint_radii_agree_with_the_exact_margins_on_random_gains(rng):
-    prob = build_problem(TuneConfig(horizon=0.5))
+    prob = build_problem(TuneConfig(duration=0.5))
     c = prob.constraints
     base = ja.book_simulation(ja.classical_pid, duration=0.5)
     conservative = 0
@@ -66,7 +66,7 @@ def test_constraint_radii_agree_with_the_exact_margins_on_random_gains(rng):
 
 def test_an_infeasible_scenario_is_reported_with_its_numbers(tmp_path):
     lines = []
-    cfg = TuneConfig(out=str(tmp_path), horizon=0.3, iterations=1, starts=2, eval_every=1,
+    cfg = TuneConfig(out=str(tmp_path), duration=0.3, iterations=1, starts=2, eval_every=1,
                      scenarios=[{"name": "nominal"}, {"name": "heavy", "payload": 1.0}])
     r = tune(cfg, log=lines.append)
     assert any(s.startswith("infeasible (heavy)") for s in lines)

@@ -18,7 +18,7 @@ from tuning.problem import batched_value_and_grad, build_problem, objective, val
 from tuning.tuner import Interrupted, tune
 
 # the plain problem (one loop, no constraints) unless a test is about the robust objective
-SHORT = dict(horizon=1.0, iterations=8, starts=2, eval_every=2, checkpoint_every=2, grad_mode="forward", **PLAIN)
+SHORT = dict(duration=1.0, iterations=8, starts=2, eval_every=2, checkpoint_every=2, grad_mode="forward", **PLAIN)
 
 
 def quiet(_):
@@ -35,7 +35,7 @@ def test_tuned_cost_below_initial_and_limits_honoured(tmp_path):
     # the reported cost is the hard-limit model's cost of the reported gains
     prob = build_problem(cfg)
     g = ja.Gains(**{k: jnp.asarray(v) for k, v in r["tuned"]["gains"].items()})
-    c = costs.cost(ja.evaluate(prob.final, g), prob.spec, cfg.horizon)
+    c = costs.cost(ja.evaluate(prob.final, g), prob.spec, cfg.duration)
     np.testing.assert_allclose(float(c), r["tuned"]["cost"], rtol=1e-4)
 
 
@@ -49,7 +49,7 @@ def test_torque_penalty_reduces_commanded_excess(tmp_path):
 
 def test_forward_and_reverse_gradients_match_finite_differences():
     ja.enable_float64()
-    cfg = TuneConfig(horizon=0.4, float64=True, per_joint=True, antiwindup="back_calculation")
+    cfg = TuneConfig(duration=0.4, float64=True, per_joint=True, antiwindup="back_calculation")
     prob = build_problem(cfg)
     f = objective(prob.train, prob.space, prob.spec)
     theta = jnp.asarray(prob.theta0) + 0.1
@@ -63,7 +63,7 @@ def test_forward_and_reverse_gradients_match_finite_differences():
 
 @pytest.mark.parametrize("u_max", [35.0, math.inf])
 def test_gradients_finite_and_cost_large_for_unstable_gains(u_max):
-    prob = build_problem(TuneConfig(horizon=1.0, u_max=[u_max], per_joint=False, **PLAIN))
+    prob = build_problem(TuneConfig(duration=1.0, u_max=[u_max], per_joint=False, **PLAIN))
     # log-gains: kv = e^-10 (almost no damping), ki far past the Routh bound; then the book's gains
     thetas = jnp.asarray([[np.log(2500), -10.0, np.log(1e7)], [np.log(1e6), np.log(1e-3), np.log(1e8)],
                           list(prob.theta0)], jnp.float32)
@@ -144,17 +144,17 @@ def test_resume_gives_the_same_gains_as_an_uninterrupted_run(tmp_path, monkeypat
 
 def test_cli_writes_json_plots_and_a_repeatable_config(tmp_path, capsys):
     out = tmp_path / "run"
-    rc = main(["--horizon", "0.5", "--iterations", "4", "--starts", "2", "--optimizer", "adam", "--grad-mode", "reverse",
+    rc = main(["--duration", "0.5", "--iterations", "4", "--starts", "2", "--optimizer", "adam", "--grad-mode", "reverse",
                "--scenario-set", "nominal", "--out", str(out), "--quiet"])
     assert rc == 0
     def no_constants(name):
         raise AssertionError(f"result.json is not strict JSON: {name}")
 
     r = json.loads((out / "result.json").read_text(), parse_constant=no_constants)
-    assert r["config"]["window"] == [0.0, "inf"] and r["config"]["rate_limit"] == "inf"
+    assert r["config"]["cost_window"] == [0.0, "inf"] and r["config"]["rate_limit"] == "inf"
     for key in ("config", "versions", "initial", "tuned", "history", "time_s", "grad_mode"):
         assert key in r
-    assert r["config"]["horizon"] == 0.5 and r["versions"]["jax"] == jax.__version__
+    assert r["config"]["duration"] == 0.5 and r["versions"]["jax"] == jax.__version__
     assert set(r["tuned"]["gains"]) == {"kp", "kv", "ki"}
     assert len(r["history"]["train_cost"]) == 4
     assert (out / "cost_history.png").stat().st_size > 1000 and (out / "tracking.png").stat().st_size > 1000
@@ -180,7 +180,7 @@ def test_cli_writes_json_plots_and_a_repeatable_config(tmp_path, capsys):
         (["--u-max", "-35"], "u_max"),
         (["--dt", "0"], "dt"),
         (["--dt", "-0.001"], "dt"),
-        (["--horizon", "1", "--control-period", "0.0025"], "control_period"),
+        (["--duration", "1", "--control-period", "0.0025"], "control_period"),
         (["--law", "classical_pd", "--antiwindup", "clamping"], "integrating"),
         (["--iterations", "0"], "iterations"),
         (["--frobnicate"], "unrecognized"),
@@ -189,11 +189,11 @@ def test_cli_writes_json_plots_and_a_repeatable_config(tmp_path, capsys):
         (["--delay", "-1"], "delay"),
         (["--delay", "1.5"], "--delay"),
         (["--quantum", "-1e-4"], "quantum"),
-        (["--noise", "-1"], "noise"),
+        (["--noise-std", "-1"], "noise_std"),
         (["--rate-limit", "0"], "rate_limit"),
-        (["--lag", "-0.001"], "lag"),
+        (["--time-constant", "-0.001"], "time_constant"),
         (["--rate-pole", "1"], "rate_pole"),
-        (["--velocity", "difference", "--rate-noise", "0.1"], "rate_noise"),
+        (["--velocity", "difference", "--rate-noise-std", "0.1"], "rate_noise_std"),
         (["--payload", "-1"], "payload"),
         (["--m1", "0"], "m1"),
         (["--fv", "-1"], "fv"),
@@ -214,14 +214,14 @@ def test_cli_bad_input_exits_2_with_one_line(argv, needle, tmp_path, capsys):
 
 def test_cli_config_with_unknown_key_exits_2(tmp_path, capsys):
     cfgfile = tmp_path / "c.toml"
-    cfgfile.write_text('law = "classical_pid"\nwarp_speed = 9\n')
+    cfgfile.write_text('[loop]\nlaw = "classical_pid"\n\n[sensor]\nwarp_speed = 9\n')
     assert main(["--config", str(cfgfile)]) == 2
     err = capsys.readouterr().err
     assert "warp_speed" in err and len(err.strip().splitlines()) == 1
 
 
 def test_toml_round_trip():
-    cfg = TuneConfig(window=[0.5, math.inf], per_joint=True, kp=[1.0, 2.0], x0=[])
+    cfg = TuneConfig(cost_window=[0.5, math.inf], per_joint=True, kp=[1.0, 2.0], x0=[])
     path_text = to_toml(cfg)
     import tomllib
 
@@ -229,8 +229,8 @@ def test_toml_round_trip():
 
 
 def test_plant_sensor_and_actuator_keys_reach_the_simulation():
-    cfg = TuneConfig(payload=0.25, m1=1.5, fv=[0.1, 0.2], quantum=1e-4, noise=2e-5, delay=2, velocity="difference",
-                     rate_pole=0.3, noise_seed=7, rate_limit=5000.0, lag=2e-3, control_period=2e-3, dt=5e-4,
+    cfg = TuneConfig(payload=0.25, m1=1.5, fv=[0.1, 0.2], quantum=1e-4, noise_std=2e-5, delay=2, velocity="difference",
+                     rate_pole=0.3, noise_seed=7, rate_limit=5000.0, time_constant=2e-3, control_period=2e-3, dt=5e-4,
                      amplitude=[0.2, 0.05], period=4.0)
     sim = build_problem(cfg).final
     assert (sim.plant.m1, sim.plant.m2) == (1.5, 1.25) and np.allclose(sim.plant.fv, [0.1, 0.2])
@@ -248,7 +248,7 @@ def test_result_reports_deployability_margins_and_loop_checks(tmp_path):
     from tuning.optimize import format_report
 
     # the old default's chattering gains as the start: the report must say what is wrong with them
-    cfg = TuneConfig(out=str(tmp_path), horizon=0.3, iterations=1, starts=1, eval_every=1, scenario_set="nominal",
+    cfg = TuneConfig(out=str(tmp_path), duration=0.3, iterations=1, starts=1, eval_every=1, scenario_set="nominal",
                      kp=[4323.4], kv=[468.61], ki=[2957.0])
     r = tune(cfg, log=quiet)
     x = r["initial"]
@@ -286,7 +286,7 @@ def test_stalled_steps_leave_their_budget_to_the_polish(tmp_path, monkeypatch):
     # the reported cost is that of the reported gains, wherever they were found
     prob = build_problem(cfg)
     g = ja.Gains(**{k: jnp.asarray(v) for k, v in r["tuned"]["gains"].items()})
-    np.testing.assert_allclose(float(costs.cost(ja.evaluate(prob.final, g), prob.spec, cfg.horizon)),
+    np.testing.assert_allclose(float(costs.cost(ja.evaluate(prob.final, g), prob.spec, cfg.duration)),
                                r["tuned"]["cost"], rtol=1e-4)
     # no polish: every step runs
     r0 = tune(TuneConfig(out=str(tmp_path / "none"), **{**SHORT, "polish": 0}), log=quiet)

@@ -34,7 +34,7 @@ HOME = {
 EFFORT = {"panda": (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)}
 
 # keys whose defaults depend on the arm
-ARM_KEYS = ("amplitude", "phase", "offset", "target", "x0", "u_max", "disturbance", "fv")
+ARM_KEYS = ("amplitude", "phase", "offset", "target", "x0", "u_max", "tau_d", "fv")
 
 BOOK_DEFAULTS = {
     "amplitude": [0.1, 0.1],  # the book's sinusoid, rad
@@ -43,7 +43,7 @@ BOOK_DEFAULTS = {
     "target": [0.5, 0.5],
     "x0": list(BOOK_X0),  # the book's initial error on joint 1
     "u_max": [35.0, 35.0],
-    "disturbance": [0.0, 0.0],
+    "tau_d": [0.0, 0.0],
     "fv": [0.0, 0.0],
 }
 
@@ -119,7 +119,7 @@ def defaults(arm: str, tip: str = "") -> dict:
         "target": [h + 0.2 for h in home],
         "x0": [],  # start on the trajectory
         "u_max": list(effort) if effort else [math.inf],
-        "disturbance": [0.0],
+        "tau_d": [0.0],
         "fv": [],  # the model's own friction
     }
 

@@ -54,13 +54,14 @@ def build_plant(cfg: TuneConfig) -> ja.RigidArm:
 
 
 def build_sensor(cfg: TuneConfig) -> ja.Sensor:
-    return ja.Sensor(quantum=cfg.quantum or None, noise_std=cfg.noise or None, rate_noise_std=cfg.rate_noise or None,
+    return ja.Sensor(quantum=cfg.quantum or None, noise_std=cfg.noise_std or None,
+                     rate_noise_std=cfg.rate_noise_std or None,
                      delay=cfg.delay, velocity=cfg.velocity, rate_pole=cfg.rate_pole)
 
 
 def build_actuator(cfg: TuneConfig) -> ja.Actuator:
     return ja.Actuator(rate_limit=None if cfg.rate_limit == float("inf") else cfg.rate_limit,
-                       time_constant=cfg.lag or None)
+                       time_constant=cfg.time_constant or None)
 
 
 def build_simulation(cfg: TuneConfig, saturation: str = "hard") -> ja.Simulation:
@@ -71,15 +72,15 @@ def build_simulation(cfg: TuneConfig, saturation: str = "hard") -> ja.Simulation
         trajectory=build_trajectory(cfg),
         x0=np.asarray(cfg.x0) if cfg.x0 else None,
         dt=cfg.dt,
-        duration=cfg.horizon,
+        duration=cfg.duration,
         control_period=cfg.control_period,
         u_max=_joints(cfg, cfg.u_max),
         saturation=saturation,
         sensor=build_sensor(cfg),
         actuator=build_actuator(cfg),
         key=jax.random.PRNGKey(cfg.noise_seed),
-        tau_d=_joints(cfg, cfg.disturbance),
-        cost_window=tuple(cfg.window),
+        tau_d=_joints(cfg, cfg.tau_d),
+        cost_window=tuple(cfg.cost_window),
         chatter_jump=cfg.chatter_jump or None,
         dtype="float64" if cfg.float64 else "float32",
     )

@@ -26,151 +26,92 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(2)
 
 
-def _vector(text):
-    try:
-        return [float(x) for x in text.replace(",", " ").split()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected numbers separated by commas, got {text!r}") from None
+def _parse(o):
+    """The argparse type of option ``o``: its words, then a number, an integer or numbers separated by commas."""
+    from tuning.options import from_word
+
+    words = f" or {' or '.join(repr(w) for w in o.words)}" if o.words else ""
+
+    def parse(text):
+        if text in o.words:
+            return from_word(o, text)
+        try:
+            if o.kind == "int":
+                return int(text)
+            if o.kind == "float":
+                return float(text)
+            return [float(x) for x in text.replace(",", " ").split()]  # "" = the empty list
+        except ValueError:
+            what = {"int": "an integer", "float": "a number"}.get(o.kind, "numbers separated by commas")
+            raise argparse.ArgumentTypeError(f"expected {what}{words}, got {text!r}") from None
+
+    parse.__name__ = o.kind  # argparse names the type in its errors
+    return parse
+
+
+def _former(new_flag):
+    """The action of a former flag: warn, then store as the current one."""
+    class Former(argparse.Action):
+        def __call__(self, parser, namespace, values, option_string=None):
+            from tuning.options import deprecated
+
+            deprecated(f"{option_string} is now {new_flag}; the former flag will be removed")
+            setattr(namespace, self.dest, values)
+
+    return Former
+
+
+def _default_text(o) -> str:
+    from tuning.options import to_word
+
+    if o.default_text:
+        return o.default_text
+    v = to_word(o, o.default)
+    if isinstance(v, list):
+        return ",".join(f"{x:g}" if isinstance(x, float) else str(x) for x in v) or "none"
+    return f"{v:g}" if isinstance(v, float) else str(v)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from jaxarm.antiwindup import SCHEMES
-    from jaxarm.laws import LAWS
-    from tuning.config import GRAD_MODES, OPTIMIZERS, SATURATION_MODELS, SCHEDULES, TRAJECTORIES, TuneConfig
-    from tuning.costs import ERROR_TERMS
+    """The command line, generated from :data:`tuning.options.OPTIONS`: one group per section."""
+    from tuning.options import OPTIONS, SECTIONS
 
-    d = TuneConfig()
     p = _Parser(
         prog=PROG,
         description=__doc__.split("\n\n", 1)[1].strip(),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         argument_default=argparse.SUPPRESS,
+        epilog="Every option is also a TOML key of its section's table ([loop], [sensor], ...); 'off' (or the "
+               "option's other word) is the one spelling of each special value, in TOML and here.",
     )
     a = p.add_argument
-    a("--config", metavar="FILE", help="TOML file with any of the keys below (flags given here override it)")
+    a("--config", metavar="FILE", help="TOML file with any of the options below, in the tables of their sections "
+      "(flags given here override it)")
     a("--fresh", action="store_true", help="discard a checkpoint in --out instead of resuming from it")
     a("--quiet", action="store_true", help="no progress lines")
     a("--distributed", action="store_true",
       help="join the processes of a cluster job JAX detects (srun, mpirun): the starts and judged batches are split "
            "over all of them, process 0 writes (python -m jaxarm.distributed starts local ones without this flag)")
-    g = p.add_argument_group("problem")
-    g.add_argument("--law", choices=sorted(LAWS), help=f"control law (default {d.law})")
-    g.add_argument("--antiwindup", choices=sorted(SCHEMES), help=f"anti-windup scheme (default {d.antiwindup})")
-    g.add_argument("--tracking-time", dest="tracking_time", type=float, help=f"back-calculation T_t in s (default {d.tracking_time})")
-    g.add_argument("--alpha", type=float, help=f"observer-polynomial pole in [0, 1] (default {d.alpha})")
-    g.add_argument("--also-tune", dest="also_tune", nargs="+", choices=("tracking_time", "alpha", "N"),
-                   help="law parameters tuned with the gains: tracking_time (back_calculation, log scale), alpha "
-                        "(observer_polynomial, in (0, 1)), N (digital_pid's derivative filter, in (1, 100)) "
-                        "(default none)")
-    g.add_argument("--trajectory", choices=TRAJECTORIES,
-                   help=f"desired motion; book is another name for sinusoid, whose defaults are the book's (default {d.trajectory})")
-    g.add_argument("--amplitude", type=_vector, help=f"sinusoid amplitude per joint, rad (default {d.amplitude})")
-    g.add_argument("--period", type=float, help=f"sinusoid period, s (default {d.period})")
-    g.add_argument("--phase", type=_vector, help="sinusoid phase per joint, rad (default 0,pi/2,0,pi/2,...)")
-    g.add_argument("--offset", type=_vector, help="sinusoid centre and start of setpoint/quintic moves, rad "
-                   f"(default {d.offset} for two_link, the arm's home pose for others)")
-    g.add_argument("--target", type=_vector,
-                   help=f"end point of setpoint/quintic, rad (default {d.target}; others: home + 0.2)")
-    g.add_argument("--move-time", dest="move_time", type=float, help=f"quintic move duration, s (default {d.move_time})")
-    g.add_argument("--x0", type=_vector, help="initial q (n numbers) then qdot (n); empty string = start on the "
-                   f"trajectory (default {d.x0} for two_link, empty for other arms)")
-    g.add_argument("--horizon", type=float, help=f"simulated time, s (default {d.horizon})")
-    g.add_argument("--control-period", dest="control_period", type=float,
-                   help=f"T: the law runs every T s (default {d.control_period:g}: the book's 1 kHz loop)")
-    g.add_argument("--dt", type=float, help=f"RK4 step of the plant, s, a whole divisor of T (default {d.dt:g})")
-    g.add_argument("--u-max", dest="u_max", type=_vector,
-                   help=f"torque limit per joint, N m; inf = none (default {d.u_max} for two_link; a model's published "
-                        "limits (panda, a URDF's <limit effort>), else inf)")
-    g.add_argument("--disturbance", type=_vector, help=f"constant disturbance torque tau_d, N m (default {d.disturbance})")
-    g = p.add_argument_group("plant")
-    g.add_argument("--arm", help="two_link (the book's arm, Example 3.2-2), puma560, panda, or the path of a URDF "
-                   f"file of a serial chain; vectors are one value or one per joint (default {d.arm})")
-    g.add_argument("--tip", help="URDF arm: the link that ends the chain, whose frame holds the payload "
-                   "(default: where the chain ends; needed when fixed branches end it)")
-    for name, unit in (("m1", "kg"), ("m2", "kg"), ("a1", "m"), ("a2", "m"), ("g", "m/s^2")):
-        g.add_argument(f"--{name}", type=float, help=f"two_link: {name}, {unit} (default {getattr(d, name):g})")
-    g.add_argument("--mass-scale", dest="mass_scale", type=float, help="factor on every link's mass and inertia (default 1)")
-    g.add_argument("--payload", type=float, help="mass added at the end of the last link, kg, > minus that link's mass "
-                   "(default 0)")
-    g.add_argument("--fv", type=_vector, help=f"viscous friction per joint, N m s/rad (default {d.fv} for two_link, "
-                   "the model's own for others)")
-    g = p.add_argument_group("sensors (what the law measures)")
-    g.add_argument("--quantum", type=float, help="encoder resolution, rad; 0 = exact (default 0)")
-    g.add_argument("--noise", type=float, help="std of position measurement noise, rad (default 0)")
-    g.add_argument("--rate-noise", dest="rate_noise", type=float, help="std of measured-rate noise, rad/s (default 0)")
-    g.add_argument("--delay", type=int, help="measurement delay, whole control periods (default 0)")
-    g.add_argument("--velocity", choices=("measured", "difference"),
-                   help="rate the law sees: measured, or filtered differences of positions (default measured)")
-    g.add_argument("--rate-pole", dest="rate_pole", type=float, help="pole of the difference filter, [0, 1) (default 0)")
-    g.add_argument("--noise-seed", dest="noise_seed", type=int, help="seed of the noise's jax.random key (default 0)")
-    g = p.add_argument_group("actuator (after the clip at --u-max)")
-    g.add_argument("--rate-limit", dest="rate_limit", type=float, help="torque-rate limit, N m/s; inf = none (default inf)")
-    g.add_argument("--lag", type=float, help="first-order actuator lag time constant, s; 0 = none (default 0)")
-    g.add_argument("--chatter-jump", dest="chatter_jump", type=float,
-                   help="applied-torque jump per step counted as chatter, N m; 0 = half the limit (default 0)")
-    g = p.add_argument_group("robust, constrained tuning (scenario tables: TOML [[scenarios]])")
-    g.add_argument("--scenario-set", dest="scenario_set", choices=("default", "nominal"),
-                   help="default: nominal, payload -20 %%, 16-bit encoder with noise, 1-sample delay; "
-                        f"nominal: the configured loop only (default {d.scenario_set})")
-    g.add_argument("--aggregate", choices=("mean", "worst", "cvar"), help=f"over the scenarios (default {d.aggregate})")
-    g.add_argument("--cvar-alpha", dest="cvar_alpha", type=float, help=f"CVaR level in [0, 1) (default {d.cvar_alpha})")
-    g.add_argument("--min-gain-margin", dest="min_gain_margin", type=float,
-                   help=f"sampled-loop gain margin every scenario's loop must keep; 0 = none (default {d.min_gain_margin:g})")
-    g.add_argument("--min-delay-margin", dest="min_delay_margin", type=int,
-                   help=f"extra samples of delay it must tolerate (default {d.min_delay_margin})")
-    g.add_argument("--margin-weight", dest="margin_weight", type=float,
-                   help=f"weight of the margin penalty in training (default {d.margin_weight:g})")
-    g.add_argument("--tv-weight", dest="tv_weight", type=float,
-                   help=f"weight of the applied torque's variation, per N m/s (default {d.tv_weight:g})")
-    g.add_argument("--max-chatter", dest="max_chatter", type=float,
-                   help=f"share of chattering samples a result may have in any scenario (default {d.max_chatter:g})")
-    g = p.add_argument_group("cost")
-    g.add_argument("--cost", choices=ERROR_TERMS, help=f"error term (default {d.cost})")
-    g.add_argument("--window", type=_vector, help="t_start,t_end of the error term, s (default 0,inf)")
-    g.add_argument("--effort-weight", dest="effort_weight", type=float, help="weight of mean u^2 (default 0)")
-    g.add_argument("--torque-weight", dest="torque_weight", type=float,
-                   help="weight of mean (|u_cmd| - u_max)_+^2, commanding past the limit (default 0)")
-    g = p.add_argument_group("gains")
-    g.add_argument("--kp", type=_vector, help=f"initial kp, one value or one per joint (default {d.kp[0]:g})")
-    g.add_argument("--kv", type=_vector, help=f"initial kv (default {d.kv[0]:g})")
-    g.add_argument("--ki", type=_vector, help=f"initial ki, ignored by PD laws (default {d.ki[0]:g})")
-    g.add_argument("--per-joint", dest="per_joint", action=argparse.BooleanOptionalAction,
-                   help=f"each joint its own kp, kv, ki; --no-per-joint: one set for all (default {d.per_joint})")
-    g.add_argument("--routh", action="store_true", help="keep ki below the Routh bound (3.4-62) of each joint")
-    g = p.add_argument_group("optimiser")
-    g.add_argument("--optimizer", choices=OPTIMIZERS,
-                   help=f"lm: Levenberg-Marquardt on the tracking residuals; or an optax method (default {d.optimizer})")
-    g.add_argument("--lr", type=float, help=f"optax methods: learning rate on log-gains (default {d.lr})")
-    g.add_argument("--iterations", type=int, help=f"optimiser steps (default {d.iterations})")
-    g.add_argument("--clip", type=float,
-                   help=f"optax methods: gradient global-norm clip; lm: longest step, log-gain units (default {d.clip})")
-    g.add_argument("--schedule", choices=SCHEDULES, help=f"optax methods: learning-rate schedule (default {d.schedule})")
-    g.add_argument("--starts", type=int, help=f"initial gain sets tuned at once (default {d.starts})")
-    g.add_argument("--explore", type=int,
-                   help=f"gain sets sampled (Latin hypercube) around the initial gains to choose the starts; "
-                        f"0 = start from the initial gains and --spread perturbations (default {d.explore})")
-    g.add_argument("--explore-span", dest="explore_span", type=float,
-                   help=f"half-width of the sampled box, log-gain units (default {d.explore_span:g}: a factor of 20)")
-    g.add_argument("--spread", type=float,
-                   help=f"with --explore 0: std of the log-gain perturbation of starts 2.. (default {d.spread})")
-    g.add_argument("--polish", type=int,
-                   help=f"evaluations of a local CMA-ES from the best gains after the steps, which then stop "
-                        f"early and leave it their budget once they stall; 0 = none (default {d.polish})")
-    g.add_argument("--polish-sigma", dest="polish_sigma", type=float,
-                   help=f"its initial step, log-gain units (default {d.polish_sigma:g})")
-    g.add_argument("--restart-sigma", dest="restart_sigma", type=float,
-                   help=f"lm: a start that has stalled more than 1 %% above the best one restarts at the best "
-                        f"point plus a normal perturbation of this std in log-gain units; 0 = never "
-                        f"(default {d.restart_sigma:g})")
-    g.add_argument("--seed", type=int, help=f"random seed of the starts, restarts and polishing (default {d.seed})")
-    g.add_argument("--train-saturation", dest="train_saturation", choices=SATURATION_MODELS,
-                   help=f"saturation model the gradients see; results always use hard clipping (default {d.train_saturation})")
-    g.add_argument("--grad-mode", dest="grad_mode", choices=GRAD_MODES,
-                   help=f"optax methods: gradient mode; lm is always forward (default {d.grad_mode})")
-    g.add_argument("--eval-every", dest="eval_every", type=int, help=f"iterations between hard-model evaluations (default {d.eval_every})")
-    g.add_argument("--checkpoint-every", dest="checkpoint_every", type=int, help=f"iterations between checkpoints (default {d.checkpoint_every})")
-    g.add_argument("--float64", action="store_true", help="simulate in float64")
-    g.add_argument("--out", help=f"output folder (default {d.out})")
+    groups = {name: p.add_argument_group(title) for name, title in SECTIONS.items()}
+    for o in OPTIONS:
+        if o.kind == "tables":
+            continue
+        text = f"{o.help} (default {_default_text(o)})".replace("%", "%%")
+        kw = dict(dest=o.name, help=text)
+        if o.kind == "bool":
+            kw.update(action=argparse.BooleanOptionalAction)
+        elif o.kind == "str":
+            kw.update(choices=sorted(o.allowed()) if o.allowed() else None)
+        elif o.kind == "names":
+            kw.update(nargs="+", choices=o.allowed())
+        else:
+            value = "N" if o.kind == "int" else "LIST" if o.kind == "vector" else "X"
+            kw.update(type=_parse(o), metavar=o.metavar or "|".join([value, *o.words]))
+        groups[o.section].add_argument(o.flag, **kw)
+        if o.old:
+            groups[o.section].add_argument("--" + o.old.replace("_", "-"), dest=o.name, action=_former(o.flag),
+                                           help=argparse.SUPPRESS, **{k: v for k, v in kw.items()
+                                                                       if k in ("type", "metavar")})
     return p
 
 
@@ -206,7 +147,7 @@ def format_report(r: dict) -> str:
     pct = lambda x: f"{100 * x:.1f}%"
     lines = [
         f"arm {c.get('arm', 'two_link')}, law {c['law']}, anti-windup {c['antiwindup']}, cost {c['cost']}, limits {c['u_max']} N m, "
-        f"horizon {c['horizon']:g} s, control period T = {1e3 * c['control_period']:g} ms, plant step dt = "
+        f"duration {c['duration']:g} s, control period T = {1e3 * c['control_period']:g} ms, plant step dt = "
         f"{1e3 * c['dt']:g} ms, gradient mode {r['grad_mode']}",
     ]
     f = r["feasibility"]
@@ -291,7 +232,15 @@ def _hold_sigint(seen: list):
     return lambda: signal.signal(signal.SIGINT, previous)
 
 
+def _one_line_warnings() -> None:
+    """Warnings (a former option name) as one line each on stderr."""
+    import warnings
+
+    warnings.showwarning = lambda message, *_a, **_k: sys.stderr.write(f"{PROG}: warning: {message}\n")
+
+
 def main(argv=None) -> int:
+    _one_line_warnings()
     seen: list = []
     restore = _hold_sigint(seen)
     try:

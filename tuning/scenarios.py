@@ -27,32 +27,17 @@ import numpy as np
 
 from tuning import arms
 from tuning.build import build_simulation
+from tuning.options import SCENARIO_KEYS, canonical
 
-AGGREGATES = ("mean", "worst", "cvar")
 ENCODER_QUANTUM = 2 * math.pi / 2**16  # a 16-bit encoder
-SCENARIO_KEYS = {  # key: (type, what it changes)
-    "name": (str, "label"),
-    "weight": (float, "weight in the mean and CVaR, > 0"),
-    "payload": (float, "kg added to the configured payload"),
-    "mass_scale": (float, "factor on every link mass, > 0"),
-    "fv": (list, "viscous friction per joint"),
-    "quantum": (float, "encoder resolution, rad"),
-    "noise": (float, "position noise std, rad"),
-    "rate_noise": (float, "measured-rate noise std, rad/s"),
-    "delay": (int, "measurement delay, samples"),
-    "noise_seed": (int, "seed of the noise"),
-    "control_period": (float, "law period T, s"),
-    "u_max": (list, "torque limit per joint"),
-    "amplitude": (list, "sinusoid amplitude per joint"),
-}
-
 # The book problem's default set: the nominal loop, a lighter payload, a 16-bit encoder with
 # noise on position and rate, and one sample of measurement delay.  (A heavier payload is not
 # in it: the book's trajectory already needs 34.5 of joint 1's 35 N m, and +5 % needs 35.7.)
 DEFAULT_SET = (
     {"name": "nominal"},
     {"name": "payload -20 %", "payload": -0.2},
-    {"name": "encoder + noise", "quantum": ENCODER_QUANTUM, "noise": 2e-5, "rate_noise": 2e-3, "noise_seed": 1},
+    {"name": "encoder + noise", "quantum": ENCODER_QUANTUM, "noise_std": 2e-5, "rate_noise_std": 2e-3,
+     "noise_seed": 1},
     {"name": "1-sample delay", "delay": 1},
 )
 
@@ -65,6 +50,7 @@ def validate_scenarios(items, cfg) -> list:
     for i, item in enumerate(items):
         if not isinstance(item, dict):
             raise ValueError(f"scenarios[{i}] must be a table of keys {sorted(SCENARIO_KEYS)} (got {item!r})")
+        item = {canonical(k, f"scenarios[{i}]"): v for k, v in item.items()}
         unknown = sorted(set(item) - set(SCENARIO_KEYS))
         if unknown:
             raise ValueError(f"scenarios[{i}]: unknown key(s) {unknown}; known keys are {sorted(SCENARIO_KEYS)}")
@@ -98,7 +84,7 @@ def scenario_config(cfg, item: dict):
     for k in ("fv", "u_max", "amplitude"):
         if k in change:
             change[k] = [float(x) for x in change[k]]
-    for k in ("quantum", "noise", "rate_noise", "control_period"):
+    for k in ("quantum", "noise_std", "rate_noise_std", "control_period"):
         if k in change:
             change[k] = float(change[k])
     return dataclasses.replace(cfg, **change)
@@ -126,14 +112,14 @@ def build(cfg, saturation: str, items: Optional[list] = None) -> Scenarios:
     cfgs = [scenario_config(cfg, it) for it in items]
     # one structure for as many as possible: the longest delay line, noise and quantum 0 rather than absent
     line = max(c.delay for c in cfgs)
-    noisy = {k for k in ("noise", "rate_noise") if any(getattr(c, k) > 0 for c in cfgs)}
+    noisy = {k for k in ("noise_std", "rate_noise_std") if any(getattr(c, k) > 0 for c in cfgs)}
     quantised = any(c.quantum > 0 for c in cfgs)  # then quantum 0 (exact) for the others: one program
     sims = []
     for c in cfgs:
         sim = build_simulation(c, saturation)
         sensor = sim.sensor
-        fill = {f"{k}_std": 0.0 for k in noisy
-                if getattr(sensor, f"{k}_std") is None and not (k == "rate_noise" and sensor.velocity == "difference")}
+        fill = {k: 0.0 for k in noisy
+                if getattr(sensor, k) is None and not (k == "rate_noise_std" and sensor.velocity == "difference")}
         if quantised and sensor.quantum is None:
             fill["quantum"] = 0.0
         sensor = dataclasses.replace(sensor, max_delay=line, **fill)
@@ -160,7 +146,7 @@ def scenario_items(cfg) -> list:
         items = [dict(x) for x in (DEFAULT_SET if cfg.arm == arms.BOOK else ARM_SET)]
         if cfg.velocity == "difference":  # a differenced rate has no noise of its own: it inherits the position's
             for it in items:
-                it.pop("rate_noise", None)
+                it.pop("rate_noise_std", None)
         return items
     return [{"name": "nominal"}]
 

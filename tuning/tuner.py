@@ -31,6 +31,8 @@ from jaxarm.parallel import batch_sharding
 from tuning import costs, io, lm
 from tuning.config import TuneConfig
 from tuning.lm import restarts
+from tuning import state as state_io
+from tuning.state import Best, RunState
 from tuning.params import as_dict, law_params, to_params
 from tuning.report import checks_report, margins_report, scenarios_report, trace_report
 from tuning.problem import (
@@ -89,50 +91,24 @@ def initial_thetas(problem: Problem, cfg: TuneConfig) -> np.ndarray:
 
 def _resume_key(cfg: TuneConfig) -> dict:
     """What must match for a checkpoint to be resumed: everything but the folder and the gradient mode
-    (a resumed run keeps the mode it was started with)."""
-    d = cfg.to_dict()
+    (a resumed run keeps the mode it was started with), under the options' former names, so that a
+    checkpoint written before the renaming is resumed."""
+    d = cfg.legacy_dict()
     d.pop("out")
     d.pop("grad_mode")
     return d
 
 
-def _load_checkpoint(cfg: TuneConfig, opt_state_like) -> Optional[dict]:
+def _checkpoint_key(cfg: TuneConfig) -> str:
+    return io.config_hash(_resume_key(cfg))
+
+
+def _load_checkpoint(cfg: TuneConfig, opt_state_like) -> Optional[RunState]:
     """The saved state of a run of ``cfg`` in ``cfg.out``, or None; ValueError if it is damaged or foreign."""
     path = os.path.join(cfg.out, CHECKPOINT)
     if not os.path.exists(path):
         return None
-    meta, arrays = io.read_checkpoint(path)
-    if meta.get("config_hash") != io.config_hash(_resume_key(cfg)):
-        raise ValueError(
-            f"out: {cfg.out!r} holds a checkpoint of a different configuration; "
-            "use --fresh to discard it or choose another --out"
-        )
-    leaves, treedef = jax.tree.flatten(opt_state_like)
-    try:
-        opt_leaves = [arrays[f"opt_state_{i}"] for i in range(len(leaves))]
-        if [a.shape for a in opt_leaves] != [np.shape(x) for x in leaves]:
-            raise KeyError("optimiser state of another shape")
-        state = {k: meta[k] for k in ("iteration", "mode", "timings", "history", "elapsed")}
-        state["explore_s"] = meta.get("explore_s", 0.0)
-        state["stalled_at"] = meta.get("stalled_at")
-        state["best"] = {**meta["best"], "theta": arrays["best_theta"]}
-        state["thetas"] = arrays["thetas"]
-        state["opt_state"] = jax.tree.unflatten(treedef, opt_leaves)
-    except KeyError as exc:
-        raise ValueError(f"out: the checkpoint {path!r} is damaged ({exc}); rerun with --fresh to start over") from None
-    return state
-
-
-def _save_checkpoint(cfg: TuneConfig, state: dict) -> None:
-    """Write the state (every process gathers it, the writing process writes it)."""
-    leaves = to_host(jax.tree.leaves(state["opt_state"]))
-    meta = {k: state[k] for k in ("iteration", "mode", "timings", "history", "elapsed", "explore_s", "stalled_at")}
-    meta["best"] = {k: v for k, v in state["best"].items() if k != "theta"}
-    meta["config_hash"] = io.config_hash(_resume_key(cfg))
-    arrays = {"thetas": to_host(state["thetas"]), "best_theta": np.asarray(state["best"]["theta"]),
-              **{f"opt_state_{i}": x for i, x in enumerate(leaves)}}
-    if is_writer():
-        io.write_checkpoint(os.path.join(cfg.out, CHECKPOINT), meta, arrays)
+    return state_io.load(path, _checkpoint_key(cfg), opt_state_like, what=f"out: {cfg.out!r}")
 
 
 def _clear_outputs(out: str) -> None:
@@ -206,10 +182,8 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     def pick(best, c, ok, thetas, it):
         """The best result so far: one that meets the constraints before any that does not, then the lowest cost."""
         i = max(range(len(c)), key=lambda j: (bool(ok[j]), -float(c[j])))
-        if best is not None and (best["feasible"], -best["cost"]) >= (bool(ok[i]), -float(c[i])):
-            return best
-        return {"cost": float(c[i]), "theta": np.asarray(thetas[i]), "start": i, "iteration": it,
-                "feasible": bool(ok[i])}
+        new = Best(float(c[i]), np.asarray(thetas[i]), i, it, bool(ok[i]))
+        return new if new.beats(best) else best
     sharding = batch_sharding(cfg.starts)  # the starts split over all devices (cores; of every process)
     multi = is_multiprocess()
 
@@ -260,46 +234,42 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
             # (several processes would time the modes differently: auto means forward there)
             mode, timings = ("forward" if cfg.optimizer == "lm" or cfg.grad_mode == "auto" else cfg.grad_mode), {}
             step, opt_state, per_start = compiled_step(mode, thetas)
-        state = {
-            "iteration": 0, "thetas": thetas, "opt_state": opt_state, "mode": mode, "timings": timings,
-            "history": {"iteration": [], "train_cost": [], "eval_iteration": [0], "eval_cost": [c0.tolist()],
-                        "eval_feasible": [ok0.tolist()], "initial": list(initial), "rollouts": [explored],
-                        "restarts": []},
-            "best": pick(None, c0, ok0, to_host(thetas), 0),
-            "elapsed": 0.0, "explore_s": explore_s, "stalled_at": None,
-        }
+        history = {"iteration": [], "train_cost": [], "eval_iteration": [0], "eval_cost": [c0.tolist()],
+                   "eval_feasible": [ok0.tolist()], "initial": list(initial), "rollouts": [explored], "restarts": []}
+        state = RunState(thetas, opt_state, pick(None, c0, ok0, to_host(thetas), 0), mode, history, timings,
+                         explore_s=explore_s)
     else:
         state = ck
-        mode = state["mode"]
+        mode = state.mode
         step, like, per_start = compiled_step(mode, thetas)
-        state["thetas"] = place(jnp.asarray(state["thetas"], dtype))
-        state["opt_state"] = place(jax.tree.map(lambda a, x: jnp.asarray(a, x.dtype), state["opt_state"], like))
-        judge(state["thetas"])  # compiled here (gathered: waits for it)
-        notice(f"resuming from iteration {state['iteration']} in {cfg.out} (gradient mode {mode}; "
+        state.thetas = place(jnp.asarray(state.thetas, dtype))
+        state.opt_state = place(jax.tree.map(lambda a, x: jnp.asarray(a, x.dtype), state.opt_state, like))
+        judge(state.thetas)  # compiled here (gathered: waits for it)
+        notice(f"resuming from iteration {state.iteration} in {cfg.out} (gradient mode {mode}; "
                "--fresh starts over)")
     # compiling (and, with --grad-mode auto, timing both modes' steps)
     compile_s = time.perf_counter() - t_compile
 
     def save():
-        _save_checkpoint(cfg, state)
+        state_io.save(os.path.join(cfg.out, CHECKPOINT), state, _checkpoint_key(cfg))
 
     # Rollout accounting: a forward-mode value-and-gradient propagates the
     # primal and one tangent per parameter, so it counts as 1 + P rollouts;
     # Levenberg-Marquardt adds its trial steps.  history["rollouts"][0] is the
     # exploration (or the judgement of the starts).
     t_run = time.perf_counter()
-    elapsed0 = state["elapsed"]
-    h = state["history"]
+    elapsed0 = state.elapsed
+    h = state.history
 
     def judged_at(i):  # the steps after which the starts are judged on the hard-limit model
         return i % cfg.eval_every == 0 or i == cfg.iterations
 
     def rollouts_of_step(judged):  # rollouts of one step: value, Jacobian and trials per start, and the judging
         return cfg.starts * (per_start + int(judged))
-    while state["iteration"] < cfg.iterations and not state["stalled_at"]:
-        it = state["iteration"] + 1
-        thetas, opt_state, values, gnorm = step(state["thetas"], state["opt_state"])
-        state.update(thetas=thetas, opt_state=opt_state, iteration=it)
+    while state.iteration < cfg.iterations and not state.stalled_at:
+        it = state.iteration + 1
+        thetas, opt_state, values, gnorm = step(state.thetas, state.opt_state)
+        state.thetas, state.opt_state, state.iteration = thetas, opt_state, it
         values, gnorm = to_host((values, gnorm))
         h["iteration"].append(it)
         h["train_cost"].append(values.tolist())
@@ -312,23 +282,23 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
             h["eval_iteration"].append(it)
             h["eval_cost"].append(c.tolist())
             h.setdefault("eval_feasible", []).append(ok.tolist())
-            state["best"] = pick(state["best"], c, ok, to_host(thetas), it)
+            state.best = pick(state.best, c, ok, to_host(thetas), it)
         if cfg.restart_sigma and cfg.optimizer == "lm" and it < cfg.iterations and not stop:
             moved = restarts(cfg, h, it, to_host(thetas))
             if moved is not None:
                 chosen, th = moved
                 lam = np.array(to_host(opt_state.lam))
                 lam[chosen] = lm.LAM0
-                state["thetas"] = place(jnp.asarray(th, dtype))
-                state["opt_state"] = lm.LMState(place(jnp.asarray(lam, lam.dtype)))
-        state["elapsed"] = elapsed0 + time.perf_counter() - t_run
+                state.thetas = place(jnp.asarray(th, dtype))
+                state.opt_state = lm.LMState(place(jnp.asarray(lam, lam.dtype)))
+        state.elapsed = elapsed0 + time.perf_counter() - t_run
         log(
             f"iter {it:4d}/{cfg.iterations}  train cost {values.min():.4e} (best start)  "
-            f"best on hard-limit model {state['best']['cost']:.4e}  |grad| {float(np.median(gnorm)):.2e}  "
-            f"[{state['elapsed']:.1f} s]"
+            f"best on hard-limit model {state.best.cost:.4e}  |grad| {float(np.median(gnorm)):.2e}  "
+            f"[{state.elapsed:.1f} s]"
         )
         if stop:
-            state["stalled_at"] = it
+            state.stalled_at = it
             log(f"steps stalled at iteration {it} (no start improved by more than {lm.STALL_RTOL:g} in "
                 f"{lm.STALL_STEPS} steps); their remaining budget goes to polishing")
         if it % cfg.checkpoint_every == 0 or it == cfg.iterations or stop:
@@ -341,31 +311,31 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     polish_s = 0.0
     if cfg.polish:
         # the evaluations of the steps the loop did not run, then the configured polishing budget
-        left = sum(rollouts_of_step(judged_at(i)) for i in range(state["iteration"] + 1, cfg.iterations + 1))
+        left = sum(rollouts_of_step(judged_at(i)) for i in range(state.iteration + 1, cfg.iterations + 1))
         budget = cfg.polish + left
         t_polish = time.perf_counter()
-        found, ph = lm.polish(lambda th: judge(place(jnp.asarray(th, dtype))), state["best"]["theta"], budget,
+        found, ph = lm.polish(lambda th: judge(place(jnp.asarray(th, dtype))), state.best.theta, budget,
                               cfg.polish_sigma, cfg.starts, cfg.seed)
         polish_s = time.perf_counter() - t_polish
         if found is not None:
             theta, c, ok = found
-            if (ok, -c) > (state["best"]["feasible"], -state["best"]["cost"]):
-                state["best"] = {"cost": c, "theta": np.asarray(theta), "start": None, "iteration": "polish",
-                                 "feasible": ok}
+            polished = Best(c, np.asarray(theta), None, "polish", ok)
+            if polished.beats(state.best):
+                state.best = polished
         start = h["rollouts"][-1]
         h["polish"] = {"budget": budget, "from": start, "evaluations": [start + n for n in ph["evaluations"]],
                        "best_cost": ph["best_cost"], "sigma": ph["sigma"]}
         log(f"polish: {len(ph['evaluations'])} generations, {ph['evaluations'][-1] if ph['evaluations'] else 0} "
-            f"evaluations, best on hard-limit model {state['best']['cost']:.4e}  [{polish_s:.1f} s]")
+            f"evaluations, best on hard-limit model {state.best.cost:.4e}  [{polish_s:.1f} s]")
     evaluations = h["polish"]["evaluations"][-1] if h["polish"] and h["polish"]["evaluations"] else h["rollouts"][-1]
     init_gains = to_params(jnp.asarray(problem.theta0, dtype), problem.space)
-    best_gains = to_params(jnp.asarray(state["best"]["theta"], dtype), problem.space)
+    best_gains = to_params(jnp.asarray(state.best.theta, dtype), problem.space)
     before, tr_before = trace_report(problem.final, init_gains)
     after, tr_after = trace_report(problem.final, best_gains)
-    met = (bool(h["initial"][1]), bool(state["best"]["feasible"]))
+    met = (bool(h["initial"][1]), bool(state.best.feasible))
     # per-scenario numbers from the judge's own program (batches of `starts`: no new compilation)
     judged = []
-    for theta in (problem.theta0, state["best"]["theta"]):
+    for theta in (problem.theta0, state.best.theta):
         _, _, pc, ps = to_host(judge_all(place(np.repeat(np.asarray(theta, dtype)[None], cfg.starts, 0))))
         judged.append((pc[0], jax.tree.map(lambda a: a[0], ps)))
     for report, gains, tr, ok, judged in ((before, init_gains, tr_before, met[0], judged[0]),
@@ -375,31 +345,31 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
             notice(f"margins not reported: {report['margins']['not_available']}")
         report["checks"] = checks_report(problem, gains)
         report["scenarios"] = scenarios_report(problem, gains, judged)
-        report["nominal_cost"] = costs.reported_cost(tr.summary, problem.spec, cfg.horizon)
+        report["nominal_cost"] = costs.reported_cost(tr.summary, problem.spec, cfg.duration)
         report["constraints_met"] = ok
     c = problem.constraints
     enforced = c.arms is not None
     result = {
-        "config": {**cfg.to_dict(), "grad_mode": state["mode"]},  # the mode that ran
+        "config": {**cfg.to_dict(), "grad_mode": state.mode},  # the mode that ran
         "versions": versions(),
         "device": str(jax.devices()[0]),
-        "grad_mode": state["mode"],
+        "grad_mode": state.mode,
         "feasibility": torque["nominal"],
         "scenario_feasibility": torque["scenarios"],
         "constraints": {"min_gain_margin": c.min_gain_margin, "min_delay_margin": c.min_delay_margin,
                         "max_chatter": c.max_chatter, "margins_enforced": enforced,
                         "met": after["constraints_met"]},
-        "grad_mode_timings_s": state["timings"],
+        "grad_mode_timings_s": state.timings,
         "initial": {"gains": as_dict(init_gains), "law_params": law_params(init_gains),
                     "cost": float(h["initial"][0]), **before},
-        "tuned": {"gains": as_dict(best_gains), "law_params": law_params(best_gains), "cost": state["best"]["cost"],
-                  "start": state["best"]["start"], "iteration": state["best"]["iteration"], **after},
+        "tuned": {"gains": as_dict(best_gains), "law_params": law_params(best_gains), "cost": state.best.cost,
+                  "start": state.best.start, "iteration": state.best.iteration, **after},
         "aggregate": cfg.aggregate,
         "history": h,
         "evaluations": int(evaluations),  # rollouts of the whole search (1 + P per forward-mode gradient)
-        "stalled_at": state["stalled_at"],
-        "time_s": {"total": time.perf_counter() - t_start, "compile": compile_s, "optimisation": state["elapsed"],
-                   "exploration": state["explore_s"],  # after the judge is compiled; inside "compile"
+        "stalled_at": state.stalled_at,
+        "time_s": {"total": time.perf_counter() - t_start, "compile": compile_s, "optimisation": state.elapsed,
+                   "exploration": state.explore_s,  # after the judge is compiled; inside "compile"
                    "polish": polish_s},
     }
     result["_traces"] = (tr_before, tr_after)
