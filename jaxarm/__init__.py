@@ -27,6 +27,7 @@ from jaxarm.controllers import (
 )
 from jaxarm.digital import DigitalPID, digital_pid, position_only
 from jaxarm.laws import LAWS, get_law, register as register_law
+from jaxarm.targets import gazebo_pid, mujoco_position, ros2_pid
 from jaxarm.motor import JointModel, Motor, MotorDrivenArm, decoupled_joint_model
 from jaxarm.actuator import saturate
 from jaxarm.batch import batch_gains, evaluate_batch
@@ -75,6 +76,9 @@ __all__ = [
     "pid_computed_torque",
     "DigitalPID",
     "digital_pid",
+    "gazebo_pid",
+    "mujoco_position",
+    "ros2_pid",
     "position_only",
     "JointModel",
     "Motor",

@@ -67,6 +67,9 @@ class Controller(NamedTuple):
     params: Any = None  # the default parameter pytree the step takes (None: any pytree)
     lift: Optional[Callable] = None  # a wrapper's: the wrapped law's parameters -> these
     loop_model: Optional[str] = None  # one of LOOP_MODELS, or None: no linear-loop model (margins not available)
+    # (params, T) -> the Gains of the classical PID (3.4-59) its linear loop equals, where they differ
+    # from the law's own (a law that integrates before its output: kp + ki T); None: gains_of(params)
+    loop_gains: Optional[Callable] = None
 
 
 def _same_structure(a, b) -> bool:

@@ -1,7 +1,7 @@
 """The registry of control laws by name (what the tuner's ``law`` key and the experiments name).
 
-It sits above the law modules: it imports :mod:`jaxarm.controllers` and
-:mod:`jaxarm.digital`, and neither imports it back.  A law of one's own reaches the
+It sits above the law modules: it imports :mod:`jaxarm.controllers`, :mod:`jaxarm.digital`
+and :mod:`jaxarm.targets`, and none imports it back.  A law of one's own reaches the
 tuner by :func:`register`; whether its margins can be computed is what it declares in
 ``Controller.loop_model``, not its name.
 """
@@ -15,6 +15,7 @@ from jaxarm.controllers import (
     pid_computed_torque,
 )
 from jaxarm.digital import digital_pid
+from jaxarm.targets import gazebo_pid, mujoco_position, ros2_pid
 
 LAWS = {
     c.name: c
@@ -26,6 +27,9 @@ LAWS = {
         pd_computed_torque,
         pid_computed_torque,
         digital_pid(),
+        ros2_pid(),  # the exported controllers' own laws (jaxarm.targets)
+        mujoco_position(),
+        gazebo_pid(),
     )
 }
 

@@ -63,7 +63,7 @@ def test_every_python_block_in_the_docs_runs():
 def test_readme_is_a_guide():
     text = open(os.path.join(ROOT, "README.md")).read()
     assert len(text.splitlines()) <= 300
-    for page in ("tuning", "scenarios", "arms", "analysis", "performance", "reliability"):
+    for page in ("tuning", "scenarios", "arms", "analysis", "export", "performance", "reliability"):
         assert f"docs/{page}.md" in text and os.path.exists(os.path.join(ROOT, "docs", f"{page}.md"))
     for link in re.findall(r"\]\(([^)#]+)(?:#[^)]*)?\)", text):
         if not link.startswith("http"):
@@ -93,3 +93,26 @@ def test_every_command_in_the_docs_takes_its_flags():
                 assert f'"{flag}"' in source, f"{page}: {module} has no flag {flag}"
         elif module not in ("pytest", "venv", "pip"):
             pytest.fail(f"{page}: unknown module {module}")
+
+
+def test_every_toml_block_in_the_docs_is_a_valid_configuration_in_current_names(tmp_path):
+    import warnings
+
+    from tuning.config import TuneConfig
+    from tuning.options import DeprecatedOption
+
+    blocks = [(page, b) for page in PAGES for b in _blocks(page, "toml")]
+    assert blocks
+    for i, (page, block) in enumerate(blocks):
+        path = tmp_path / f"{i}.toml"
+        path.write_text(block)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", DeprecatedOption)  # the docs show the current spelling
+            TuneConfig.from_toml(str(path)).validate()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecatedOption)
+        from tuning.optimize import config_from_args
+
+        for page, module, argv in _commands():
+            if module == "tuning.optimize" and "--config" not in argv:
+                config_from_args(argv)

@@ -83,9 +83,9 @@ def test_every_declared_range_is_checked_under_the_options_name():
     assert tried >= 35
     with pytest.raises(ValueError, match="law must be one of"):
         TuneConfig(law="pdd").validate()
-    with pytest.raises(ValueError, match=r"rate_limit must be 'off' or a number in \(0, inf\]"):
+    with pytest.raises(ValueError, match=r"rate_limit must be 'off' or in \(0, inf\]"):
         TuneConfig(rate_limit=-1.0).validate()
-    assert "'off' or a number in [1, 100]" == describe(BY_NAME["min_gain_margin"])
+    assert "'off' or in [1, 100]" == describe(BY_NAME["min_gain_margin"])
 
 
 def test_former_flags_keys_and_fields_still_work_with_a_warning():

@@ -19,7 +19,14 @@ if TYPE_CHECKING:
     from tuning.config import TuneConfig
 
 
+TARGET_LAWS = ("ros2_pid", "mujoco_position", "gazebo_pid")  # other controllers' own laws (jaxarm.targets)
+
+
 def build_controller(cfg: TuneConfig) -> ja.Controller:
+    if cfg.law == "ros2_pid":
+        return ja.ros2_pid(cfg.control_toolbox, cfg.ros2_antiwindup, cfg.i_clamp, cfg.tracking_time)
+    if cfg.law == "gazebo_pid":
+        return ja.gazebo_pid(cfg.i_clamp)
     law = ja.get_law(cfg.law)
     if cfg.antiwindup != "none" and not law.integrating:
         raise ValueError(f"antiwindup {cfg.antiwindup!r} needs an integrating law; {cfg.law!r} has no integrator")

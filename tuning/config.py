@@ -22,6 +22,7 @@ from tuning.options import (
     ALSO_TUNE, BY_NAME, OPTIONS, RENAMED, SECTIONS, canonical, check_value, deprecated, from_word, to_word,
 )
 from jaxarm.laws import LAWS
+from tuning.build import TARGET_LAWS
 from tuning.scenarios import validate_scenarios
 
 # the plain tracking problem: the configured loop only, no margin constraints, no torque-variation term
@@ -87,6 +88,17 @@ class _Config:
         if not -last < self.payload < math.inf:
             raise ValueError(f"payload must be in (-m_last, inf) = ({-last:g}, inf) kg, m_last the last link's mass "
                              f"(got {self.payload!r})")
+        target = {"control_toolbox": ("ros2_pid",), "ros2_antiwindup": ("ros2_pid",),
+                  "i_clamp": ("ros2_pid", "gazebo_pid")}
+        for name, laws in target.items():
+            if getattr(self, name) != BY_NAME[name].default and self.law not in laws:
+                raise ValueError(f"{name} applies to law {' or '.join(laws)} only (got law {self.law!r})")
+        if self.law in TARGET_LAWS and self.antiwindup != "none":
+            raise ValueError(f"antiwindup applies to jaxarm's own laws; {self.law!r} is another controller's law "
+                             + ("with its own (ros2_antiwindup)" if self.law == "ros2_pid" else "as it runs there"))
+        if self.ros2_antiwindup != "none" and self.control_toolbox != "current":
+            raise ValueError(f"ros2_antiwindup {self.ros2_antiwindup!r} is a strategy of control_toolbox 'current' "
+                             f"(got control_toolbox {self.control_toolbox!r})")
         if self.rate_noise_std > 0 and self.velocity == "difference":
             raise ValueError("rate_noise_std applies to a measured rate; velocity 'difference' has none")
         if 0 < self.explore < self.starts:

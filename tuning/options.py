@@ -24,6 +24,7 @@ from jaxarm.actuator import SATURATIONS
 from jaxarm.antiwindup import SCHEMES
 from jaxarm.laws import LAWS
 from jaxarm.sensors import VELOCITY_SOURCES
+from jaxarm.targets import CONTROL_TOOLBOX, STRATEGIES
 from tuning.costs import ERROR_TERMS
 AGGREGATES = ("mean", "worst", "cvar")  # over a scenario set: tuning.scenarios.aggregate
 SCENARIO_SETS = ("default", "nominal")
@@ -129,7 +130,14 @@ OPTIONS = (
     # loop
     _o("law", "loop", "str", "classical_pid", "control law (Table 3.4-1 and the digital laws)", choices=lambda: LAWS),
     _o("antiwindup", "loop", "str", "none", "anti-windup scheme of an integrating law", choices=lambda: SCHEMES),
-    _o("tracking_time", "loop", "float", 0.05, "back-calculation tracking time T_t, s", check=POSITIVE),
+    _o("tracking_time", "loop", "float", 0.05, "back-calculation tracking time T_t, s (antiwindup "
+       "back_calculation; for ros2_pid, ros2_antiwindup back_calculation's tracking_time_constant)", check=POSITIVE),
+    _o("control_toolbox", "loop", "str", "current", "ros2_pid: the control_toolbox release whose PID it is (3: "
+       "3.0-4.4, Humble; 5.0: 5.0-5.4; current: 5.7 and later)", choices=tuple(CONTROL_TOOLBOX)),
+    _o("ros2_antiwindup", "loop", "str", "none", "ros2_pid: control_toolbox's antiwindup_strategy (current only)",
+       choices=STRATEGIES),
+    _o("i_clamp", "loop", "float", INF, "ros2_pid and gazebo_pid: the integral clamp, N m (i_clamp, i_clamp_max = "
+       "-i_clamp_min, i_max = -i_min)", check=Range(0, INF, True), words={"off": INF}),
     _o("alpha", "loop", "float", 0.9, "observer-polynomial pole", check=Range(0, 1)),
     _o("trajectory", "loop", "str", "sinusoid", "desired motion; book is another name for sinusoid, whose "
        "defaults are the book's", choices=TRAJECTORIES),
@@ -317,6 +325,9 @@ def describe(o: Option) -> str:
     words = " or ".join(repr(w) for w in o.words)
     if o.kind in ("str", "names") and o.allowed():
         return f"one of {sorted(o.allowed())}"
+    if o.kind == "float" and o.check is not None:  # "in (0, inf)": a number is understood
+        base = f"in {o.check}"
+        return f"{words} or {base}" if words else base
     base = {"float": "a number", "int": "an integer", "bool": "true or false", "str": "a string",
             "vector": "a list of numbers", "names": "a list of names", "tables": "a list of tables"}[o.kind]
     if o.check is not None:

@@ -64,10 +64,12 @@ class _Linear(NamedTuple):
     integral: bool
 
 
-def _gains(gains, n, integral, dtype):
+def _gains(gains, n, integral, dtype, loop_gains=None, T=None):
     from jaxarm.controllers import gains_of
 
     found = gains_of(gains)
+    if found is not None and loop_gains is not None:  # the law's equivalent classical PID (Controller.loop_gains)
+        found = loop_gains(found, T)
     if found is None:
         raise TypeError(f"gains: the sampled-loop analysis needs the law's Gains (kp, kv, ki) in its parameters "
                         f"(got {type(gains).__name__})")
@@ -111,6 +113,7 @@ class SampledArm(NamedTuple):
     velocity: str
     rate_pole: float
     integral: bool
+    loop_gains: Any = None  # the law's Controller.loop_gains
 
 
 def sampled_arm(sim, *, points: int = 16, B=0.0) -> Optional[SampledArm]:
@@ -120,12 +123,13 @@ def sampled_arm(sim, *, points: int = 16, B=0.0) -> Optional[SampledArm]:
         return None
     s = sim.sensor
     return SampledArm(lin.Ad, lin.Bd, float(sim.period), int(np.asarray(s.delay)), s.velocity,
-                      float(np.asarray(s.rate_pole)), lin.integral)
+                      float(np.asarray(s.rate_pole)), lin.integral, sim.controller.loop_gains)
 
 
 def sampled_radius(arm: SampledArm, gains, *, gain_factor=1.0, extra_delay: int = 0):
     """Largest spectral radius of the closed sampled loop over the configurations (:func:`power_radius`)."""
-    kp, kv, ki = (gain_factor * k for k in _gains(gains, arm.Bd.shape[-1], arm.integral, arm.Ad.dtype))
+    kp, kv, ki = (gain_factor * k for k in _gains(gains, arm.Bd.shape[-1], arm.integral, arm.Ad.dtype,
+                                                  arm.loop_gains, arm.T))
 
     def one(Ad, Bd):
         A = loop_matrix(Ad, Bd, kp, kv, ki, arm.T, delay=arm.delay + int(extra_delay),
@@ -176,7 +180,7 @@ def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 
     if lin is None:
         return None
     n = sim.plant.n_joints
-    kp, kv, ki = _gains(gains, n, lin.integral, lin.Ad.dtype)
+    kp, kv, ki = _gains(gains, n, lin.integral, lin.Ad.dtype, sim.controller.loop_gains, lin.T)
     P = lin.qs.shape[0]
     tile = lambda a: jnp.broadcast_to(a, (P,) + a.shape)  # noqa: E731
     sensor = sim.sensor

@@ -2,8 +2,8 @@
 from Denavit-Hartenberg tables (:mod:`~jaxarm.plants.dh`) or URDF files (:mod:`~jaxarm.plants.urdf`)."""
 
 from jaxarm.plants.dh import from_dh
-from jaxarm.plants.serial import JOINT_TYPES, STANDARD_GRAVITY, SerialArm, add_payload
+from jaxarm.plants.serial import JOINT_TYPES, STANDARD_GRAVITY, SerialArm, add_payload, joint_names
 from jaxarm.plants.urdf import from_urdf, matrix_rpy, rpy_matrix, to_urdf, urdf_effort_limits
 
-__all__ = ["JOINT_TYPES", "STANDARD_GRAVITY", "SerialArm", "add_payload", "from_dh", "from_urdf", "matrix_rpy",
+__all__ = ["JOINT_TYPES", "STANDARD_GRAVITY", "SerialArm", "add_payload", "joint_names", "from_dh", "from_urdf", "matrix_rpy",
            "rpy_matrix", "to_urdf", "urdf_effort_limits"]

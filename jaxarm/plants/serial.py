@@ -93,7 +93,7 @@ def _rotation(axis, angle):
     ])
 
 
-@pytree_dataclass(static=("joints", "name"))
+@pytree_dataclass(static=("joints", "name", "joint_names"))
 class SerialArm(RigidArm):
     """An open chain of ``len(joints)`` revolute or prismatic joints (see the module docstring).
 
@@ -105,6 +105,7 @@ class SerialArm(RigidArm):
     armature (n,): reflected motor inertia added to diag M, kg m^2 (or kg for a prismatic joint)
     tool_rot (3, 3), tool_pos (3,): the end-effector (flange) frame in the last joint's frame
     joints: ("revolute" | "prismatic", ...) (static); name: a label (static)
+    joint_names: each joint's name (static; a URDF's, else () and :func:`joint_names` says joint1..n)
     """
 
     origin_rot: Any
@@ -122,6 +123,7 @@ class SerialArm(RigidArm):
     tool_pos: Any = None
     joints: tuple = ()
     name: str = "serial arm"
+    joint_names: tuple = ()
 
     def __post_init__(self):
         _validate(self)
@@ -323,6 +325,10 @@ def _validate(arm: SerialArm) -> None:
     if not isinstance(joints, tuple) or not joints or any(j not in JOINT_TYPES for j in joints):
         raise ValueError(f"joints must be a non-empty tuple of {JOINT_TYPES} (got {joints!r})")
     n = len(joints)
+    names = arm.joint_names
+    if not isinstance(names, tuple) or (names and (len(names) != n or len(set(names)) != n
+                                                    or not all(isinstance(x, str) and x for x in names))):
+        raise ValueError(f"joint_names must be () or {n} distinct names, one per joint (got {names!r})")
     shapes = {"origin_rot": (n, 3, 3), "origin_pos": (n, 3), "axis": (n, 3), "mass": (n,), "com": (n, 3),
               "inertia": (n, 3, 3)}
     for name, shape in shapes.items():
@@ -392,3 +398,9 @@ def _validate(arm: SerialArm) -> None:
     if unusual:
         warnings.warn(f"{arm.name}: " + "; ".join(unusual) + " (accepted: the mass matrix is positive definite)",
                       stacklevel=3)
+
+
+def joint_names(plant) -> tuple:
+    """The names of ``plant``'s joints: a URDF arm's own, else joint1 .. jointn (what the export writes)."""
+    names = tuple(getattr(plant, "joint_names", ()) or ())
+    return names if names else tuple(f"joint{i + 1}" for i in range(plant.n_joints))

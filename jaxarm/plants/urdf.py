@@ -217,7 +217,7 @@ def _parse_urdf(source: str, *, tip: Optional[str] = None, gravity_vector=(0.0, 
         axis=np.stack(axes), mass=np.array([b[0] for b in bodies]), com=np.stack([b[1] for b in bodies]),
         inertia=np.stack([b[2] for b in bodies]), gravity_vector=np.asarray(gravity_vector, float),
         fv=np.asarray(damping) if fv is None else fv, tool_rot=X[0], tool_pos=X[1], joints=tuple(types),
-        name=name or root.get("name") or "urdf arm")
+        name=name or root.get("name") or "urdf arm", joint_names=tuple(names))
 
 
 def from_urdf(source: str, *, tip: Optional[str] = None, gravity_vector=(0.0, 0.0, -STANDARD_GRAVITY),

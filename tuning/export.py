@@ -1,0 +1,289 @@
+"""python -m tuning.export: write tuned gains as the law a controller runs.
+
+Reads a ``result.json`` of ``python -m tuning.optimize`` and writes the tuned gains in a
+controller's own format, for the control period they were tuned at:
+
+  ros2_control  joint_trajectory_controller YAML (effort interface; keyed by control_toolbox
+                release: --control-toolbox 3, 5.0 or current)
+  mujoco        MJCF <position> actuators and the timestep
+  gazebo        SDF JointPositionController plugins
+
+An export must mean the same controller: the result's law must be the one the target runs
+(``ros2_pid``, ``mujoco_position``, ``gazebo_pid``, which the tuner tunes directly), or one the
+target computes exactly (classical PD and PID for ros2_control's current PID).  Anything the
+target cannot express (an integral term for MuJoCo, a gravity term, a derivative filter, another
+discrete integrator) is refused with the reason; --approximate writes it as far as possible and
+says on stderr what differs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from dataclasses import dataclass, field
+from typing import Optional
+
+PROG = "python -m tuning.export"
+FORMATS = ("ros2_control", "mujoco", "gazebo")
+DBL_MAX = sys.float_info.max  # written where a clamp is off but the target has no "off" (its default would act)
+_TARGET_LAW = {"ros2_control": "ros2_pid", "mujoco": "mujoco_position", "gazebo": "gazebo_pid"}
+
+
+class ExportRefused(ValueError):
+    """The target cannot run the tuned law; the message says why and what to do."""
+
+
+@dataclass
+class Export:
+    """What is written: the target's per-joint numbers, and what differs from the tuned law (if anything)."""
+
+    format: str
+    joints: tuple
+    period: float  # the control period T the gains were tuned for, s
+    values: dict  # per joint: {key: value}
+    law: str  # the tuned law, as the result names it
+    control_toolbox: Optional[str] = None
+    differences: list = field(default_factory=list)  # empty: exact
+
+
+def _per_joint(v, n):
+    v = v if isinstance(v, list) else [v]
+    return [float(x) for x in (v * n if len(v) == 1 else v)]
+
+
+def plan(result: dict, fmt: str, *, control_toolbox: Optional[str] = None, approximate: bool = False) -> Export:
+    """The export of ``result`` (a result.json's dict) to ``fmt``; ExportRefused where the target's law is not
+    the tuned one (unless ``approximate``: then every difference is listed in ``Export.differences``)."""
+    from jaxarm.plants import joint_names
+    from tuning.build import build_controller, build_plant
+    from tuning.config import TuneConfig
+
+    if fmt not in FORMATS:
+        raise ValueError(f"format must be one of {list(FORMATS)} (got {fmt!r})")
+    try:
+        cfg = TuneConfig.from_dict({k: v for k, v in result["config"].items() if k != "out"}, source="result")
+        cfg.validate()
+        gains = result["tuned"]["gains"]
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"result: not a result.json of python -m tuning.optimize (missing {exc})") from None
+    n = cfg.n_joints
+    kp, kv = _per_joint(gains["kp"], n), _per_joint(gains["kv"], n)
+    ki = _per_joint(gains.get("ki", 0.0), n)
+    law = cfg.law
+    integrating = build_controller(cfg).integrating
+    ki = ki if integrating else [0.0] * n
+    diffs = []
+    if law in ("pd_gravity", "pd_computed_torque", "pid_computed_torque", "acceleration_feedforward"):
+        diffs.append(f"law {law!r} uses the arm's model (gravity, inertia or computed torque), which "
+                     f"{fmt} does not compute; only its kp, kv{', ki' if integrating else ''} are written")
+    if law == "digital_pid":
+        diffs.append("digital_pid's derivative filter and observer polynomial have no counterpart; only kp, kv, ki "
+                     "are written")
+    if cfg.antiwindup != "none":
+        diffs.append(f"anti-windup {cfg.antiwindup!r} is jaxarm's own; the target's integrator has no such scheme")
+    if cfg.velocity == "difference" and fmt != "gazebo":
+        diffs.append("the tuned loop estimated the joint rate from positions (velocity 'difference'); the target "
+                     "uses the measured velocity")
+    family = None
+    if fmt == "ros2_control":
+        rate = 1.0 / cfg.control_period
+        if abs(rate - round(rate)) > 1e-9 * rate:
+            diffs.append(f"the controller_manager's update_rate is a whole number of Hz; the control period "
+                         f"{cfg.control_period:g} s is {rate:.6g} Hz")
+        family = control_toolbox or (cfg.control_toolbox if law == "ros2_pid" else "current")
+        if law == "ros2_pid" and family != cfg.control_toolbox:
+            diffs.append(f"the gains were tuned for control_toolbox {cfg.control_toolbox!r}, written for "
+                         f"{family!r}: the releases integrate differently")
+        elif law == "classical_pid" and family != "current":
+            diffs.append(f"control_toolbox {family!r} integrates the error before the output: the same gains run "
+                         "as classical PID with kp + ki T (tune with --law ros2_pid --control-toolbox "
+                         f"{family})")
+        elif law not in ("ros2_pid", "classical_pid", "classical_pd") and not diffs:
+            diffs.append(f"law {law!r} is not the joint_trajectory_controller's PID (tune with --law ros2_pid)")
+    elif fmt == "mujoco":
+        if any(k != 0 for k in ki):
+            diffs.append("MuJoCo's position actuator has no integral term: ki is dropped")
+        if law == "classical_pd":
+            diffs.append("MuJoCo's position actuator damps the joint velocity, not the velocity error: on a moving "
+                         "trajectory it is another law (tune with --law mujoco_position)")
+        elif law != "mujoco_position" and not diffs:
+            diffs.append(f"law {law!r} is not MuJoCo's position actuator (tune with --law mujoco_position)")
+    else:
+        if law != "gazebo_pid" and not diffs:
+            diffs.append(f"law {law!r} is not gz::math::PID, which differences the position error for its "
+                         "derivative and integrates before its output (tune with --law gazebo_pid)")
+    if diffs and not approximate:
+        raise ExportRefused(f"{fmt} cannot run the tuned law exactly: {'; '.join(diffs)}. Use --approximate to "
+                            "write it anyway, with these differences")
+    u_max = _per_joint(cfg.u_max, n)
+    names = joint_names(build_plant(cfg))
+    values = {}
+    for j, name in enumerate(names):
+        if fmt == "ros2_control":
+            v = {"p": kp[j], "i": ki[j], "d": kv[j]}
+            ic = cfg.i_clamp if law == "ros2_pid" else math.inf
+            if family in ("3", "5.0"):
+                v["i_clamp"] = ic if math.isfinite(ic) else DBL_MAX  # the JTC's default 0 turns the integral off
+                v["ff_velocity_scale"] = 0.0
+            else:
+                v["ff_velocity_scale"] = 0.0
+                if math.isfinite(u_max[j]):
+                    v.update(u_clamp_max=u_max[j], u_clamp_min=-u_max[j])
+                if math.isfinite(ic):
+                    v.update(i_clamp_max=ic, i_clamp_min=-ic)
+                strategy = cfg.ros2_antiwindup if law == "ros2_pid" else "none"
+                v["antiwindup_strategy"] = strategy
+                if strategy == "back_calculation":
+                    v["tracking_time_constant"] = cfg.tracking_time
+                v["error_deadband"] = 0.0
+        elif fmt == "mujoco":
+            v = {"kp": kp[j], "kv": kv[j], "force": u_max[j]}
+        else:
+            ic = cfg.i_clamp if law == "gazebo_pid" else math.inf
+            lim = u_max[j] if math.isfinite(u_max[j]) else DBL_MAX
+            ic = ic if math.isfinite(ic) else DBL_MAX
+            v = {"p_gain": kp[j], "i_gain": ki[j], "d_gain": kv[j], "i_max": ic, "i_min": -ic, "cmd_max": lim,
+                 "cmd_min": -lim, "cmd_offset": 0.0}
+        values[name] = v
+    return Export(fmt, tuple(names), float(cfg.control_period), values, law, family, diffs)
+
+
+def _num(x: float) -> str:
+    """A float as YAML 1.1 and XML readers all take it: a dot in the mantissa, a signed exponent."""
+    if math.isinf(x):
+        return ".inf" if x > 0 else "-.inf"
+    s = repr(float(x))
+    if "e" in s:
+        mant, exp = s.split("e")
+        s = (mant if "." in mant else mant + ".0") + "e" + (exp if exp[0] in "+-" else "+" + exp)
+    return s
+
+
+def _header(ex: Export, source: str, comment: str) -> list:
+    exact = "exactly the tuned law" if not ex.differences else "NOT the tuned law: " + "; ".join(ex.differences)
+    lines = [f"jaxarm export of {source}: law {ex.law}, control period {ex.period * 1e3:g} ms",
+             f"format {ex.format}" + (f", control_toolbox {ex.control_toolbox}" if ex.control_toolbox else "")
+             + f": {exact}"]
+    return [f"{comment} {line}" for line in lines]
+
+
+def to_ros2_control(ex: Export, source: str, controller: str = "joint_trajectory_controller") -> str:
+    from jaxarm.targets import CONTROL_TOOLBOX
+
+    rate = 1.0 / ex.period
+    lines = _header(ex, source, "#") + [
+        f"# control_toolbox releases {CONTROL_TOOLBOX[ex.control_toolbox]}; the PID runs once per update at the rate "
+        "below, with an effort command interface",
+        "controller_manager:",
+        "  ros__parameters:",
+        f"    update_rate: {round(rate)}  # Hz: the control period the gains were tuned for",
+        "",
+        f"{controller}:",
+        "  ros__parameters:",
+        "    joints:",
+        *[f"      - {name}" for name in ex.joints],
+        "    command_interfaces:",
+        "      - effort",
+        "    state_interfaces:",
+        "      - position",
+        "      - velocity",
+        "    gains:",
+    ]
+    for name in ex.joints:
+        lines.append(f"      {name}:")
+        for k, v in ex.values[name].items():
+            lines.append(f"        {k}: " + (f'"{v}"' if isinstance(v, str) else _num(v)))
+    return "\n".join(lines) + "\n"
+
+
+def _xml_comment(lines) -> str:
+    return "<!--\n" + "\n".join(line[2:].replace("--", "- -") for line in lines) + "\n-->"
+
+
+def to_mujoco(ex: Export, source: str) -> str:
+    out = ['<?xml version="1.0"?>', _xml_comment(_header(ex, source, "#")),
+           "<!-- include it in the arm's model (<include file=...>): timestep is the control period, at which "
+           "MuJoCo evaluates the actuators -->",
+           '<mujoco model="jaxarm gains">', f'  <option timestep="{_num(ex.period)}"/>', "  <actuator>"]
+    for name in ex.joints:
+        v = ex.values[name]
+        limit = (f' forcelimited="true" forcerange="{_num(-v["force"])} {_num(v["force"])}"'
+                 if math.isfinite(v["force"]) else ' forcelimited="false"')
+        out.append(f'    <position name="{name}" joint="{name}" kp="{_num(v["kp"])}" kv="{_num(v["kv"])}"{limit}/>')
+    return "\n".join(out + ["  </actuator>", "</mujoco>"]) + "\n"
+
+
+def to_gazebo(ex: Export, source: str, model: str = "arm") -> str:
+    out = ['<?xml version="1.0"?>', _xml_comment(_header(ex, source, "#")),
+           f"<!-- put the plugins in the arm's <model>; the world's <physics><max_step_size> must be "
+           f"{_num(ex.period)} s, the period the controller runs at -->",
+           '<sdf version="1.9">', f'  <model name="{model}">']
+    for name in ex.joints:
+        out += ['    <plugin filename="gz-sim-joint-position-controller-system" '
+                'name="gz::sim::systems::JointPositionController">', f"      <joint_name>{name}</joint_name>"]
+        out += [f"      <{k}>{_num(v)}</{k}>" for k, v in ex.values[name].items()]
+        out.append("    </plugin>")
+    return "\n".join(out + ["  </model>", "</sdf>"]) + "\n"
+
+
+def render(ex: Export, source: str) -> str:
+    return {"ros2_control": to_ros2_control, "mujoco": to_mujoco, "gazebo": to_gazebo}[ex.format](ex, source)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        sys.exit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from jaxarm.targets import CONTROL_TOOLBOX
+
+    p = _Parser(prog=PROG, description=__doc__.split("\n\n", 1)[1].strip(),
+                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("result", metavar="RESULT_JSON", help="result.json of python -m tuning.optimize")
+    p.add_argument("--format", required=True, choices=FORMATS, help="the controller to write for")
+    p.add_argument("--out", required=True, metavar="FILE", help="file to write (.yaml, .xml, .sdf)")
+    p.add_argument("--control-toolbox", dest="control_toolbox", choices=tuple(CONTROL_TOOLBOX),
+                   help="ros2_control: the control_toolbox release family (3: 3.0-4.4, Humble; 5.0: 5.0-5.4; "
+                        "current: 5.7 and later); default: the one the result was tuned for, else current")
+    p.add_argument("--approximate", action="store_true",
+                   help="write what the target cannot run exactly as far as it can, listing the differences on "
+                        "stderr, instead of refusing")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        try:
+            with open(args.result) as f:
+                result = json.load(f)
+        except FileNotFoundError:
+            raise ValueError(f"result: {args.result!r} does not exist") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ValueError(f"result: {args.result!r} is not a readable result.json ({exc})") from None
+        if not isinstance(result, dict):
+            raise ValueError(f"result: {args.result!r} is not a result.json of python -m tuning.optimize")
+        if args.control_toolbox and args.format != "ros2_control":
+            raise ValueError("--control-toolbox applies to --format ros2_control only")
+        ex = plan(result, args.format, control_toolbox=args.control_toolbox, approximate=args.approximate)
+        text = render(ex, os.path.basename(args.result))
+        from tuning import io
+
+        io.write_text(args.out, text)
+    except ValueError as exc:
+        sys.stderr.write(f"{PROG}: error: {exc}\n")
+        return 2
+    for d in ex.differences:
+        sys.stderr.write(f"{PROG}: warning: {d}\n")
+    print(f"wrote {args.out} ({args.format}, {len(ex.joints)} joints, "
+          f"{'exact' if not ex.differences else 'approximate'})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
