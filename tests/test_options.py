@@ -140,6 +140,9 @@ def test_config_and_checkpoint_of_the_former_version_are_read():
 
     assert meta["config_hash"] == io.config_hash(_resume_key(cfg))  # the renamed fields map to the old key
     assert meta["config_hash"] != io.config_hash(_resume_key(dataclasses.replace(cfg, duration=0.3)))
+    # an option added since is out of the key at its default, in it otherwise
+    other = dataclasses.replace(cfg, law="ros2_pid", i_clamp=5.0)
+    assert "i_clamp" in _resume_key(other) and "i_clamp" not in _resume_key(cfg)
 
 
 @pytest.mark.slow

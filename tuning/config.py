@@ -154,8 +154,10 @@ class _Config:
         return dataclasses.asdict(self)
 
     def legacy_dict(self) -> dict:
-        """:meth:`to_dict` under the names before the renaming (the checkpoints' resume key is made of it)."""
-        d = {_FORMER.get(k, k): v for k, v in self.to_dict().items()}
+        """:meth:`to_dict` under the names before the renaming, without the options added since that are at
+        their defaults (the checkpoints' resume key is made of it, so earlier checkpoints resume)."""
+        later = {o.name for o in OPTIONS if o.since and getattr(self, o.name) == o.default}
+        d = {_FORMER.get(k, k): v for k, v in self.to_dict().items() if k not in later}
         d["scenarios"] = [{_FORMER.get(k, k): v for k, v in t.items()} for t in d["scenarios"]]
         return d
 

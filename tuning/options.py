@@ -111,6 +111,7 @@ class Option:
     f32: bool = False  # must fit in float32 unless float64
     default_text: str = ""
     metavar: Optional[str] = None
+    since: int = 0  # the configuration version that added it (at its default it stays out of a resume key)
 
     @property
     def flag(self) -> str:
@@ -133,11 +134,11 @@ OPTIONS = (
     _o("tracking_time", "loop", "float", 0.05, "back-calculation tracking time T_t, s (antiwindup "
        "back_calculation; for ros2_pid, ros2_antiwindup back_calculation's tracking_time_constant)", check=POSITIVE),
     _o("control_toolbox", "loop", "str", "current", "ros2_pid: the control_toolbox release whose PID it is (3: "
-       "3.0-4.4, Humble; 5.0: 5.0-5.4; current: 5.7 and later)", choices=tuple(CONTROL_TOOLBOX)),
+       "3.0-4.4, Humble; 5.0: 5.0-5.4; current: 5.7 and later)", choices=tuple(CONTROL_TOOLBOX), since=1),
     _o("ros2_antiwindup", "loop", "str", "none", "ros2_pid: control_toolbox's antiwindup_strategy (current only)",
-       choices=STRATEGIES),
+       choices=STRATEGIES, since=1),
     _o("i_clamp", "loop", "float", INF, "ros2_pid and gazebo_pid: the integral clamp, N m (i_clamp, i_clamp_max = "
-       "-i_clamp_min, i_max = -i_min)", check=Range(0, INF, True), words={"off": INF}),
+       "-i_clamp_min, i_max = -i_min)", check=Range(0, INF, True), words={"off": INF}, since=1),
     _o("alpha", "loop", "float", 0.9, "observer-polynomial pole", check=Range(0, 1)),
     _o("trajectory", "loop", "str", "sinusoid", "desired motion; book is another name for sinusoid, whose "
        "defaults are the book's", choices=TRAJECTORIES),

@@ -166,156 +166,188 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
         notice(f"removed {len(leftovers)} temporary file(s) an interrupted run left in {cfg.out}")
     if os.path.exists(os.path.join(cfg.out, LEGACY_CHECKPOINT)):
         notice(f"ignoring {LEGACY_CHECKPOINT} in {cfg.out}: an older version's pickle, never loaded (it could run code)")
-    problem = build_problem(cfg)
-    torque = {name: analysis.feasibility(sim) for name, sim in zip(problem.final_set.names, problem.final_set.sims)}
-    torque = {"nominal": analysis.feasibility(problem.final), "scenarios": torque}
-    for name, f in [("the configured loop", torque["nominal"]), *torque["scenarios"].items()]:
-        if not f["feasible"]:
-            notice(f"infeasible ({name}): the trajectory needs peak torques {np.round(f['required'], 2).tolist()} "
-                   f"N m against limits {f['u_max']} N m; no gains can track it exactly (tuning the best effort)")
-    dtype = jnp.float64 if cfg.float64 else jnp.float32
-    judge_all = batched_judge(problem)  # on the hard-limit scenario set
+    run = _Run(cfg, build_problem(cfg), log, notice)
+    torque = run.feasibility()
+    t_compile = time.perf_counter()
+    state, step, per_start = run.start(fresh)
+    compile_s = time.perf_counter() - t_compile  # compiling (and, with --grad-mode auto, timing both modes' steps)
+    run.steps(state, step, per_start, stop_after)
+    polish_s = run.polish(state, per_start)
+    result = run.result(state, torque)
+    result["time_s"] = {"total": time.perf_counter() - t_start, "compile": compile_s, "optimisation": state.elapsed,
+                        "exploration": state.explore_s,  # after the judge is compiled; inside "compile"
+                        "polish": polish_s}
+    return result
 
-    def judge(thetas):  # (aggregate cost, constraints met), on this process
-        return to_host(judge_all(thetas)[:2])
 
-    def pick(best, c, ok, thetas, it):
-        """The best result so far: one that meets the constraints before any that does not, then the lowest cost."""
-        i = max(range(len(c)), key=lambda j: (bool(ok[j]), -float(c[j])))
-        new = Best(float(c[i]), np.asarray(thetas[i]), i, it, bool(ok[i]))
-        return new if new.beats(best) else best
-    sharding = batch_sharding(cfg.starts)  # the starts split over all devices (cores; of every process)
-    multi = is_multiprocess()
+def _pick(best: Optional[Best], c, ok, thetas, it) -> Best:
+    """The best result so far: one that meets the constraints before any that does not, then the lowest cost."""
+    i = max(range(len(c)), key=lambda j: (bool(ok[j]), -float(c[j])))
+    new = Best(float(c[i]), np.asarray(thetas[i]), i, it, bool(ok[i]))
+    return new if new.beats(best) else best
 
-    def place(tree):
-        if sharding is None:
+
+class _Run:
+    """One tuning run's problem and its phases: start (afresh or from the checkpoint), the optimiser's
+    steps, the polish, the result; with what they share (the judge, the placement of the starts)."""
+
+    def __init__(self, cfg: TuneConfig, problem: Problem, log, notice):
+        self.cfg, self.problem, self.log, self.notice = cfg, problem, log, notice
+        self.dtype = jnp.float64 if cfg.float64 else jnp.float32
+        self.judge_all = batched_judge(problem)  # on the hard-limit scenario set
+        self.sharding = batch_sharding(cfg.starts)  # the starts split over all devices (cores; of every process)
+        self.multi = is_multiprocess()
+
+    def feasibility(self) -> dict:
+        """The torque the trajectory needs against the limits, of the configured loop and every scenario."""
+        p = self.problem
+        torque = {name: analysis.feasibility(sim) for name, sim in zip(p.final_set.names, p.final_set.sims)}
+        torque = {"nominal": analysis.feasibility(p.final), "scenarios": torque}
+        for name, f in [("the configured loop", torque["nominal"]), *torque["scenarios"].items()]:
+            if not f["feasible"]:
+                self.notice(f"infeasible ({name}): the trajectory needs peak torques "
+                            f"{np.round(f['required'], 2).tolist()} N m against limits {f['u_max']} N m; no gains "
+                            "can track it exactly (tuning the best effort)")
+        return torque
+
+    def judge(self, thetas):  # (aggregate cost, constraints met), on this process
+        return to_host(self.judge_all(thetas)[:2])
+
+    def judge_host(self, thetas):
+        return self.judge(self.place(jnp.asarray(thetas, self.dtype)))
+
+    def place(self, tree):
+        if self.sharding is None:
             return tree
-        if not multi:
-            return jax.device_put(tree, sharding)
+        if not self.multi:
+            return jax.device_put(tree, self.sharding)
         # several processes: host values (the same on all) become global arrays; global ones stay
         return jax.tree.map(lambda a: a if isinstance(a, jax.Array) and not a.is_fully_addressable
-                            else global_array(np.asarray(a), sharding), tree)
+                            else global_array(np.asarray(a), self.sharding), tree)
 
-    def compiled_step(mode, thetas):
-        init, step, per_start = make_step(problem, cfg, mode)
-        state = place(init(thetas))
+    def compiled_step(self, mode, thetas):
+        init, step, per_start = make_step(self.problem, self.cfg, mode)
+        state = self.place(init(thetas))
         return jax.jit(step).lower(thetas, state).compile(), state, per_start
 
-    t_compile = time.perf_counter()
-    thetas = place(jnp.asarray(initial_thetas(problem, cfg), dtype))
-    ck = None if fresh else _load_checkpoint(cfg, make_step(problem, cfg, "forward")[0](thetas))
-    if multi:  # every process must resume from the same state, or all start afresh (also a barrier)
-        seen = to_host(global_array(np.full(len(jax.devices()), -1 if ck is None else ck["iteration"]),
-                                    batch_sharding(len(jax.devices()))))
-        if len(set(seen.tolist())) > 1:
-            raise ValueError(f"out: the processes do not all see the same checkpoint in {cfg.out!r} (iterations "
-                             f"{sorted(set(seen.tolist()))}); put it on a filesystem they share, or use --fresh")
-    if ck is None:
+    def start(self, fresh: bool):
+        """(state, compiled step, rollouts per start and step): from the checkpoint, or afresh."""
+        cfg, problem = self.cfg, self.problem
+        thetas = self.place(jnp.asarray(initial_thetas(problem, cfg), self.dtype))
+        ck = None if fresh else _load_checkpoint(cfg, make_step(problem, cfg, "forward")[0](thetas))
+        if self.multi:  # every process must resume from the same state, or all start afresh (also a barrier)
+            seen = to_host(global_array(np.full(len(jax.devices()), -1 if ck is None else ck.iteration),
+                                        batch_sharding(len(jax.devices()))))
+            if len(set(seen.tolist())) > 1:
+                raise ValueError(f"out: the processes do not all see the same checkpoint in {cfg.out!r} "
+                                 f"(iterations {sorted(set(seen.tolist()))}); put it on a filesystem they share, "
+                                 "or use --fresh")
+        if ck is not None:
+            step, like, per_start = self.compiled_step(ck.mode, thetas)
+            ck.thetas = self.place(jnp.asarray(ck.thetas, self.dtype))
+            ck.opt_state = self.place(jax.tree.map(lambda a, x: jnp.asarray(a, x.dtype), ck.opt_state, like))
+            self.judge(ck.thetas)  # compiled here (gathered: waits for it)
+            self.notice(f"resuming from iteration {ck.iteration} in {cfg.out} (gradient mode {ck.mode}; "
+                        "--fresh starts over)")
+            return ck, step, per_start
         _clear_outputs(cfg.out)
         explored = cfg.explore
-        c0, ok0 = judge(thetas)  # compiled here, so the exploration's time is its own
+        c0, ok0 = self.judge(thetas)  # compiled here, so the exploration's time is its own
         t_explore = time.perf_counter()
         if cfg.explore:  # the starts: the best of the configured gains and a sample of the box
-            chosen, c0, ok0, initial = lm.explore(
-                lambda th: judge(place(jnp.asarray(th, dtype))), problem.theta0, cfg.explore, cfg.explore_span,
-                cfg.starts, cfg.seed, cfg.starts)
-            thetas = place(jnp.asarray(chosen, dtype))
+            chosen, c0, ok0, initial = lm.explore(self.judge_host, problem.theta0, cfg.explore, cfg.explore_span,
+                                                  cfg.starts, cfg.seed, cfg.starts)
+            thetas = self.place(jnp.asarray(chosen, self.dtype))
         else:
             initial = (float(c0[0]), bool(ok0[0]))  # start 0 is the configured gains
             explored = cfg.starts
         explore_s = time.perf_counter() - t_explore
-        if cfg.grad_mode == "auto" and cfg.optimizer != "lm" and not multi:
+        if cfg.grad_mode == "auto" and cfg.optimizer != "lm" and not self.multi:
             # each mode's whole optimiser step is compiled and timed; the faster is kept as compiled
-            built = {m: compiled_step(m, thetas) for m in ("forward", "reverse")}
+            built = {m: self.compiled_step(m, thetas) for m in ("forward", "reverse")}
             mode, timings = choose_grad_mode({m: (b[0], (thetas, b[1])) for m, b in built.items()})
             step, opt_state, per_start = built[mode]
-            log(f"gradient mode: {mode} (forward {timings['forward']:.3f} s, reverse {timings['reverse']:.3f} s per step)")
+            self.log(f"gradient mode: {mode} (forward {timings['forward']:.3f} s, reverse {timings['reverse']:.3f} s "
+                     "per step)")
         else:
             # (several processes would time the modes differently: auto means forward there)
             mode, timings = ("forward" if cfg.optimizer == "lm" or cfg.grad_mode == "auto" else cfg.grad_mode), {}
-            step, opt_state, per_start = compiled_step(mode, thetas)
+            step, opt_state, per_start = self.compiled_step(mode, thetas)
         history = {"iteration": [], "train_cost": [], "eval_iteration": [0], "eval_cost": [c0.tolist()],
                    "eval_feasible": [ok0.tolist()], "initial": list(initial), "rollouts": [explored], "restarts": []}
-        state = RunState(thetas, opt_state, pick(None, c0, ok0, to_host(thetas), 0), mode, history, timings,
+        state = RunState(thetas, opt_state, _pick(None, c0, ok0, to_host(thetas), 0), mode, history, timings,
                          explore_s=explore_s)
-    else:
-        state = ck
-        mode = state.mode
-        step, like, per_start = compiled_step(mode, thetas)
-        state.thetas = place(jnp.asarray(state.thetas, dtype))
-        state.opt_state = place(jax.tree.map(lambda a, x: jnp.asarray(a, x.dtype), state.opt_state, like))
-        judge(state.thetas)  # compiled here (gathered: waits for it)
-        notice(f"resuming from iteration {state.iteration} in {cfg.out} (gradient mode {mode}; "
-               "--fresh starts over)")
-    # compiling (and, with --grad-mode auto, timing both modes' steps)
-    compile_s = time.perf_counter() - t_compile
+        return state, step, per_start
 
-    def save():
-        state_io.save(os.path.join(cfg.out, CHECKPOINT), state, _checkpoint_key(cfg))
+    def save(self, state: RunState) -> None:
+        state_io.save(os.path.join(self.cfg.out, CHECKPOINT), state, _checkpoint_key(self.cfg))
 
-    # Rollout accounting: a forward-mode value-and-gradient propagates the
-    # primal and one tangent per parameter, so it counts as 1 + P rollouts;
-    # Levenberg-Marquardt adds its trial steps.  history["rollouts"][0] is the
-    # exploration (or the judgement of the starts).
-    t_run = time.perf_counter()
-    elapsed0 = state.elapsed
-    h = state.history
+    def judged_at(self, i) -> bool:  # the steps after which the starts are judged on the hard-limit model
+        return i % self.cfg.eval_every == 0 or i == self.cfg.iterations
 
-    def judged_at(i):  # the steps after which the starts are judged on the hard-limit model
-        return i % cfg.eval_every == 0 or i == cfg.iterations
+    def rollouts_of_step(self, per_start, judged) -> int:
+        """Rollouts of one step: value, Jacobian and trials per start, and the judging.  A forward-mode
+        value-and-gradient propagates the primal and one tangent per parameter, so it counts as 1 + P
+        rollouts; Levenberg-Marquardt adds its trial steps.  history["rollouts"][0] is the exploration
+        (or the judgement of the starts)."""
+        return self.cfg.starts * (per_start + int(judged))
 
-    def rollouts_of_step(judged):  # rollouts of one step: value, Jacobian and trials per start, and the judging
-        return cfg.starts * (per_start + int(judged))
-    while state.iteration < cfg.iterations and not state.stalled_at:
-        it = state.iteration + 1
-        thetas, opt_state, values, gnorm = step(state.thetas, state.opt_state)
-        state.thetas, state.opt_state, state.iteration = thetas, opt_state, it
-        values, gnorm = to_host((values, gnorm))
-        h["iteration"].append(it)
-        h["train_cost"].append(values.tolist())
-        # with a polishing phase, the steps stop once they stall and leave it their budget
-        stop = bool(cfg.polish) and it < cfg.iterations and lm.stalled(h["train_cost"])
-        evaluate_now = judged_at(it) or stop
-        h["rollouts"].append(h["rollouts"][-1] + rollouts_of_step(evaluate_now))
-        if evaluate_now:
-            c, ok = judge(thetas)
-            h["eval_iteration"].append(it)
-            h["eval_cost"].append(c.tolist())
-            h.setdefault("eval_feasible", []).append(ok.tolist())
-            state.best = pick(state.best, c, ok, to_host(thetas), it)
-        if cfg.restart_sigma and cfg.optimizer == "lm" and it < cfg.iterations and not stop:
-            moved = restarts(cfg, h, it, to_host(thetas))
-            if moved is not None:
-                chosen, th = moved
-                lam = np.array(to_host(opt_state.lam))
-                lam[chosen] = lm.LAM0
-                state.thetas = place(jnp.asarray(th, dtype))
-                state.opt_state = lm.LMState(place(jnp.asarray(lam, lam.dtype)))
-        state.elapsed = elapsed0 + time.perf_counter() - t_run
-        log(
-            f"iter {it:4d}/{cfg.iterations}  train cost {values.min():.4e} (best start)  "
-            f"best on hard-limit model {state.best.cost:.4e}  |grad| {float(np.median(gnorm)):.2e}  "
-            f"[{state.elapsed:.1f} s]"
-        )
-        if stop:
-            state.stalled_at = it
-            log(f"steps stalled at iteration {it} (no start improved by more than {lm.STALL_RTOL:g} in "
-                f"{lm.STALL_STEPS} steps); their remaining budget goes to polishing")
-        if it % cfg.checkpoint_every == 0 or it == cfg.iterations or stop:
-            save()
-        if stop_after is not None and it >= stop_after and it < cfg.iterations:
-            save()
-            raise Interrupted(f"stopped after iteration {it}")
+    def steps(self, state: RunState, step, per_start, stop_after) -> None:
+        """The optimiser's steps from ``state.iteration`` on, judging, restarting and checkpointing as set."""
+        cfg, h = self.cfg, state.history
+        t_run = time.perf_counter()
+        elapsed0 = state.elapsed
+        while state.iteration < cfg.iterations and not state.stalled_at:
+            it = state.iteration + 1
+            thetas, opt_state, values, gnorm = step(state.thetas, state.opt_state)
+            state.thetas, state.opt_state, state.iteration = thetas, opt_state, it
+            values, gnorm = to_host((values, gnorm))
+            h["iteration"].append(it)
+            h["train_cost"].append(values.tolist())
+            # with a polishing phase, the steps stop once they stall and leave it their budget
+            stop = bool(cfg.polish) and it < cfg.iterations and lm.stalled(h["train_cost"])
+            evaluate_now = self.judged_at(it) or stop
+            h["rollouts"].append(h["rollouts"][-1] + self.rollouts_of_step(per_start, evaluate_now))
+            if evaluate_now:
+                c, ok = self.judge(thetas)
+                h["eval_iteration"].append(it)
+                h["eval_cost"].append(c.tolist())
+                h.setdefault("eval_feasible", []).append(ok.tolist())
+                state.best = _pick(state.best, c, ok, to_host(thetas), it)
+            if cfg.restart_sigma and cfg.optimizer == "lm" and it < cfg.iterations and not stop:
+                moved = restarts(cfg, h, it, to_host(thetas))
+                if moved is not None:
+                    chosen, th = moved
+                    lam = np.array(to_host(opt_state.lam))
+                    lam[chosen] = lm.LAM0
+                    state.thetas = self.place(jnp.asarray(th, self.dtype))
+                    state.opt_state = lm.LMState(self.place(jnp.asarray(lam, lam.dtype)))
+            state.elapsed = elapsed0 + time.perf_counter() - t_run
+            self.log(f"iter {it:4d}/{cfg.iterations}  train cost {values.min():.4e} (best start)  "
+                     f"best on hard-limit model {state.best.cost:.4e}  |grad| {float(np.median(gnorm)):.2e}  "
+                     f"[{state.elapsed:.1f} s]")
+            if stop:
+                state.stalled_at = it
+                self.log(f"steps stalled at iteration {it} (no start improved by more than {lm.STALL_RTOL:g} in "
+                         f"{lm.STALL_STEPS} steps); their remaining budget goes to polishing")
+            if it % cfg.checkpoint_every == 0 or it == cfg.iterations or stop:
+                self.save(state)
+            if stop_after is not None and it >= stop_after and it < cfg.iterations:
+                self.save(state)
+                raise Interrupted(f"stopped after iteration {it}")
 
-    h["polish"] = None
-    polish_s = 0.0
-    if cfg.polish:
+    def polish(self, state: RunState, per_start) -> float:
+        """The local CMA-ES from the best gains (``polish``), with the budget the steps left; its seconds."""
+        cfg, h = self.cfg, state.history
+        h["polish"] = None
+        if not cfg.polish:
+            return 0.0
         # the evaluations of the steps the loop did not run, then the configured polishing budget
-        left = sum(rollouts_of_step(judged_at(i)) for i in range(state.iteration + 1, cfg.iterations + 1))
+        left = sum(self.rollouts_of_step(per_start, self.judged_at(i))
+                   for i in range(state.iteration + 1, cfg.iterations + 1))
         budget = cfg.polish + left
         t_polish = time.perf_counter()
-        found, ph = lm.polish(lambda th: judge(place(jnp.asarray(th, dtype))), state.best.theta, budget,
-                              cfg.polish_sigma, cfg.starts, cfg.seed)
+        found, ph = lm.polish(self.judge_host, state.best.theta, budget, cfg.polish_sigma, cfg.starts, cfg.seed)
         polish_s = time.perf_counter() - t_polish
         if found is not None:
             theta, c, ok = found
@@ -325,55 +357,57 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
         start = h["rollouts"][-1]
         h["polish"] = {"budget": budget, "from": start, "evaluations": [start + n for n in ph["evaluations"]],
                        "best_cost": ph["best_cost"], "sigma": ph["sigma"]}
-        log(f"polish: {len(ph['evaluations'])} generations, {ph['evaluations'][-1] if ph['evaluations'] else 0} "
-            f"evaluations, best on hard-limit model {state.best.cost:.4e}  [{polish_s:.1f} s]")
-    evaluations = h["polish"]["evaluations"][-1] if h["polish"] and h["polish"]["evaluations"] else h["rollouts"][-1]
-    init_gains = to_params(jnp.asarray(problem.theta0, dtype), problem.space)
-    best_gains = to_params(jnp.asarray(state.best.theta, dtype), problem.space)
-    before, tr_before = trace_report(problem.final, init_gains)
-    after, tr_after = trace_report(problem.final, best_gains)
-    met = (bool(h["initial"][1]), bool(state.best.feasible))
-    # per-scenario numbers from the judge's own program (batches of `starts`: no new compilation)
-    judged = []
-    for theta in (problem.theta0, state.best.theta):
-        _, _, pc, ps = to_host(judge_all(place(np.repeat(np.asarray(theta, dtype)[None], cfg.starts, 0))))
-        judged.append((pc[0], jax.tree.map(lambda a: a[0], ps)))
-    for report, gains, tr, ok, judged in ((before, init_gains, tr_before, met[0], judged[0]),
-                                          (after, best_gains, tr_after, met[1], judged[1])):
+        self.log(f"polish: {len(ph['evaluations'])} generations, "
+                 f"{ph['evaluations'][-1] if ph['evaluations'] else 0} evaluations, best on hard-limit model "
+                 f"{state.best.cost:.4e}  [{polish_s:.1f} s]")
+        return polish_s
+
+    def _reports(self, theta, ok):
+        """The report of one gain set: traces, margins, checks, scenarios; and its trace."""
+        problem, cfg = self.problem, self.cfg
+        gains = to_params(jnp.asarray(theta, self.dtype), problem.space)
+        report, trace = trace_report(problem.final, gains)
+        # per-scenario numbers from the judge's own program (batches of `starts`: no new compilation)
+        _, _, pc, ps = to_host(self.judge_all(self.place(np.repeat(np.asarray(theta, self.dtype)[None], cfg.starts,
+                                                                   0))))
         report["margins"] = margins_report(problem.final, gains)
         if report["margins"] and "not_available" in report["margins"]:
-            notice(f"margins not reported: {report['margins']['not_available']}")
+            self.notice(f"margins not reported: {report['margins']['not_available']}")
         report["checks"] = checks_report(problem, gains)
-        report["scenarios"] = scenarios_report(problem, gains, judged)
-        report["nominal_cost"] = costs.reported_cost(tr.summary, problem.spec, cfg.duration)
+        report["scenarios"] = scenarios_report(problem, gains, (pc[0], jax.tree.map(lambda a: a[0], ps)))
+        report["nominal_cost"] = costs.reported_cost(trace.summary, problem.spec, cfg.duration)
         report["constraints_met"] = ok
-    c = problem.constraints
-    enforced = c.arms is not None
-    result = {
-        "config": {**cfg.to_dict(), "grad_mode": state.mode},  # the mode that ran
-        "versions": versions(),
-        "device": str(jax.devices()[0]),
-        "grad_mode": state.mode,
-        "feasibility": torque["nominal"],
-        "scenario_feasibility": torque["scenarios"],
-        "constraints": {"min_gain_margin": c.min_gain_margin, "min_delay_margin": c.min_delay_margin,
-                        "max_chatter": c.max_chatter, "margins_enforced": enforced,
-                        "met": after["constraints_met"]},
-        "grad_mode_timings_s": state.timings,
-        "initial": {"gains": as_dict(init_gains), "law_params": law_params(init_gains),
-                    "cost": float(h["initial"][0]), **before},
-        "tuned": {"gains": as_dict(best_gains), "law_params": law_params(best_gains), "cost": state.best.cost,
-                  "start": state.best.start, "iteration": state.best.iteration, **after},
-        "aggregate": cfg.aggregate,
-        "history": h,
-        "evaluations": int(evaluations),  # rollouts of the whole search (1 + P per forward-mode gradient)
-        "stalled_at": state.stalled_at,
-        "time_s": {"total": time.perf_counter() - t_start, "compile": compile_s, "optimisation": state.elapsed,
-                   "exploration": state.explore_s,  # after the judge is compiled; inside "compile"
-                   "polish": polish_s},
-    }
-    result["_traces"] = (tr_before, tr_after)
-    return result
+        return gains, report, trace
+
+    def result(self, state: RunState, torque: dict) -> dict:
+        """The result dict of the run (with ``_traces``, the two gain sets' traces, for the plots)."""
+        cfg, problem, h = self.cfg, self.problem, state.history
+        init_gains, before, tr_before = self._reports(problem.theta0, bool(h["initial"][1]))
+        best_gains, after, tr_after = self._reports(state.best.theta, bool(state.best.feasible))
+        polished = h["polish"] and h["polish"]["evaluations"]
+        evaluations = h["polish"]["evaluations"][-1] if polished else h["rollouts"][-1]
+        c = problem.constraints
+        return {
+            "config": {**cfg.to_dict(), "grad_mode": state.mode},  # the mode that ran
+            "versions": versions(),
+            "device": str(jax.devices()[0]),
+            "grad_mode": state.mode,
+            "feasibility": torque["nominal"],
+            "scenario_feasibility": torque["scenarios"],
+            "constraints": {"min_gain_margin": c.min_gain_margin, "min_delay_margin": c.min_delay_margin,
+                            "max_chatter": c.max_chatter, "margins_enforced": c.arms is not None,
+                            "met": after["constraints_met"]},
+            "grad_mode_timings_s": state.timings,
+            "initial": {"gains": as_dict(init_gains), "law_params": law_params(init_gains),
+                        "cost": float(h["initial"][0]), **before},
+            "tuned": {"gains": as_dict(best_gains), "law_params": law_params(best_gains), "cost": state.best.cost,
+                      "start": state.best.start, "iteration": state.best.iteration, **after},
+            "aggregate": cfg.aggregate,
+            "history": h,
+            "evaluations": int(evaluations),  # rollouts of the whole search (1 + P per forward-mode gradient)
+            "stalled_at": state.stalled_at,
+            "_traces": (tr_before, tr_after),
+        }
 
 
 def versions() -> dict:
