@@ -63,7 +63,8 @@ def test_every_python_block_in_the_docs_runs():
 def test_readme_is_a_guide():
     text = open(os.path.join(ROOT, "README.md")).read()
     assert len(text.splitlines()) <= 300
-    for page in ("tuning", "scenarios", "arms", "analysis", "export", "performance", "reliability"):
+    for page in ("tuning", "scenarios", "arms", "analysis", "identify", "export", "performance",
+                 "reliability"):
         assert f"docs/{page}.md" in text and os.path.exists(os.path.join(ROOT, "docs", f"{page}.md"))
     for link in re.findall(r"\]\(([^)#]+)(?:#[^)]*)?\)", text):
         if not link.startswith("http"):

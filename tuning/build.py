@@ -53,10 +53,11 @@ def build_plant(cfg: TuneConfig) -> ja.RigidArm:
     (bundled or URDF, :mod:`tuning.arms`), with ``mass_scale`` on its links and ``payload`` at the end."""
     if cfg.arm == arms.BOOK:
         return ja.TwoLinkArm(m1=cfg.m1 * cfg.mass_scale, m2=cfg.m2 * cfg.mass_scale + cfg.payload, a1=cfg.a1,
-                             a2=cfg.a2, g=cfg.g, fv=_joints(cfg, cfg.fv))
+                             a2=cfg.a2, g=cfg.g, fv=_joints(cfg, cfg.fv), fc=_joints(cfg, cfg.fc) if cfg.fc else None)
     arm = arms.scaled(arms.load(cfg.arm, cfg.tip), cfg.mass_scale)
-    if cfg.fv:
-        arm = dataclasses.replace(arm, fv=_joints(cfg, cfg.fv))
+    change = {k: _joints(cfg, getattr(cfg, k)) for k in ("fv", "fc", "armature") if getattr(cfg, k)}
+    if change:
+        arm = dataclasses.replace(arm, **change)
     return ja.add_payload(arm, cfg.payload) if cfg.payload else arm
 
 

@@ -67,7 +67,7 @@ class _Config:
         book = self.arm == arms.BOOK
         per_joint = (1, n) if n != 1 else (1,)
         lengths = {"joints": per_joint, "joints_or_empty": per_joint if book else (0,) + per_joint,
-                   "state_or_empty": (0, 2 * n)}
+                   "state_or_empty": (0, 2 * n), "empty_or_joints": (0,) + per_joint}
         for o in OPTIONS:
             if o.kind == "vector":
                 ok = lengths[o.length] if isinstance(o.length, str) else (o.length,)
@@ -88,6 +88,8 @@ class _Config:
         if not -last < self.payload < math.inf:
             raise ValueError(f"payload must be in (-m_last, inf) = ({-last:g}, inf) kg, m_last the last link's mass "
                              f"(got {self.payload!r})")
+        if book and self.armature:
+            raise ValueError("armature applies to a URDF or bundled arm; the book's arm (two_link) has none")
         target = {"control_toolbox": ("ros2_pid",), "ros2_antiwindup": ("ros2_pid",),
                   "i_clamp": ("ros2_pid", "gazebo_pid")}
         for name, laws in target.items():

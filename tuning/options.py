@@ -91,9 +91,9 @@ class Option:
     """One option. ``kind``: float, int, bool, str, vector (numbers), names (a list of choices) or tables.
 
     ``words`` maps each word accepted in place of a value to that value ("off" -> 0.0); a value equal to
-    one of them is written as the word.  ``length`` (vectors): "joints" (1 or n), "joints_or_empty",
-    "state_or_empty" (0 or 2n) or a number.  ``scenario``: what the option means in a scenario table,
-    "" where a scenario may not change it.  ``arm_default``: the default comes from the arm
+    one of them is written as the word.  ``length`` (vectors): "joints" (1 or n), "joints_or_empty" (0, 1 or
+    n; the book's arm: 1 or n), "empty_or_joints" (0, 1 or n), "state_or_empty" (0 or 2n) or a number.
+    ``scenario``: what the option means in a scenario table, "" where a scenario may not change it.  ``arm_default``: the default comes from the arm
     (:func:`tuning.arms.defaults`); ``default_text`` says what it is.
     """
 
@@ -178,6 +178,11 @@ OPTIONS = (
     _o("fv", "plant", "vector", None, "viscous friction per joint, N m s/rad; 'model' = the model's own",
        check=NONNEGATIVE, length="joints_or_empty", words={"model": []}, scenario="viscous friction per joint",
        default_text="0 for two_link, 'model' for others"),
+    _o("fc", "plant", "vector", [], "Coulomb friction per joint, N m; 'model' = the model's own (smoothed over "
+       "0.01 rad/s)", check=NONNEGATIVE, length="empty_or_joints", words={"model": []}, since=1),
+    _o("armature", "plant", "vector", [], "reflected motor inertia added to each joint, kg m^2 (a URDF or bundled "
+       "arm); 'model' = the model's own", check=NONNEGATIVE, length="empty_or_joints", words={"model": []},
+       since=1),
     # sensor
     _o("quantum", "sensor", "float", 0.0, "encoder resolution, rad", check=NONNEGATIVE, words=OFF,
        scenario="encoder resolution, rad", f32=True),

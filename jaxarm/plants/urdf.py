@@ -261,7 +261,8 @@ def to_urdf(arm: SerialArm, name: Optional[str] = None) -> str:
                    f'iyz="{I[1][2]!r}" izz="{I[2][2]!r}"/></inertial></link>')
         parent = "base" if i == 0 else f"link{i}"
         jtype = "revolute" if arm.joints[i] == "revolute" else "prismatic"
-        out.append(f'  <joint name="joint{i + 1}" type="{jtype}"><parent link="{parent}"/><child link="link{i + 1}"/>'
+        jname = arm.joint_names[i] if arm.joint_names else f"joint{i + 1}"
+        out.append(f'  <joint name="{jname}" type="{jtype}"><parent link="{parent}"/><child link="link{i + 1}"/>'
                    f'<origin xyz="{fmt(arm.origin_pos[i])}" rpy="{fmt(matrix_rpy(arm.origin_rot[i]))}"/>'
                    f'<axis xyz="{fmt(arm.axis[i])}"/><limit effort="1e6" velocity="1e6" lower="-1e3" upper="1e3"/>'
                    f'<dynamics damping="{float(fv[i])!r}"/></joint>')

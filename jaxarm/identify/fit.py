@@ -1,0 +1,301 @@
+"""Identification: the arm's parameters that make the simulated arm, driven by the logged torques, move
+as the log says, by multiple shooting and Gauss-Newton (Levenberg-Marquardt) through the rollout.
+
+Each log is cut into segments of ``segment`` seconds.  Every segment starts from a state of its own,
+a free variable (its initial guess: the measured position, and the logged velocity or a zero-phase
+filtered difference of the positions); the arm is simulated over the segment by the same rollout as
+everything else, under the logged torques held over each sample (a law that replays them); the
+residuals are the predicted minus the measured positions, and the mismatch between a segment's end
+and the next one's start.  A drifting open-loop prediction therefore never makes the fit ill-posed.
+
+The measurement delay is a whole number of samples, found by fitting each candidate and keeping the
+lowest residual.  Standard errors come from the Gauss-Newton approximation of the covariance,
+sigma^2 (J^T J)^-1 (sigma^2: the residual variance), mapped to the linear parameters.  Which linear
+parameters the data determine is read from the information matrix with the segment states
+eliminated: an eigenvalue below ``rank_rtol`` of the largest (after scaling by the nominal
+magnitudes) is a direction the data do not see, and a parameter with a component of more than 0.1
+along those directions is reported as not identifiable.  A weak pull toward the nominal model
+(``prior``, in units of each parameter's scale) keeps those directions where the nominal model put
+them.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxarm.controllers import Controller
+from jaxarm.identify.logs import Log
+from jaxarm.identify.model import Layout, Spec, arm_of, initial_theta, layout, linear_of
+from jaxarm.plants.serial import SerialArm
+from jaxarm.rollout import rollout
+from jaxarm.simulation import Simulation
+
+
+def _replay_step(table, state, plant, obs, ref, dt):
+    k = jnp.clip(jnp.round(obs.t / dt).astype(jnp.int32), 0, table.shape[0] - 1)
+    return table[k], state
+
+
+REPLAY = Controller(lambda n, dtype: (), _replay_step, "replay")  # the logged torques, held over each sample
+
+
+def zero_phase_rate(q, T, cutoff_hz: float = 20.0):
+    """Joint rates from positions: central differences, then a forward-backward first-order low-pass
+    (zero phase) at ``cutoff_hz``."""
+    v = np.gradient(np.asarray(q, float), T, axis=0)
+    a = np.exp(-2 * np.pi * cutoff_hz * T)
+    for _ in range(2):  # forward, then backward: no phase lag
+        out = np.empty_like(v)
+        out[0] = v[0]
+        for k in range(1, len(v)):
+            out[k] = a * out[k - 1] + (1 - a) * v[k]
+        v = out[::-1]
+    return v
+
+
+class Segments(NamedTuple):
+    """Every log cut into segments of L samples, the arrays stacked: (S, L, n) torques, (S, L, n) measured
+    positions, (S, 2n) initial guesses of the start states, and which segment follows which."""
+
+    tau: np.ndarray
+    q: np.ndarray
+    x0: np.ndarray
+    follows: np.ndarray  # (S,) bool: segment s starts where segment s - 1 ends (same log)
+    T: float
+    commanded: bool
+
+
+def cut(logs: Sequence[Log], L: int, delay: int) -> Segments:
+    """Segments of ``L`` samples; the position measured at sample k + delay is the arm's at k."""
+    T = logs[0].T
+    taus, qs, x0s, follows = [], [], [], []
+    for log in logs:
+        if abs(log.T - T) > 1e-6 * T:
+            raise ValueError(f"{log.path}: sampled every {log.T:g} s, the first log every {T:g} s; identify logs "
+                             "of one rate together")
+        qdot = log.qdot if log.qdot is not None else zero_phase_rate(log.q, T)
+        N = log.samples - delay
+        S = N // L
+        if S < 1:
+            raise ValueError(f"{log.path}: {log.samples} samples leave no segment of {L} after a delay of {delay}")
+        for s in range(S):
+            k = s * L
+            taus.append(log.tau[k:k + L])
+            qs.append(log.q[k + delay:k + delay + L])
+            x0s.append(np.concatenate([log.q[k + delay], qdot[k + delay]]))
+            follows.append(s > 0)
+    return Segments(np.stack(taus), np.stack(qs), np.stack(x0s), np.asarray(follows), T,
+                    logs[0].torque == "commanded")
+
+
+class Fit(NamedTuple):
+    """The identified arm and what the data say about it."""
+
+    arm: SerialArm
+    names: tuple  # the linear parameters
+    estimate: np.ndarray  # their values
+    stderr: np.ndarray  # their standard errors
+    nominal: np.ndarray  # the nominal model's
+    identifiable: np.ndarray  # bool: determined by the data
+    rank: int  # how many combinations the data determine
+    delay: int  # samples
+    rms: np.ndarray  # per joint, of the position residuals, rad
+    rss_by_delay: dict  # candidate delay: residual sum of squares
+    iterations: int
+    sigma: float  # the residual standard deviation
+    measured: np.ndarray  # (S, L, n) the segments' measured positions
+    predicted: np.ndarray  # (S, L, n) the identified arm's, from the fitted segment starts
+    T: float  # the sampling period
+
+
+def _segment(theta, x0, tau, base, u_max, lay, T, commanded):
+    """The identified arm's positions over one segment from ``x0`` under ``tau`` (L, n), and its final state."""
+    L = tau.shape[0]
+    sim = Simulation(REPLAY, plant=arm_of(theta, base, lay), x0=x0, dt=T, duration=L * T, control_period=T,
+                     u_max=u_max if commanded else np.inf, dtype="float64")
+    tr = rollout(sim, tau)
+    return tr.q, tr.x_final
+
+
+_STATIC = ("lay", "T", "commanded")
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def _run(theta, x0s, tau, base, u_max, lay, T, commanded):
+    return jax.vmap(_segment, in_axes=(None, 0, 0, None, None, None, None, None))(theta, x0s, tau, base, u_max, lay,
+                                                                                     T, commanded)
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def _derivatives(theta, x0s, tau, base, u_max, lay, T, commanded):
+    jac = jax.jacfwd(_segment, argnums=(0, 1))
+    return jax.vmap(jac, in_axes=(None, 0, 0, None, None, None, None, None))(theta, x0s, tau, base, u_max, lay, T,
+                                                                              commanded)
+
+
+def _residual_fns(base, lay, seg, u_max, sigma_q, theta_nom, scale, prior):
+    """(residual(z), jacobian(z)) of z = (theta, segment start states): the data residuals (S L n, in units of
+    sigma_q), the continuity residuals ((S - 1) 2n) and the prior (P).  The Jacobian is built per segment
+    (each segment's positions depend on theta and its own start only), so it costs S (P + 2n) tangents."""
+    n, P = lay.n, lay_size(lay)
+    u_max = jnp.broadcast_to(jnp.asarray(u_max, jnp.float64), (n,))
+    args = dict(base=base, u_max=u_max, lay=lay, T=float(seg.T), commanded=bool(seg.commanded))
+    S, L = seg.tau.shape[:2]
+    w_cont = np.concatenate([np.full(n, 1.0 / sigma_q), np.full(n, seg.T / sigma_q)])
+    link = np.asarray(seg.follows[1:], float)[:, None] * w_cont  # (S - 1, 2n)
+    tau = jnp.asarray(seg.tau)
+
+    def prior_res(theta):
+        return prior * (linear_of(theta, lay) - theta_nom) / scale
+
+    def run(theta, x0s):
+        return _run(theta, x0s, tau, **args)
+
+    def derivatives(theta, x0s):
+        (dq_th, dq_x), (dxf_th, dxf_x) = _derivatives(theta, x0s, tau, **args)
+        return dq_th, dq_x, dxf_th, dxf_x, jax.jacfwd(prior_res)(theta)
+
+    def residual(z):
+        theta, x0s = jnp.asarray(z[:P]), jnp.asarray(z[P:].reshape(S, 2 * n))
+        q, xf = run(theta, x0s)
+        data = (np.asarray(q) - seg.q) / sigma_q
+        cont = (np.asarray(xf)[:-1] - np.asarray(x0s)[1:]) * link
+        return np.concatenate([data.ravel(), cont.ravel(), np.asarray(prior_res(theta))])
+
+    def jacobian(z):
+        theta, x0s = jnp.asarray(z[:P]), jnp.asarray(z[P:].reshape(S, 2 * n))
+        dq_th, dq_x, dxf_th, dxf_x, dprior = (np.asarray(a) for a in derivatives(theta, x0s))
+        nd, nc = S * L * n, (S - 1) * 2 * n
+        J = np.zeros((nd + nc + P, P + S * 2 * n))
+        J[:nd, :P] = dq_th.reshape(nd, P) / sigma_q
+        for s in range(S):
+            rows = slice(s * L * n, (s + 1) * L * n)
+            J[rows, P + s * 2 * n:P + (s + 1) * 2 * n] = dq_x[s].reshape(L * n, 2 * n) / sigma_q
+        for s in range(S - 1):
+            rows = slice(nd + s * 2 * n, nd + (s + 1) * 2 * n)
+            J[rows, :P] = dxf_th[s] * link[s][:, None]
+            J[rows, P + s * 2 * n:P + (s + 1) * 2 * n] = dxf_x[s] * link[s][:, None]
+            J[rows, P + (s + 1) * 2 * n:P + (s + 2) * 2 * n] = -np.diag(link[s])
+        J[nd + nc:, :P] = dprior
+        return J
+
+    return residual, jacobian
+
+
+def lay_size(lay: Layout) -> int:
+    return (10 * lay.n if lay.spec.links else 0) + len(lay.spec.joints) * lay.n
+
+
+def _lm(res, jac, z, iterations, log=None):
+    r = res(z)
+    cost = float(r @ r)
+    lam = 1e-3
+    it, rel, small = 0, 0.0, 0
+    for it in range(1, iterations + 1):
+        J = jac(z)
+        g = J.T @ r
+        H = J.T @ J
+        improved = False
+        for _ in range(12):
+            D = np.maximum(np.diag(H), 1e-9 * np.max(np.diag(H)))  # Marquardt's scaling, floored
+            step = -np.linalg.solve(H + lam * np.diag(D), g)
+            z_new = z + step
+            with np.errstate(over="ignore", invalid="ignore"):
+                r_new = res(z_new)
+                c_new = float(r_new @ r_new)
+            if np.isfinite(c_new) and c_new < cost:
+                z, r, improved = z_new, r_new, True
+                rel = (cost - c_new) / max(cost, 1e-300)
+                cost = c_new
+                lam = max(lam / 10, 1e-12)
+                break
+            lam *= 10
+        if log:
+            log(f"  iteration {it}: cost {cost:.6e}, damping {lam:.1e}")
+        small = small + 1 if improved and rel < 1e-9 else 0
+        if not improved or small >= 3:  # no step helps, or three in a row changed the cost by < 1e-9
+            break
+    return z, cost, it
+
+
+def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_max=np.inf,
+             delays: Sequence[int] = (0, 1, 2, 3), segment: float = 0.25, sigma_q: Optional[float] = None,
+             prior: float = 1.0, iterations: int = 200, rank_rtol: float = 1e-8, log=None) -> Fit:
+    """Fit ``nominal``'s parameters (``spec``) to ``logs``; see the module docstring.
+
+    ``u_max``: the drive's limit, applied to "commanded" torques; ``sigma_q``: the position noise (rad; default
+    estimated from the residuals of the nominal fit's first pass); ``prior``: weight of the pull toward the
+    nominal parameters, per unit of their scale."""
+    if not logs:
+        raise ValueError("logs: give at least one log")
+    n = nominal.n_joints
+    for lg in logs:
+        if lg.q.shape[1] != n:
+            raise ValueError(f"{lg.path}: {lg.q.shape[1]} joints, the arm {n}")
+    lay = layout(nominal, spec)
+    theta0 = initial_theta(nominal, lay)
+    pi_nom = np.asarray(linear_of(jnp.asarray(theta0), lay))
+    scale = _scales(nominal, lay, pi_nom)
+    L = max(2, int(round(segment / logs[0].T)))
+    sigma = float(sigma_q) if sigma_q else 1e-3
+    fits = {}
+    for d in delays:
+        seg = cut(logs, L, int(d))
+        res, jac = _residual_fns(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior)
+        z0 = np.concatenate([theta0, seg.x0.ravel()])
+        z, cost, it = _lm(res, jac, z0, iterations, log)
+        fits[int(d)] = (z, cost, it, seg, res, jac)
+        if log:
+            log(f"delay {d} samples: residual cost {cost:.6e} after {it} iterations")
+    best = min(fits, key=lambda d: fits[d][1])
+    z, cost, it, seg, res, jac = fits[best]
+    P = lay_size(lay)
+    r = np.asarray(res(z))
+    J = np.asarray(jac(z))
+    nd = seg.q.size
+    data = r[:nd].reshape(seg.q.shape) * sigma  # rad
+    dof = max(nd - P - seg.x0.size, 1)
+    s2 = float(np.sum(data ** 2) / dof)
+    # covariance of z from the Gauss-Newton Hessian of the weighted residuals; residuals were in units of sigma
+    H = J.T @ J
+    cov_z = np.linalg.pinv(H) * (s2 / sigma ** 2)
+    dpi = np.asarray(jax.jacfwd(lambda th: linear_of(th, lay))(jnp.asarray(z[:P])))
+    cov_pi = dpi @ cov_z[:P, :P] @ dpi.T
+    estimate = np.asarray(linear_of(jnp.asarray(z[:P]), lay))
+    # what the data determine: the information of the linear parameters, segment states eliminated, no prior
+    if P:
+        Jd = J[: nd + (seg.x0.shape[0] - 1) * 2 * n]
+        Hd = Jd.T @ Jd
+        A, B, C = Hd[:P, :P], Hd[:P, P:], Hd[P:, P:]
+        F = A - B @ np.linalg.pinv(C) @ B.T
+        dth = np.linalg.pinv(dpi)  # d theta / d pi
+        Fpi = dth.T @ F @ dth * np.outer(scale, scale)  # in units of each parameter's scale
+        w, V = np.linalg.eigh((Fpi + Fpi.T) / 2)
+        null = V[:, w < rank_rtol * max(w.max(), 1e-300)]
+    else:
+        null = np.zeros((0, 0))
+    identifiable = np.linalg.norm(null, axis=1) < 0.1 if null.size else np.ones(P, bool)
+    arm = arm_of(jnp.asarray(z[:P]), nominal, lay, nonnegative=True)
+    return Fit(arm, lay.names, estimate, np.sqrt(np.maximum(np.diag(cov_pi), 0)),
+               pi_nom, identifiable, int(P - null.shape[1]), best,
+               np.sqrt(np.mean(data ** 2, axis=(0, 1))), {d: float(f[1]) for d, f in fits.items()}, it,
+               float(np.sqrt(s2)), seg.q, seg.q + data, seg.T)
+
+
+def _scales(arm: SerialArm, lay: Layout, pi_nom) -> np.ndarray:
+    """A magnitude per linear parameter: the total mass, mass x reach, mass x reach^2; friction and armature
+    in the same units per rad."""
+    m = float(np.sum(np.asarray(arm.mass, float)))
+    reach = float(np.sum(np.linalg.norm(np.asarray(arm.origin_pos, float), axis=1))) + 0.1
+    out = []
+    if lay.spec.links:
+        for _ in range(lay.n):
+            out += [m] + [m * reach] * 3 + [m * reach ** 2] * 6
+    out += [m * reach ** 2] * (len(lay.spec.joints) * lay.n)
+    return np.maximum(np.asarray(out), np.abs(pi_nom) * 0.1)
+

@@ -1,0 +1,215 @@
+"""Identification: logs read and refused as they should be, parameters recovered from synthetic logs
+within their standard errors, the delay found, and the command line's outputs feeding the tuner."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import numpy as np
+import pytest
+
+import jaxarm as ja
+from jaxarm.identify import Log, identify, read_log
+from jaxarm.plants import from_urdf
+
+PLANAR = os.path.join(os.path.dirname(__file__), "data", "planar_two_link.urdf")
+JOINTS = ("shoulder", "elbow")
+
+
+def _write(path, t, q, tau, qdot=None, names=JOINTS):
+    cols = {"t": t}
+    for j, n in enumerate(names):
+        cols[f"{n}.position"] = q[:, j]
+        if qdot is not None:
+            cols[f"{n}.velocity"] = qdot[:, j]
+        cols[f"{n}.effort"] = tau[:, j]
+    if str(path).endswith(".npz"):
+        np.savez(path, **cols)
+    else:
+        keys = list(cols)
+        rows = [",".join(keys)] + [",".join(repr(float(cols[k][i])) for k in keys) for i in range(len(t))]
+        path.write_text("\n".join(rows) + "\n")
+    return str(path)
+
+
+def _arrays(N=50, T=1e-3):
+    t = np.arange(N) * T
+    q = np.stack([0.1 * np.sin(5 * t), 0.2 * np.cos(3 * t)], 1)
+    tau = np.stack([np.cos(t), np.sin(t)], 1)
+    return t, q, tau
+
+
+def test_csv_and_npz_give_the_same_arrays(tmp_path):
+    t, q, tau = _arrays()
+    a = read_log(_write(tmp_path / "a.csv", t, q, tau, qdot=q * 2), JOINTS)
+    b = read_log(_write(tmp_path / "a.npz", t, q, tau, qdot=q * 2), JOINTS)
+    for x, y in ((a.t, b.t), (a.q, b.q), (a.tau, b.tau), (a.qdot, b.qdot)):
+        np.testing.assert_array_equal(x, y)
+    assert a.T == pytest.approx(1e-3) and a.joints == JOINTS and a.torque == "applied"
+    assert read_log(_write(tmp_path / "c.csv", t, q, tau), JOINTS).qdot is None
+
+
+def _bad(kind, t, q, tau):
+    t, q, tau = t.copy(), q.copy(), tau.copy()
+    if kind == "repeat":
+        t[10] = t[9]
+    elif kind == "back":
+        t[10] = t[8]
+    elif kind == "gap":
+        t[30:] += 0.01
+    elif kind == "uneven":
+        t[20] += 2e-5
+    elif kind == "nan":
+        q[7, 1] = np.nan
+    elif kind == "degrees":
+        q[12, 0] = 57.3
+    elif kind == "torque":
+        tau[5, 1] = 1e5
+    return t, q, tau
+
+
+@pytest.mark.parametrize("kind, needle", [
+    ("repeat", "column 't' row 11: the time stamp 0.009 repeats"),
+    ("back", "column 't' row 11: the time stamp 0.008 goes back"),
+    ("gap", "column 't' row 31: a gap"),
+    ("uneven", "column 't' row 21: a sampling period"),
+    ("nan", "column 'elbow.position' row 8"),
+    ("degrees", "column 'shoulder.position' row 13: 57.3 is more than two turns from zero"),
+    ("torque", "column 'elbow.effort' row 6: 100000 is more than 100 times the joint's limit 50"),
+])
+def test_bad_logs_get_one_line_naming_file_column_and_row(kind, needle, tmp_path):
+    path = _write(tmp_path / f"{kind}.csv", *_bad(kind, *_arrays()))
+    with pytest.raises(ValueError) as exc:
+        read_log(path, JOINTS, u_max=[50.0, 50.0])
+    msg = str(exc.value)
+    assert msg.startswith(path + ": ") and needle in msg and "\n" not in msg
+
+
+def test_logs_that_do_not_fit_the_arm_are_refused(tmp_path):
+    t, q, tau = _arrays()
+    path = _write(tmp_path / "x.csv", t, q, tau, names=("shoulder", "wrist"))
+    with pytest.raises(ValueError, match="names joint 'wrist', which the arm does not have"):
+        read_log(path, JOINTS)
+    path = _write(tmp_path / "y.csv", t, q[:, :1], tau[:, :1], names=("shoulder",))
+    with pytest.raises(ValueError, match=r"column\(s\) \['elbow.position'\] missing"):
+        read_log(path, JOINTS)
+    (tmp_path / "z.csv").write_text("t,shoulder.position\n0,1\n0.001,abc\n")
+    with pytest.raises(ValueError, match="column 'shoulder.position' row 2: 'abc' is not a number"):
+        read_log(str(tmp_path / "z.csv"), JOINTS)
+    (tmp_path / "log.txt").write_text("t\n")
+    with pytest.raises(ValueError, match="must be .csv or .npz"):
+        read_log(str(tmp_path / "log.txt"), JOINTS)
+
+
+def test_the_command_line_writes_nothing_for_a_bad_log(tmp_path, capsys):
+    from tuning.identify import main
+
+    good = _write(tmp_path / "good.csv", *_arrays())
+    bad = _write(tmp_path / "bad.csv", *_bad("nan", *_arrays()))
+    out = tmp_path / "out"
+    assert main([good, bad, "--arm", PLANAR, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bad.csv: column 'elbow.position' row 8" in err[0]
+    assert not out.exists()
+
+
+# --- fits on synthetic logs: the truth differs from the nominal URDF in every parameter ---
+
+NOMINAL = None
+
+
+def _nominal():
+    global NOMINAL
+    if NOMINAL is None:
+        NOMINAL = from_urdf(PLANAR)
+    return NOMINAL
+
+
+def _truth():
+    return dataclasses.replace(
+        _nominal(), mass=np.array([1.3, 0.8]), com=np.array([[0.9, 0.05, 0.0], [0.95, -0.04, 0.0]]),
+        inertia=np.array([np.diag([0.01, 0.02, 0.03]), np.diag([0.01, 0.015, 0.02])]), fv=np.array([0.4, 0.2]),
+        fc=np.array([0.3, 0.2]), armature=np.array([0.05, 0.02]))
+
+
+def _excitation(duration=2.0, delay=0, T=1e-3):
+    """A run of the true arm under PD-gravity tracking a wide sinusoid: the true positions and applied torques."""
+    traj = ja.Sinusoid(amplitude=np.array([0.8, 1.0]), period=1.3, phase=np.array([0.0, 1.0]),
+                       offset=np.array([0.3, 0.2]))
+    sim = ja.Simulation(ja.pd_gravity, plant=_truth(), trajectory=traj, dt=T, duration=duration + delay * T,
+                        control_period=T, u_max=np.inf, dtype="float64")
+    tr = ja.rollout(sim, ja.Gains(np.array([400.0, 200.0]), np.array([40.0, 20.0])))
+    q, tau = np.asarray(tr.q), np.asarray(tr.u_applied)
+    N = q.shape[0] - delay
+    return np.asarray(tr.t)[:N], q[:N], tau[delay:delay + N] if delay else tau  # q_measured[k + d] = q[k]
+
+
+def _true_linear():
+    import jax.numpy as jnp
+
+    from jaxarm.identify.model import initial_theta, layout, linear_of
+
+    lay = layout(_truth())
+    return np.asarray(linear_of(jnp.asarray(initial_theta(_truth(), lay)), lay))
+
+
+@pytest.mark.slow
+def test_identifiable_parameters_fall_within_3_standard_errors_over_20_noisy_logs():
+    t, q, tau = _excitation(duration=1.5)
+    truth = _true_linear()
+    inside, total, ranks = 0, 0, set()
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        log = Log(f"seed {seed}", t, q + 1e-4 * rng.normal(size=q.shape), None, tau, JOINTS, "applied")
+        fit = identify([log], _nominal(), delays=(0,), sigma_q=1e-4)
+        ranks.add(fit.rank)
+        z = np.abs(fit.estimate - truth) / fit.stderr
+        inside += int(np.sum(z[fit.identifiable] <= 3))
+        total += int(np.sum(fit.identifiable))
+        assert np.all(fit.rms < 1.2e-4)  # down to the noise
+    # a planar 2R arm with gravity, friction and armature has 11 base parameters: 3 per link, 4 friction, the
+    # elbow's armature (the shoulder's merges with link 1's inertia about its axis)
+    assert ranks == {11}
+    assert total >= 20 * 8 and inside / total >= 0.95, (inside, total)
+    names = dict(zip(fit.names, fit.identifiable))
+    for excited in ("link2.mcx", "link2.mcy", "link2.Izz", "shoulder.fv", "elbow.fc", "elbow.armature"):
+        assert names[excited], excited
+    for unseen in ("link1.m", "link2.Ixx", "link1.mcz", "shoulder.armature"):  # the plane's normal, merged ones
+        assert not names[unseen], unseen
+
+
+@pytest.mark.slow
+def test_the_delay_is_found_and_the_command_line_feeds_the_tuner(tmp_path):
+    from tuning.config import TuneConfig
+    from tuning.build import build_plant
+    from tuning.identify import main
+
+    t, q, tau = _excitation(duration=1.5, delay=1)
+    rng = np.random.default_rng(0)
+    path = _write(tmp_path / "run.npz", t, q + 1e-4 * rng.normal(size=q.shape), tau)
+    out = tmp_path / "id"
+    assert main([path, "--arm", PLANAR, "--out", str(out), "--delays", "0,1,2", "--noise", "1e-4", "--quiet"]) == 0
+    r = json.load(open(out / "identified.json"))
+    assert r["delay_samples"] == 1 and r["determined_combinations"] == 11
+    assert min(r["rss_by_delay"], key=r["rss_by_delay"].get) == "1"
+    by = {p["name"]: p for p in r["parameters"]}
+    assert abs(by["shoulder.fv"]["estimate"] - 0.4) < 3 * by["shoulder.fv"]["stderr"]
+    cfg = TuneConfig.from_toml(str(out / "config.toml")).validate()
+    assert cfg.delay == 1 and cfg.arm == os.path.abspath(out / "identified.urdf")
+    assert cfg.fc == pytest.approx([0.3, 0.2], abs=0.05) and [s["name"] for s in cfg.scenarios][0] == "identified"
+    arm = build_plant(cfg)
+    assert arm.joint_names == JOINTS and abs(by["elbow.armature"]["estimate"] - 0.02) < 3 * by["elbow.armature"][
+        "stderr"] and arm.armature[1] == pytest.approx(by["elbow.armature"]["estimate"])
+    # the identified arm predicts the true arm's motion on a run it was not fitted to (only the segments'
+    # start states are fitted there)
+    rng = np.random.default_rng(1)
+    t2, q2, tau2 = _excitation(duration=1.0)
+    held = Log("held out", t2, q2 + 1e-4 * rng.normal(size=q2.shape), None, tau2, JOINTS, "applied")
+    from jaxarm.identify import Spec
+
+    check = identify([held], arm, spec=Spec(links=False, joints=()), delays=(0,), sigma_q=1e-4)
+    assert np.all(check.rms < 1e-3), check.rms
+    for name in ("identified.json", "identified.urdf", "config.toml", "fit.png"):
+        assert (out / name).stat().st_size > 0

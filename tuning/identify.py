@@ -1,0 +1,183 @@
+"""python -m tuning.identify: fit the arm's model to logs of its runs, for the tuner to tune on.
+
+Reads every LOG (CSV or .npz: t, <joint>.position, <joint>.effort, optionally <joint>.velocity;
+joint names as the arm's), fits the arm's link masses, first moments and inertias (physically
+consistent), viscous and Coulomb friction and armature per joint, and the measurement delay
+(a whole number of samples), by multiple shooting through the rollout (jaxarm.identify), and
+writes to --out:
+
+  identified.json  estimates with standard errors, which the data determine, residuals, delay
+  identified.urdf  the identified arm
+  config.toml      the tuner's configuration of it: the URDF, Coulomb friction, armature and
+                   delay, and a scenario set from the uncertainty (friction +-2 sigma, one more
+                   sample of delay); python -m tuning.optimize --config DIR/config.toml tunes on it
+  fit.png          measured against predicted positions
+
+Nothing is written until every log has been read whole and checked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+
+PROG = "python -m tuning.identify"
+OUTPUTS = {"result": "identified.json", "urdf": "identified.urdf", "config": "config.toml", "plot": "fit.png"}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        sys.exit(2)
+
+
+def _ints(text):
+    try:
+        v = [int(x) for x in text.replace(",", " ").split()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected whole numbers separated by commas, got {text!r}") from None
+    if not v or any(x < 0 or x > 100 for x in v):
+        raise argparse.ArgumentTypeError(f"delays must be whole numbers in [0, 100] (got {text!r})")
+    return sorted(set(v))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description=__doc__.split("\n\n", 1)[1].strip(),
+                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("logs", nargs="+", metavar="LOG", help="logs of runs on the arm (.csv or .npz)")
+    p.add_argument("--arm", required=True, help="the nominal arm: puma560, panda or a URDF file")
+    p.add_argument("--tip", default="", help="URDF arm: the link that ends the chain")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--torque", choices=("applied", "commanded"), default="applied",
+                   help="the logged torque: applied (measured, or commanded after the drive's limit) or commanded "
+                        "(before it: the arm's limit is applied) (default applied)")
+    p.add_argument("--delays", type=_ints, default=[0, 1, 2, 3],
+                   help="candidate measurement delays, samples (default 0,1,2,3)")
+    p.add_argument("--segment", type=float, default=0.25, help="multiple-shooting segment length, s (default 0.25)")
+    p.add_argument("--noise", type=float, default=None,
+                   help="position noise std, rad, the unit of the residuals (default: 1e-3)")
+    p.add_argument("--iterations", type=int, default=200,
+                   help="Levenberg-Marquardt iterations per delay, at most (default 200)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    return p
+
+
+def _scenarios(fit, names) -> list:
+    """Scenario tables from the uncertainty: friction at -2 and +2 standard errors, and one more sample of delay."""
+    fv = {n.split(".")[0]: (e, s) for n, e, s in zip(fit.names, fit.estimate, fit.stderr) if n.endswith(".fv")}
+    items = [{"name": "identified"}]
+    if fv:
+        for sign, label in ((-1, "friction -2 sigma"), (1, "friction +2 sigma")):
+            items.append({"name": label, "fv": [max(0.0, float(fv[j][0] + sign * 2 * fv[j][1])) for j in names]})
+    items.append({"name": "one more sample of delay", "delay": fit.delay + 1})
+    return items
+
+
+def _config(fit, urdf_path, names) -> str:
+    from tuning.config import TuneConfig, to_toml
+
+    joint = {n: (float(e)) for n, e in zip(fit.names, fit.estimate)}
+    fc = [max(0.0, joint.get(f"{j}.fc", 0.0)) for j in names]
+    armature = [max(0.0, joint.get(f"{j}.armature", 0.0)) for j in names]
+    cfg = TuneConfig(arm=urdf_path, fc=fc, armature=armature, delay=fit.delay, control_period=fit.T, dt=fit.T,
+                     scenarios=_scenarios(fit, names))
+    cfg.validate()
+    return ("# the identified arm (python -m tuning.identify); tune on it with\n"
+            "# python -m tuning.optimize --config THIS_FILE --out DIR\n" + to_toml(cfg))
+
+
+def _plot(fit, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from tuning import io
+
+    S, L, n = fit.measured.shape
+    t = np.arange(S * L) * fit.T
+    fig, axes = plt.subplots(n, 1, figsize=(9, 1.8 * n + 1), sharex=True, squeeze=False)
+    for j in range(n):
+        ax = axes[j, 0]
+        ax.plot(t, fit.measured[:, :, j].ravel(), lw=1.2, label="measured")
+        ax.plot(t, fit.predicted[:, :, j].ravel(), lw=0.8, ls="--", label="predicted (identified arm)")
+        ax.set_ylabel(f"q{j + 1} (rad)")
+        ax.set_title(f"joint {j + 1}: residual {fit.rms[j]:.2e} rad RMS", fontsize=9)
+    axes[0, 0].legend(fontsize=8)
+    axes[-1, 0].set_xlabel("time in the segments (s)")
+    fig.tight_layout()
+    io.write_figure(fig, path)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if not 0 < args.segment < math.inf:
+            raise ValueError(f"segment must be in (0, inf) s (got {args.segment})")
+        if args.noise is not None and not 0 < args.noise < math.inf:
+            raise ValueError(f"noise must be in (0, inf) rad (got {args.noise})")
+        if not 1 <= args.iterations <= 10**5:
+            raise ValueError(f"iterations must be in [1, 100000] (got {args.iterations})")
+        from tuning import arms, io
+
+        arms.check_name(args.arm)
+        if args.arm == arms.BOOK:
+            raise ValueError("arm: identification needs a serial-chain model (puma560, panda or a URDF file); "
+                             "the book's arm is tests/data/planar_two_link.urdf as a URDF")
+        nominal = arms.load(args.arm, args.tip)
+        from jaxarm.identify import identify, read_log
+        from jaxarm.plants import joint_names
+
+        names = joint_names(nominal)
+        limits = arms.defaults(args.arm, args.tip)["u_max"]
+        revolute = [j == "revolute" for j in nominal.joints]
+        logs = [read_log(p, names, torque=args.torque, u_max=limits, revolute=revolute) for p in args.logs]
+        io.prepare_folder(args.out)
+    except ValueError as exc:
+        sys.stderr.write(f"{PROG}: error: {exc}\n")
+        return 2
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from jaxarm import cache
+    from jaxarm.plants import to_urdf
+
+    cache.enable()
+    log = (lambda s: None) if args.quiet else (lambda s: print(s, flush=True))
+    try:
+        fit = identify(logs, nominal, u_max=limits, delays=args.delays, segment=args.segment, sigma_q=args.noise,
+                       iterations=args.iterations, log=log)
+    except ValueError as exc:
+        sys.stderr.write(f"{PROG}: error: {exc}\n")
+        return 2
+    path = {k: os.path.join(args.out, v) for k, v in OUTPUTS.items()}
+    urdf_abs = os.path.abspath(path["urdf"])
+    arm = fit.arm
+    result = {
+        "logs": [os.path.abspath(p) for p in args.logs], "arm": args.arm, "torque": args.torque,
+        "delay_samples": fit.delay, "sampling_period_s": fit.T, "residual_rms_rad": fit.rms.tolist(),
+        "residual_sigma_rad": fit.sigma, "rss_by_delay": {str(k): v for k, v in fit.rss_by_delay.items()},
+        "determined_combinations": fit.rank, "iterations": fit.iterations,
+        "parameters": [{"name": n, "estimate": float(e), "stderr": float(s), "nominal": float(m),
+                        "identifiable": bool(ok)}
+                       for n, e, s, m, ok in zip(fit.names, fit.estimate, fit.stderr, fit.nominal, fit.identifiable)],
+        "files": dict(OUTPUTS),
+    }
+    io.write_text(path["urdf"], to_urdf(arm, name="identified"))
+    io.write_text(path["config"], _config(fit, urdf_abs, names))
+    _plot(fit, path["plot"])
+    io.write_json(path["result"], result)
+    ident = [n for n, ok in zip(fit.names, fit.identifiable) if ok]
+    print(f"delay {fit.delay} samples; residual {', '.join(f'{x:.2e}' for x in fit.rms)} rad RMS per joint; "
+          f"{fit.rank} parameter combinations determined by the data")
+    print(f"identifiable: {', '.join(ident) if ident else 'none'}")
+    print(f"wrote {', '.join(path.values())}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
