@@ -129,3 +129,27 @@ def test_the_puma_pd_gravity_command_that_hung_finishes(tmp_path):
         m = r[which]["margins"]
         assert "not_available" not in m and m["gain_margin"] > 1 and m["delay_margin"] >= 0
         assert all(s["gain_margin"] is not None for s in r[which]["scenarios"])
+
+
+def test_arms_are_found_through_one_registry():
+    from jaxarm.plants import from_urdf
+    from tuning.build import build_plant
+
+    arms.register_arm("planar_model", arms.Arm(model=lambda: from_urdf(PLANAR_URDF), home=(0.2, -0.1)))
+    arms.register_arm("heavy_book", arms.Arm(configured=lambda cfg: ja.TwoLinkArm(m1=3.0, m2=2.0 + cfg.payload),
+                                             n_joints=2))
+    try:
+        cfg = TuneConfig(arm="planar_model", payload=0.5).validate()
+        assert cfg.offset == [0.2, -0.1] and cfg.u_max == [math.inf]
+        plant = build_plant(cfg)
+        assert plant.n_joints == 2 and float(plant.mass[-1]) == pytest.approx(1.5)
+        heavy = build_plant(TuneConfig(arm="heavy_book", payload=0.5).validate())
+        assert isinstance(heavy, ja.TwoLinkArm) and heavy.m2 == 2.5
+        with pytest.raises(ValueError, match="registered already"):
+            arms.register_arm("panda", arms.Arm(model=lambda: None))
+        with pytest.raises(TypeError, match="with a model, or a configured closed form"):
+            arms.register_arm("nothing", arms.Arm())
+    finally:
+        del arms.ARMS["planar_model"], arms.ARMS["heavy_book"]
+    with pytest.raises(ValueError, match="arm must be one of"):
+        TuneConfig(arm="planar_model").validate()

@@ -1,9 +1,11 @@
-"""The arm a tuning run simulates: the book's two-link arm, a bundled arm, or a URDF file.
+"""The arm a tuning run simulates: a registered arm (:data:`ARMS`), or a URDF file.
 
-``arm`` in the configuration is ``"two_link"`` (the book's closed form,
-Example 3.2-2, with the ``m1 m2 a1 a2 g`` keys), the name of a bundled model
-(:data:`jaxarm.models.BUNDLED`: ``puma560``, ``panda``), or the path of a URDF
-file of a serial chain.  Each arm brings the defaults of the keys whose book
+``arm`` in the configuration is the name of a registered arm -- ``"two_link"``
+(the book's closed form, Example 3.2-2, with the ``m1 m2 a1 a2 g`` keys), or a
+bundled model (``puma560``, ``panda``) -- or the path of a URDF file of a serial
+chain.  :func:`register_arm` adds one: a model (a :class:`jaxarm.SerialArm`, or
+a closed form built from the configuration), its home pose and its published
+torque limits.  Each arm brings the defaults of the keys whose book
 values have no meaning for another arm: the pose the motion is centred on, the
 phase pattern, the torque limits (where the model publishes them), and where a
 run starts.  :func:`defaults` gives them; the configuration uses them for keys
@@ -16,6 +18,8 @@ import functools
 import math
 import os
 import warnings
+
+from typing import Any, Callable, NamedTuple, Optional
 
 from jaxarm import BOOK_X0
 
@@ -48,48 +52,103 @@ BOOK_DEFAULTS = {
 }
 
 
+class Arm(NamedTuple):
+    """A registered arm.  ``model()``: the arm at its nominal values (a SerialArm, which the tuner scales,
+    loads with the payload and gives the configured friction); or, for a closed form, ``configured(cfg)``:
+    the arm the configuration describes (``n_joints`` then says how many joints it has)."""
+
+    model: Optional[Callable[[], Any]] = None
+    home: Optional[tuple] = None  # the pose the motion is centred on, rad
+    effort: Optional[tuple] = None  # published joint torque limits, N m
+    configured: Optional[Callable[[Any], Any]] = None
+    n_joints: Optional[int] = None
+
+
+def _bundled(name):
+    def model():
+        from jaxarm import models
+
+        with warnings.catch_warnings():  # the PUMA table's oddities are documented in jaxarm.models
+            warnings.simplefilter("ignore")
+            return models.bundled(name)
+
+    return model
+
+
+def _book(cfg):
+    import numpy as np
+
+    import jaxarm as ja
+
+    vec = lambda v: np.broadcast_to(np.asarray(v, float), (2,))  # noqa: E731
+    return ja.TwoLinkArm(m1=cfg.m1 * cfg.mass_scale, m2=cfg.m2 * cfg.mass_scale + cfg.payload, a1=cfg.a1, a2=cfg.a2,
+                         g=cfg.g, fv=vec(cfg.fv), fc=vec(cfg.fc) if cfg.fc else None)
+
+
+ARMS = {
+    BOOK: Arm(configured=_book, n_joints=2),
+    "puma560": Arm(_bundled("puma560"), HOME["puma560"]),
+    "panda": Arm(_bundled("panda"), HOME["panda"], EFFORT["panda"]),
+}
+
+
+def register_arm(name: str, arm: Arm, *, replace: bool = False) -> None:
+    """Make ``arm`` known to the tuner as ``name`` (``--arm name``); a name taken is refused unless ``replace``."""
+    if not isinstance(name, str) or not name or is_urdf(name):
+        raise ValueError(f"name must be a non-empty name that does not end in .urdf (got {name!r})")
+    if not isinstance(arm, Arm) or (arm.model is None) == (arm.configured is None) or \
+            (arm.configured is not None and not isinstance(arm.n_joints, int)):
+        raise TypeError("arm must be a tuning.arms.Arm with a model, or a configured closed form and its n_joints")
+    if name in ARMS and not replace:
+        raise ValueError(f"arm {name!r} is registered already (pass replace=True to replace it)")
+    ARMS[name] = arm
+    _load.cache_clear()
+
+
 def is_urdf(arm: str) -> bool:
     return isinstance(arm, str) and arm.lower().endswith(".urdf")
 
 
 def check_name(arm) -> None:
-    """ValueError unless ``arm`` is the book's arm, a bundled name or an existing URDF file."""
-    from jaxarm.models import BUNDLED
-
+    """ValueError unless ``arm`` is a registered arm or an existing URDF file."""
     if not isinstance(arm, str) or not arm:
-        raise ValueError(f"arm must be one of {list(BUNDLED)} or the path of a .urdf file (got {arm!r})")
+        raise ValueError(f"arm must be one of {list(ARMS)} or the path of a .urdf file (got {arm!r})")
     if is_urdf(arm):
         if not os.path.isfile(arm):
             raise ValueError(f"arm: the URDF file {arm!r} does not exist")
         return
-    if arm not in BUNDLED:
-        raise ValueError(f"arm must be one of {list(BUNDLED)} or the path of a .urdf file (got {arm!r})")
+    if arm not in ARMS:
+        raise ValueError(f"arm must be one of {list(ARMS)} or the path of a .urdf file (got {arm!r})")
 
 
 @functools.lru_cache(maxsize=16)
 def _load(arm: str, tip: str, stamp):
-    from jaxarm import models
     from jaxarm.plants import from_urdf
 
     if is_urdf(arm):
         return from_urdf(arm, tip=tip or None)
-    with warnings.catch_warnings():  # the PUMA table's oddities are documented in jaxarm.models
-        warnings.simplefilter("ignore")
-        return models.bundled(arm)
+    return ARMS[arm].model()
 
 
 def load(arm: str, tip: str = ""):
-    """The :class:`jaxarm.SerialArm` of a bundled name or URDF path (cached; a changed file is read again).
+    """The :class:`jaxarm.SerialArm` of a registered model or URDF path (cached; a changed file is read again).
     ``tip``: a URDF's link that ends the chain (its frame is the tool frame, where a payload sits)."""
     check_name(arm)
     if tip and not is_urdf(arm):
         raise ValueError(f"tip applies to a URDF arm only (got tip {tip!r} with arm {arm!r})")
+    if not is_urdf(arm) and ARMS[arm].model is None:
+        raise ValueError(f"arm {arm!r} is a closed form built from the configuration, not a SerialArm model")
     stamp = os.stat(arm).st_mtime_ns if is_urdf(arm) else None
     return _load(arm, tip, stamp)
 
 
+def closed_form(arm: str) -> bool:
+    """Whether ``arm`` is a registered closed form (built from the configuration's own keys)."""
+    return not is_urdf(arm) and arm in ARMS and ARMS[arm].configured is not None
+
+
 def n_joints(arm: str, tip: str = "") -> int:
-    return 2 if arm == BOOK else load(arm, tip).n_joints
+    return ARMS[arm].n_joints if closed_form(arm) else load(arm, tip).n_joints
 
 
 @functools.lru_cache(maxsize=16)
@@ -110,8 +169,9 @@ def defaults(arm: str, tip: str = "") -> dict:
     if arm == BOOK:
         return {k: list(v) for k, v in BOOK_DEFAULTS.items()}
     n = n_joints(arm, tip)
-    home = list(HOME.get(arm, (0.0,) * n))
-    effort = EFFORT.get(arm) or (_urdf_effort(arm, tip) if is_urdf(arm) else None)
+    entry = ARMS.get(arm, Arm()) if not is_urdf(arm) else Arm()
+    home = list(entry.home or (0.0,) * n)
+    effort = entry.effort or (_urdf_effort(arm, tip) if is_urdf(arm) else None)
     return {
         "amplitude": [0.1],
         "phase": [(j % 2) * math.pi / 2 for j in range(n)],  # the book's pattern: neighbours a quarter period apart

@@ -49,11 +49,11 @@ def build_trajectory(cfg: TuneConfig):
 
 
 def build_plant(cfg: TuneConfig) -> ja.RigidArm:
-    """The configured arm: the book's (masses, lengths, gravity, friction of the config) or a model
-    (bundled or URDF, :mod:`tuning.arms`), with ``mass_scale`` on its links and ``payload`` at the end."""
-    if cfg.arm == arms.BOOK:
-        return ja.TwoLinkArm(m1=cfg.m1 * cfg.mass_scale, m2=cfg.m2 * cfg.mass_scale + cfg.payload, a1=cfg.a1,
-                             a2=cfg.a2, g=cfg.g, fv=_joints(cfg, cfg.fv), fc=_joints(cfg, cfg.fc) if cfg.fc else None)
+    """The configured arm (:mod:`tuning.arms`): a registered closed form built from the configuration (the
+    book's: masses, lengths, gravity, friction), or a model (registered or URDF) with ``mass_scale`` on its
+    links, the configured friction and armature, and ``payload`` at the end."""
+    if arms.closed_form(cfg.arm):  # the registry's closed forms build from the configuration (the book's arm)
+        return arms.ARMS[cfg.arm].configured(cfg)
     arm = arms.scaled(arms.load(cfg.arm, cfg.tip), cfg.mass_scale)
     change = {k: _joints(cfg, getattr(cfg, k)) for k in ("fv", "fc", "armature") if getattr(cfg, k)}
     if change:

@@ -84,7 +84,12 @@ class _Config:
                 if getattr(self, name) != BY_NAME[name].default:
                     raise ValueError(f"{name} applies to arm 'two_link' only (the book's arm); arm {self.arm!r} "
                                      "takes its links from its model (scale them with mass_scale)")
-        last = self.m2 * self.mass_scale if book else float(arms.load(self.arm, self.tip).mass[-1]) * self.mass_scale
+        if book:
+            last = self.m2 * self.mass_scale
+        elif arms.closed_form(self.arm):  # another closed form checks its own masses when it is built
+            last = math.inf
+        else:
+            last = float(arms.load(self.arm, self.tip).mass[-1]) * self.mass_scale
         if not -last < self.payload < math.inf:
             raise ValueError(f"payload must be in (-m_last, inf) = ({-last:g}, inf) kg, m_last the last link's mass "
                              f"(got {self.payload!r})")

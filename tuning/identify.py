@@ -125,9 +125,10 @@ def main(argv=None) -> int:
         from tuning import arms, io
 
         arms.check_name(args.arm)
-        if args.arm == arms.BOOK:
-            raise ValueError("arm: identification needs a serial-chain model (puma560, panda or a URDF file); "
-                             "the book's arm is tests/data/planar_two_link.urdf as a URDF")
+        if arms.closed_form(args.arm):
+            raise ValueError("arm: identification needs a serial-chain model (a URDF file or a registered "
+                             f"model); {args.arm!r} is a closed form (the book's arm as a URDF: "
+                             "tests/data/planar_two_link.urdf)")
         nominal = arms.load(args.arm, args.tip)
         from jaxarm.identify import identify, read_log
         from jaxarm.plants import joint_names
