@@ -111,6 +111,7 @@ class Fit(NamedTuple):
     measured: np.ndarray  # (S, L, n) the segments' measured positions
     predicted: np.ndarray  # (S, L, n) the identified arm's, from the fitted segment starts
     T: float  # the sampling period
+    information: np.ndarray  # eigenvalues of the scaled information matrix, largest first (rank: those kept)
 
 
 def _segment(theta, x0, tau, base, u_max, lay, T, commanded):
@@ -225,7 +226,7 @@ def _lm(res, jac, z, iterations, log=None):
 
 def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_max=np.inf,
              delays: Sequence[int] = (0, 1, 2, 3), segment: float = 0.25, sigma_q: Optional[float] = None,
-             prior: float = 1.0, iterations: int = 200, rank_rtol: float = 1e-8, log=None) -> Fit:
+             prior: float = 1.0, iterations: int = 200, rank_rtol: float = 1e-7, log=None) -> Fit:
     """Fit ``nominal``'s parameters (``spec``) to ``logs``; see the module docstring.
 
     ``u_max``: the drive's limit, applied to "commanded" torques; ``sigma_q``: the position noise (rad; default
@@ -278,13 +279,13 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
         w, V = np.linalg.eigh((Fpi + Fpi.T) / 2)
         null = V[:, w < rank_rtol * max(w.max(), 1e-300)]
     else:
-        null = np.zeros((0, 0))
+        w, null = np.zeros(0), np.zeros((0, 0))
     identifiable = np.linalg.norm(null, axis=1) < 0.1 if null.size else np.ones(P, bool)
     arm = arm_of(jnp.asarray(z[:P]), nominal, lay, nonnegative=True)
     return Fit(arm, lay.names, estimate, np.sqrt(np.maximum(np.diag(cov_pi), 0)),
                pi_nom, identifiable, int(P - null.shape[1]), best,
                np.sqrt(np.mean(data ** 2, axis=(0, 1))), {d: float(f[1]) for d, f in fits.items()}, it,
-               float(np.sqrt(s2)), seg.q, seg.q + data, seg.T)
+               float(np.sqrt(s2)), seg.q, seg.q + data, seg.T, np.sort(w)[::-1])
 
 
 def _scales(arm: SerialArm, lay: Layout, pi_nom) -> np.ndarray:
