@@ -29,7 +29,6 @@ from typing import Optional
 PROG = "python -m tuning.export"
 FORMATS = ("ros2_control", "mujoco", "gazebo")
 DBL_MAX = sys.float_info.max  # written where a clamp is off but the target has no "off" (its default would act)
-_TARGET_LAW = {"ros2_control": "ros2_pid", "mujoco": "mujoco_position", "gazebo": "gazebo_pid"}
 
 
 class ExportRefused(ValueError):

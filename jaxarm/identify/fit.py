@@ -143,7 +143,7 @@ def _residual_fns(base, lay, seg, u_max, sigma_q, theta_nom, scale, prior):
     """(residual(z), jacobian(z)) of z = (theta, segment start states): the data residuals (S L n, in units of
     sigma_q), the continuity residuals ((S - 1) 2n) and the prior (P).  The Jacobian is built per segment
     (each segment's positions depend on theta and its own start only), so it costs S (P + 2n) tangents."""
-    n, P = lay.n, lay_size(lay)
+    n, P = lay.n, lay.size
     u_max = jnp.broadcast_to(jnp.asarray(u_max, jnp.float64), (n,))
     args = dict(base=base, u_max=u_max, lay=lay, T=float(seg.T), commanded=bool(seg.commanded))
     S, L = seg.tau.shape[:2]
@@ -186,10 +186,6 @@ def _residual_fns(base, lay, seg, u_max, sigma_q, theta_nom, scale, prior):
         return J
 
     return residual, jacobian
-
-
-def lay_size(lay: Layout) -> int:
-    return (10 * lay.n if lay.spec.links else 0) + len(lay.spec.joints) * lay.n
 
 
 def _lm(res, jac, z, iterations, log=None):
@@ -255,7 +251,7 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
             log(f"delay {d} samples: residual cost {cost:.6e} after {it} iterations")
     best = min(fits, key=lambda d: fits[d][1])
     z, cost, it, seg, res, jac = fits[best]
-    P = lay_size(lay)
+    P = lay.size
     r = np.asarray(res(z))
     J = np.asarray(jac(z))
     nd = seg.q.size
