@@ -30,7 +30,8 @@ import numpy as np
 
 from jaxarm.controllers import Controller
 from jaxarm.identify.logs import Log
-from jaxarm.identify.model import Layout, Spec, arm_of, initial_theta, layout, linear_of
+from jaxarm.identify.model import (Layout, Spec, arm_of, consistent, initial_theta, layout, linear_of,
+                                  nearest_consistent, theta_of_linear)
 from jaxarm.plants.serial import SerialArm
 from jaxarm.rollout import rollout
 from jaxarm.simulation import Simulation
@@ -188,7 +189,9 @@ def _residual_fns(base, lay, seg, u_max, sigma_q, theta_nom, scale, prior):
     return residual, jacobian
 
 
-def _lm(res, jac, z, iterations, log=None):
+def _lm(res, jac, z, iterations, log=None, tol=0.0):
+    """Levenberg-Marquardt on |res(z)|^2 from ``z``.  Stops when no step helps, when three steps in a row
+    each lower the cost by less than 1e-9 of it or by less than ``tol``, or after ``iterations``."""
     r = res(z)
     cost = float(r @ r)
     lam = 1e-3
@@ -207,14 +210,14 @@ def _lm(res, jac, z, iterations, log=None):
                 c_new = float(r_new @ r_new)
             if np.isfinite(c_new) and c_new < cost:
                 z, r, improved = z_new, r_new, True
-                rel = (cost - c_new) / max(cost, 1e-300)
+                rel = (cost - c_new) / max(c_new, 1e-300)
                 cost = c_new
                 lam = max(lam / 10, 1e-12)
                 break
             lam *= 10
         if log:
             log(f"  iteration {it}: cost {cost:.6e}, damping {lam:.1e}")
-        small = small + 1 if improved and rel < 1e-9 else 0
+        small = small + 1 if improved and (rel < 1e-9 or rel * cost < tol) else 0
         if not improved or small >= 3:  # no step helps, or three in a row changed the cost by < 1e-9
             break
     return z, cost, it
@@ -235,22 +238,19 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
         if lg.q.shape[1] != n:
             raise ValueError(f"{lg.path}: {lg.q.shape[1]} joints, the arm {n}")
     lay = layout(nominal, spec)
-    theta0 = initial_theta(nominal, lay)
-    pi_nom = np.asarray(linear_of(jnp.asarray(theta0), lay))
+    pi_nom = initial_theta(nominal, lay._replace(coordinates="linear"))
     scale = _scales(nominal, lay, pi_nom)
     L = max(2, int(round(segment / logs[0].T)))
     sigma = float(sigma_q) if sigma_q else 1e-3
     fits = {}
     for d in delays:
         seg = cut(logs, L, int(d))
-        res, jac = _residual_fns(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior)
-        z0 = np.concatenate([theta0, seg.x0.ravel()])
-        z, cost, it = _lm(res, jac, z0, iterations, log)
-        fits[int(d)] = (z, cost, it, seg, res, jac)
+        fits[int(d)] = _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log)
         if log:
-            log(f"delay {d} samples: residual cost {cost:.6e} after {it} iterations")
+            log(f"delay {d} samples: residual cost {fits[int(d)][1]:.6e} after {fits[int(d)][2]} iterations")
     best = min(fits, key=lambda d: fits[d][1])
     z, cost, it, seg, res, jac = fits[best]
+    lay = lay._replace(coordinates="linear")
     P = lay.size
     r = np.asarray(res(z))
     J = np.asarray(jac(z))
@@ -260,18 +260,15 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
     s2 = float(np.sum(data ** 2) / dof)
     # covariance of z from the Gauss-Newton Hessian of the weighted residuals; residuals were in units of sigma
     H = J.T @ J
-    cov_z = np.linalg.pinv(H) * (s2 / sigma ** 2)
-    dpi = np.asarray(jax.jacfwd(lambda th: linear_of(th, lay))(jnp.asarray(z[:P])))
-    cov_pi = dpi @ cov_z[:P, :P] @ dpi.T
-    estimate = np.asarray(linear_of(jnp.asarray(z[:P]), lay))
+    cov_pi = (np.linalg.pinv(H) * (s2 / sigma ** 2))[:P, :P]
+    estimate = z[:P]
     # what the data determine: the information of the linear parameters, segment states eliminated, no prior
     if P:
         Jd = J[: nd + (seg.x0.shape[0] - 1) * 2 * n]
         Hd = Jd.T @ Jd
         A, B, C = Hd[:P, :P], Hd[:P, P:], Hd[P:, P:]
         F = A - B @ np.linalg.pinv(C) @ B.T
-        dth = np.linalg.pinv(dpi)  # d theta / d pi
-        Fpi = dth.T @ F @ dth * np.outer(scale, scale)  # in units of each parameter's scale
+        Fpi = F * np.outer(scale, scale)  # in units of each parameter's scale
         w, V = np.linalg.eigh((Fpi + Fpi.T) / 2)
         null = V[:, w < rank_rtol * max(w.max(), 1e-300)]
     else:
@@ -282,6 +279,50 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
                pi_nom, identifiable, int(P - null.shape[1]), best,
                np.sqrt(np.mean(data ** 2, axis=(0, 1))), {d: float(f[1]) for d, f in fits.items()}, it,
                float(np.sqrt(s2)), seg.q, seg.q + data, seg.T, np.sort(w)[::-1])
+
+
+_linear_of = jax.jit(linear_of, static_argnums=1)
+_dlinear_of = jax.jit(jax.jacfwd(linear_of), static_argnums=1)
+
+
+def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log):
+    """The fit at one delay, in three stages.  (1) LM in linear coordinates from the nominal model: a few
+    steps, since the directions the data do not see are flat there.  If that estimate is a physical arm,
+    it is the answer.  Else (2) the physical arm nearest it in the metric of the cost's quadratic model
+    about it, segment states eliminated (a convex problem solved on the host without simulating,
+    :func:`~jaxarm.identify.model.nearest_consistent`), and (3) LM in log-Cholesky coordinates from there,
+    the segment states moved with it, which then starts at the bottom of the curved valley instead of
+    crawling down it.  Returns the estimate in linear coordinates, the cost, the iterations, the
+    segments, and the residual and Jacobian functions of linear coordinates."""
+    P = lay.size
+    lin = lay._replace(coordinates="linear")
+    res, jac = _residual_fns(nominal, lin, seg, u_max, sigma, pi_nom, scale, prior)
+    z, cost, it = _lm(res, jac, np.concatenate([pi_nom, seg.x0.ravel()]), iterations, log, tol=1e-3)
+    if not lay.spec.links or (np.isfinite(cost) and consistent(z[:P], lin)):
+        return z, cost, it, seg, res, jac
+    if log:
+        log("  the linear-coordinate estimate is not physically consistent: its nearest consistent model")
+    J = jac(z)
+    H = J.T @ J
+    K = np.linalg.pinv(H[P:, P:]) @ H[P:, :P]  # the segment states' best shift per unit shift of pi: -K
+    F = H[:P, :P] - H[:P, P:] @ K
+    target = z[:P]
+    start = np.concatenate([pi_nom[:10 * lay.n], np.maximum(target[10 * lay.n:], 1e-3 * scale[10 * lay.n:])])
+    pi = nearest_consistent(target, (F + F.T) / 2, lay, start)
+    theta = theta_of_linear(pi, lay)
+    x = z[P:] - K @ (pi - target)
+    res_pi, jac_pi = res, jac  # the simulation runs on pi; the chain rule maps its Jacobian to theta
+
+    def res(z):
+        return res_pi(np.concatenate([np.asarray(_linear_of(jnp.asarray(z[:P]), lay)), z[P:]]))
+
+    def jac(z):
+        J = jac_pi(np.concatenate([np.asarray(_linear_of(jnp.asarray(z[:P]), lay)), z[P:]]))
+        J[:, :P] = J[:, :P] @ np.asarray(_dlinear_of(jnp.asarray(z[:P]), lay))
+        return J
+
+    z, cost, it2 = _lm(res, jac, np.concatenate([theta, x]), iterations, log, tol=1e-3)
+    return np.concatenate([np.asarray(_linear_of(jnp.asarray(z[:P]), lay)), z[P:]]), cost, it + it2, seg, res_pi, jac_pi
 
 
 def _scales(arm: SerialArm, lay: Layout, pi_nom) -> np.ndarray:

@@ -9,12 +9,20 @@ physically consistent exactly when the pseudo-inertia
 is positive definite, so the fit works on the log-Cholesky factor of J (J = L L^T, L lower
 triangular with a positive diagonal: log of the diagonal and the six entries below it), which
 every real vector maps to a consistent link.  Per joint, viscous friction fv, Coulomb friction fc
-and armature (reflected motor inertia) enter linearly too and are fitted as they are.
+and armature (reflected motor inertia) enter linearly too; they are fitted as their square roots
+there (the value is the coordinate squared), so they stay non-negative and can reach zero.
+
+A layout's ``coordinates`` say which of two parameterisations theta is: ``"log_cholesky"`` (the
+above), or ``"linear"`` (theta is pi itself).  In linear coordinates the directions the data cannot
+see are exactly flat and Gauss-Newton converges in a few steps, but nothing keeps the estimate
+consistent (:func:`consistent` checks it); the log-Cholesky map bends those flat directions into
+curved valleys, along which Gauss-Newton crawls.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -83,20 +91,26 @@ class Layout(NamedTuple):
     spec: Spec
     n: int
     names: tuple  # of the linear parameters, in order (LINK_KEYS per link, then JOINT_KEYS per joint)
+    coordinates: str = "log_cholesky"  # or "linear": theta is pi
 
     @property
     def size(self) -> int:
         return len(self.names)
 
 
-def layout(arm: SerialArm, spec: Spec = Spec()) -> Layout:
+COORDINATES = ("log_cholesky", "linear")
+
+
+def layout(arm: SerialArm, spec: Spec = Spec(), coordinates: str = "log_cholesky") -> Layout:
+    if coordinates not in COORDINATES:
+        raise ValueError(f"coordinates: {coordinates!r}; accepted: {', '.join(COORDINATES)}")
     n = arm.n_joints
     joints = joint_names(arm)
     names = []
     if spec.links:
         names += [f"link{i + 1}.{k}" for i in range(n) for k in LINK_KEYS]
     names += [f"{joints[j]}.{k}" for k in spec.joints for j in range(n)]
-    return Layout(spec, n, tuple(names))
+    return Layout(spec, n, tuple(names), coordinates)
 
 
 def _joint_vector(arm, key, n):
@@ -106,7 +120,11 @@ def _joint_vector(arm, key, n):
 
 def initial_theta(arm: SerialArm, lay: Layout) -> np.ndarray:
     """theta of ``arm`` (a link without a positive-definite pseudo-inertia, a point mass, gets one by
-    :data:`REGULARISE`)."""
+    :data:`REGULARISE`, in either coordinates)."""
+    if lay.coordinates == "linear":
+        links = Layout(Spec(lay.spec.links, ()), lay.n, (), "log_cholesky")
+        pi = np.asarray(linear_of(jnp.asarray(initial_theta(arm, links)), links))
+        return np.concatenate([pi] + [_joint_vector(arm, k, lay.n) for k in lay.spec.joints])
     n = lay.n
     parts = []
     if lay.spec.links:
@@ -120,7 +138,7 @@ def initial_theta(arm: SerialArm, lay: Layout) -> np.ndarray:
                 J[:3, :3] += REGULARISE * max(m, 1e-3) * (c @ c + 1e-6) * np.eye(3)
             parts.append(cholesky_coordinates(J))
     for k in lay.spec.joints:
-        parts.append(_joint_vector(arm, k, n))
+        parts.append(np.sqrt(np.maximum(_joint_vector(arm, k, n), 0.0)))
     return np.concatenate(parts) if parts else np.zeros(0)
 
 
@@ -132,24 +150,122 @@ def arm_of(theta, base: SerialArm, lay: Layout, nonnegative: bool = False) -> Se
     if lay.spec.links:
         ms, cs, Is = [], [], []
         for _ in range(n):
-            m, c, I_c = from_pseudo_inertia(pseudo_of_coordinates(theta[i:i + 10]))
+            m, c, I_c = from_pseudo_inertia(_pseudo(theta[i:i + 10], lay))
             ms.append(m)
             cs.append(c)
             Is.append(I_c)
             i += 10
         change.update(mass=jnp.stack(ms), com=jnp.stack(cs), inertia=jnp.stack(Is))
     for k in lay.spec.joints:
-        change[k] = jnp.maximum(theta[i:i + n], 0.0) if nonnegative else theta[i:i + n]
+        v = theta[i:i + n] if lay.coordinates == "linear" else theta[i:i + n] ** 2
+        change[k] = jnp.maximum(v, 0.0) if nonnegative else v
         i += n
     return dataclasses.replace(base, **change)
 
 
 def linear_of(theta, lay: Layout):
     """The linear parameters (named by ``lay.names``) of ``theta`` (differentiable)."""
+    if lay.coordinates == "linear":
+        return theta
     n, i, out = lay.n, 0, []
     if lay.spec.links:
         for _ in range(n):
             out.append(linear_of_pseudo(pseudo_of_coordinates(theta[i:i + 10])))
             i += 10
-    out.append(theta[i:])
+    out.append(theta[i:] ** 2)
     return jnp.concatenate(out)
+
+
+def pseudo_of_linear(pi):
+    """J of a link's pi (10,): the inverse of :func:`linear_of_pseudo`."""
+    m, h = pi[0], pi[1:4]
+    I_o = jnp.stack([jnp.stack([pi[4], pi[5], pi[6]]), jnp.stack([pi[5], pi[7], pi[8]]),
+                     jnp.stack([pi[6], pi[8], pi[9]])])
+    sigma = 0.5 * jnp.trace(I_o) * jnp.eye(3, dtype=I_o.dtype) - I_o
+    return jnp.block([[sigma, h[:, None]], [h[None, :], jnp.reshape(m, (1, 1))]])
+
+
+def _pseudo(theta10, lay: Layout):
+    return pseudo_of_linear(theta10) if lay.coordinates == "linear" else pseudo_of_coordinates(theta10)
+
+
+def consistent(pi, lay: Layout) -> bool:
+    """Whether the linear parameters ``pi`` are a physical arm (host): every link's pseudo-inertia positive
+    definite, friction and armature not negative."""
+    pi = np.asarray(pi, float)
+    links = 10 * lay.n if lay.spec.links else 0
+    return bool(np.all(np.isfinite(pi))) and bool(np.all(pi[links:] >= 0)) and all(
+        np.linalg.eigvalsh(np.asarray(pseudo_of_linear(jnp.asarray(pi[10 * i:10 * i + 10]))))[0] > 0
+        for i in range(lay.n if lay.spec.links else 0))
+
+
+@functools.lru_cache(maxsize=1)
+def _basis() -> np.ndarray:
+    """(10, 4, 4): a link's pseudo-inertia J = sum_k pi_k E_k."""
+    return np.stack([np.asarray(pseudo_of_linear(jnp.asarray(e))) for e in np.eye(10)])
+
+
+def nearest_consistent(target, F, lay: Layout, start) -> np.ndarray:
+    """The physical arm's pi nearest ``target`` in the metric ``F`` (positive definite): the minimiser of
+    (pi - target)^T F (pi - target) over positive-definite pseudo-inertias and non-negative friction and
+    armature, a convex problem, solved on the host by a log-barrier path (Boyd and Vandenberghe, 11.3)
+    from ``start``, a strictly consistent pi, to a duality gap below 1e-6 (the quadratic's units)."""
+    target, F = np.asarray(target, float), np.asarray(F, float)
+    links = lay.n if lay.spec.links else 0
+    E = _basis()
+    j = slice(10 * links, len(target))
+    m = 4 * links + (len(target) - 10 * links)  # the barrier's degree
+
+    def pseudo(pi, i):
+        return np.tensordot(pi[10 * i:10 * i + 10], E, 1)
+
+    def barrier(pi):
+        total = 0.0
+        for i in range(links):
+            w = np.linalg.eigvalsh(pseudo(pi, i))
+            if w[0] <= 0:
+                return np.inf
+            total -= np.sum(np.log(w))
+        if np.any(pi[j] <= 0):
+            return np.inf
+        return total - np.sum(np.log(pi[j]))
+
+    def phi(pi, t):
+        d = pi - target
+        return t * float(d @ F @ d) + barrier(pi)
+
+    pi = np.asarray(start, float).copy()
+    if not np.isfinite(barrier(pi)):
+        raise ValueError("nearest_consistent: start is not strictly consistent")
+    d = pi - target
+    t = m / max(float(d @ F @ d), 1e-12)
+    while True:
+        for _ in range(100):  # centring: Newton with backtracking
+            g = 2 * t * (F @ (pi - target))
+            H = 2 * t * F
+            for i in range(links):
+                X = np.einsum("ab,kbc->kac", np.linalg.inv(pseudo(pi, i)), E)  # J^-1 E_k
+                k = slice(10 * i, 10 * i + 10)
+                g[k] -= np.einsum("kaa->k", X)
+                H[k, k] += np.einsum("kab,lba->kl", X, X)
+            g[j] -= 1 / pi[j]
+            H[j, j] += np.diag(1 / pi[j] ** 2)
+            step = -np.linalg.solve(H, g)
+            decrement = float(-g @ step)
+            if decrement < 1e-10:
+                break
+            s, f0 = 1.0, phi(pi, t)
+            while phi(pi + s * step, t) > f0 - 0.25 * s * decrement and s > 1e-12:
+                s *= 0.5
+            pi = pi + s * step
+        if m / t < 1e-6:
+            return pi
+        t *= 10
+
+
+def theta_of_linear(pi, lay: Layout) -> np.ndarray:
+    """log-Cholesky theta of a strictly consistent ``pi`` (host)."""
+    pi = np.asarray(pi, float)
+    links = lay.n if lay.spec.links else 0
+    parts = [cholesky_coordinates(np.tensordot(pi[10 * i:10 * i + 10], _basis(), 1)) for i in range(links)]
+    return np.concatenate(parts + [np.sqrt(np.maximum(pi[10 * links:], 0.0))])
