@@ -213,3 +213,36 @@ def test_the_delay_is_found_and_the_command_line_feeds_the_tuner(tmp_path):
     assert np.all(check.rms < 1e-3), check.rms
     for name in ("identified.json", "identified.urdf", "config.toml", "fit.png"):
         assert (out / name).stat().st_size > 0
+
+
+def test_the_nearest_physical_arm_solves_its_convex_problem():
+    """nearest_consistent against scipy's SLSQP on the same problem (a quadratic over positive-semidefinite
+    pseudo-inertias and non-negative joint parameters), from a target that violates both."""
+    from scipy.optimize import minimize
+
+    from jaxarm.identify.model import Spec, _basis, consistent, initial_theta, layout, nearest_consistent
+
+    arm = _nominal()
+    lay = layout(arm, Spec(links=True, joints=("armature",)), "linear")
+    start = initial_theta(arm, lay)
+    target = start.copy()
+    target[17] = target[19] + target[14] + 0.3  # link 2's Iyy beyond Ixx + Izz: Sigma_yy < 0
+    target[-2] = -0.03  # a negative armature
+    assert not consistent(target, lay)
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(len(target), len(target)))
+    F = A @ A.T / len(target) + np.diag(rng.uniform(0.1, 10.0, len(target)))  # well away from diagonal
+    got = nearest_consistent(target, F, lay, np.concatenate([start[:20], [0.01, 0.01]]))
+    assert consistent(got, lay)
+
+    def f(pi):
+        return float((pi - target) @ F @ (pi - target))
+
+    cons = [{"type": "ineq", "fun": lambda pi, i=i: np.linalg.eigvalsh(np.tensordot(pi[10 * i:10 * i + 10],
+                                                                                    _basis(), 1))[0]}
+            for i in range(2)]
+    ref = minimize(f, np.concatenate([start[:20], [0.01, 0.01]]), method="SLSQP", constraints=cons,
+                   bounds=[(None, None)] * 20 + [(0, None)] * 2, options={"ftol": 1e-14, "maxiter": 500})
+    assert f(got) <= ref.fun * (1 + 1e-4) + 1e-7, (f(got), ref.fun)
+    np.testing.assert_allclose(got, ref.x, atol=2e-3)
+    assert got[-2] == pytest.approx(0.0, abs=1e-5)  # the negative armature lands on its bound
