@@ -246,3 +246,66 @@ def test_the_nearest_physical_arm_solves_its_convex_problem():
     assert f(got) <= ref.fun * (1 + 1e-4) + 1e-7, (f(got), ref.fun)
     np.testing.assert_allclose(got, ref.x, atol=2e-3)
     assert got[-2] == pytest.approx(0.0, abs=1e-5)  # the negative armature lands on its bound
+
+
+@pytest.mark.slow
+def test_an_arm_simulated_by_mujoco_is_identified_from_its_log():
+    """The log comes from another simulator: MuJoCo (RK4 at the log's period, the torque held over each
+    sample) runs the true planar arm, built from the URDF's frames, under a PD law computed in Python on its
+    own state.  jaxarm then fits viscous friction, armature and every inertial parameter to that log.
+    (MuJoCo's frictionloss is a constraint, not the smoothed Coulomb term, so the true arm has none.)"""
+    mujoco = pytest.importorskip("mujoco")
+    import jax.numpy as jnp
+
+    from jaxarm.identify import Spec
+    from jaxarm.identify.fit import REPLAY
+    from jaxarm.identify.model import initial_theta, layout
+    from jaxarm.plants.serial import STANDARD_GRAVITY
+
+    truth = dataclasses.replace(_truth(), fc=None)
+    xml = f"""
+<mujoco model="planar">
+  <option gravity="0 0 -{STANDARD_GRAVITY!r}" integrator="RK4" timestep="0.001"/>
+  <worldbody>
+    <body name="upper" quat="{float(np.cos(np.pi / 4))!r} {float(np.sin(np.pi / 4))!r} 0 0">
+      <joint name="shoulder" axis="0 0 1" damping="0.4" armature="0.05"/>
+      <inertial pos="0.9 0.05 0" mass="1.3" diaginertia="0.01 0.02 0.03"/>
+      <body name="fore" pos="1 0 0">
+        <joint name="elbow" axis="0 0 1" damping="0.2" armature="0.02"/>
+        <inertial pos="0.95 -0.04 0" mass="0.8" diaginertia="0.01 0.015 0.02"/>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    d = mujoco.MjData(m)
+    T, N = m.opt.timestep, 1500
+    t = np.arange(N) * T
+    amp, off, w = np.array([0.8, 1.0]), np.array([0.3, 0.2]), 2 * np.pi / 1.3
+    q_d = off + amp * np.sin(w * t[:, None] + np.array([0.0, 1.0]))
+    qd_d = amp * w * np.cos(w * t[:, None] + np.array([0.0, 1.0]))
+    d.qpos[:] = q_d[0]
+    d.qvel[:] = qd_d[0]
+    q, tau = np.zeros((N, 2)), np.zeros((N, 2))
+    for k in range(N):
+        q[k] = d.qpos
+        mujoco.mj_forward(m, d)
+        tau[k] = [400.0, 200.0] * (q_d[k] - d.qpos) + [40.0, 20.0] * (qd_d[k] - d.qvel) + d.qfrc_bias  # PD + bias
+        d.qfrc_applied[:] = tau[k]
+        mujoco.mj_step(m, d)
+    # jaxarm's rollout of the true arm under the same torques agrees with MuJoCo's log to rounding: one model
+    sim = ja.Simulation(REPLAY, plant=truth, x0=np.concatenate([q_d[0], qd_d[0]]), dt=T, duration=N * T,
+                        control_period=T, u_max=np.inf, dtype="float64")
+    gap = np.max(np.abs(np.asarray(ja.rollout(sim, jnp.asarray(tau)).q) - q))
+    assert gap < 1e-10, gap  # measured: 2.2e-15 rad over 1.5 s
+    rng = np.random.default_rng(7)
+    log = Log("mujoco", t, q + 1e-4 * rng.normal(size=q.shape), None, tau, JOINTS, "applied")
+    fit = identify([log], _nominal(), spec=Spec(joints=("fv", "armature")), delays=(0,), sigma_q=1e-4)
+    assert np.all(fit.rms < 1.2e-4), fit.rms
+    # 3 base parameters per link with gravity, two viscous frictions, the elbow's armature
+    assert fit.rank == 9
+    z = np.abs(fit.estimate - initial_theta(truth, layout(truth, Spec(joints=("fv", "armature")), "linear")))
+    z /= fit.stderr
+    # measured: 7 identifiable (link1.mcy, link2.mcx, link2.mcy, link2.Izz, both fv, the elbow's armature), all
+    # within 0.53 standard errors of the truth
+    assert np.sum(fit.identifiable) >= 7 and np.all(z[fit.identifiable] < 3), dict(zip(fit.names, z))
