@@ -51,6 +51,81 @@ def test_csv_and_npz_give_the_same_arrays(tmp_path):
     assert read_log(_write(tmp_path / "c.csv", t, q, tau), JOINTS).qdot is None
 
 
+def _bag(path, t, q, tau, qdot=None, storage="mcap", effort_topic=False, extra_topic=False):
+    """A ROS 2 bag (rosbags' writer) of JointState messages, names in another order than the arm's; with
+    ``effort_topic`` the efforts go to a Float64MultiArray command topic published just before each state."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    JS, Header, Time = (ts.types[k] for k in ("sensor_msgs/msg/JointState", "std_msgs/msg/Header",
+                                               "builtin_interfaces/msg/Time"))
+    F64 = ts.types["std_msgs/msg/Float64MultiArray"]
+    Layout, Dim = ts.types["std_msgs/msg/MultiArrayLayout"], ts.types["std_msgs/msg/MultiArrayDimension"]
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    order = [1, 0]  # elbow first: the reader puts them in the arm's order
+    with Writer(path, version=9, storage_plugin=plugin) as w:
+        states = w.add_connection("/joint_states", JS.__msgtype__, typestore=ts)
+        other = w.add_connection("/other/joint_states", JS.__msgtype__, typestore=ts) if extra_topic else None
+        cmds = w.add_connection("/effort_controller/commands", F64.__msgtype__, typestore=ts) if effort_topic else None
+        t0 = 1_700_000_000
+        for k in range(len(t)):
+            ns = int(round(t[k] * 1e9))
+            stamp = Time(sec=t0 + ns // 10**9, nanosec=ns % 10**9)
+            if cmds is not None:
+                msg = F64(layout=Layout(dim=[Dim(label="", size=0, stride=0)], data_offset=0),
+                          data=np.asarray(tau[k], float))
+                w.write(cmds, (t0 * 10**9 + ns) - 1000, ts.serialize_cdr(msg, F64.__msgtype__))
+            msg = JS(header=Header(stamp=stamp, frame_id=""), name=[JOINTS[i] for i in order],
+                     position=np.asarray(q[k][order], float),
+                     velocity=np.asarray(qdot[k][order], float) if qdot is not None else np.zeros(0),
+                     effort=np.zeros(0) if effort_topic else np.asarray(tau[k][order], float))
+            w.write(states, t0 * 10**9 + ns, ts.serialize_cdr(msg, JS.__msgtype__))
+            if other is not None:
+                w.write(other, t0 * 10**9 + ns, ts.serialize_cdr(msg, JS.__msgtype__))
+    return str(path)
+
+
+def test_ros2_bags_give_the_arrays_of_the_npz(tmp_path):
+    pytest.importorskip("rosbags")
+    t, q, tau = _arrays()
+    ref = read_log(_write(tmp_path / "a.npz", t, q, tau, qdot=q * 2), JOINTS)
+    for storage in ("mcap", "sqlite3"):
+        bag = _bag(tmp_path / f"bag_{storage}", t, q, tau, qdot=q * 2, storage=storage)
+        got = read_log(bag, JOINTS)
+        for x, y in ((got.q, ref.q), (got.qdot, ref.qdot), (got.tau, ref.tau)):
+            np.testing.assert_array_equal(x, y)
+        np.testing.assert_allclose(got.t, ref.t, atol=1e-9)
+    # the efforts from a command topic, each state taking the latest command before it
+    bag = _bag(tmp_path / "cmd", t, q, tau, effort_topic=True)
+    got = read_log(bag, JOINTS, effort_topic="/effort_controller/commands", torque="commanded")
+    np.testing.assert_array_equal(got.tau, ref.tau)
+    assert got.qdot is None and got.torque == "commanded"
+
+
+def test_ros2_bags_that_do_not_say_what_to_read_are_refused(tmp_path):
+    pytest.importorskip("rosbags")
+    t, q, tau = _arrays()
+    bag = _bag(tmp_path / "two", t, q, tau, extra_topic=True)
+    with pytest.raises(ValueError, match="2 sensor_msgs/msg/JointState topics; name one with --topic"):
+        read_log(bag, JOINTS)
+    assert read_log(bag, JOINTS, topic="/other/joint_states").q.shape == q.shape
+    with pytest.raises(ValueError, match="names joint 'elbow', which the arm does not have"):
+        read_log(bag, ("shoulder", "wrist"), topic="/joint_states")
+    cmd = _bag(tmp_path / "cmd", t, q, tau, effort_topic=True)
+    with pytest.raises(ValueError, match="message 1 has no efforts; name the command topic with --effort-topic"):
+        read_log(cmd, JOINTS)
+    with pytest.raises(ValueError, match="the effort topic '/nothing' must be"):
+        read_log(cmd, JOINTS, effort_topic="/nothing")
+    from tuning.identify import main
+
+    assert main([bag, "--arm", PLANAR, "--out", str(tmp_path / "out")]) == 2  # the command line: one line, no files
+    assert not (tmp_path / "out").exists()
+    (tmp_path / "broken.mcap").write_bytes(b"not a bag")
+    with pytest.raises(ValueError, match="broken.mcap: not a readable ROS 2 bag"):
+        read_log(str(tmp_path / "broken.mcap"), JOINTS)
+
+
 def _bad(kind, t, q, tau):
     t, q, tau = t.copy(), q.copy(), tau.copy()
     if kind == "repeat":
@@ -99,7 +174,7 @@ def test_logs_that_do_not_fit_the_arm_are_refused(tmp_path):
     with pytest.raises(ValueError, match="column 'shoulder.position' row 2: 'abc' is not a number"):
         read_log(str(tmp_path / "z.csv"), JOINTS)
     (tmp_path / "log.txt").write_text("t\n")
-    with pytest.raises(ValueError, match="must be .csv or .npz"):
+    with pytest.raises(ValueError, match="must be .csv, .npz or a ROS 2 bag"):
         read_log(str(tmp_path / "log.txt"), JOINTS)
 
 
@@ -278,23 +353,10 @@ def test_an_arm_simulated_by_mujoco_is_identified_from_its_log():
   </worldbody>
 </mujoco>"""
     m = mujoco.MjModel.from_xml_string(xml)
-    d = mujoco.MjData(m)
-    T, N = m.opt.timestep, 1500
-    t = np.arange(N) * T
-    amp, off, w = np.array([0.8, 1.0]), np.array([0.3, 0.2]), 2 * np.pi / 1.3
-    q_d = off + amp * np.sin(w * t[:, None] + np.array([0.0, 1.0]))
-    qd_d = amp * w * np.cos(w * t[:, None] + np.array([0.0, 1.0]))
-    d.qpos[:] = q_d[0]
-    d.qvel[:] = qd_d[0]
-    q, tau = np.zeros((N, 2)), np.zeros((N, 2))
-    for k in range(N):
-        q[k] = d.qpos
-        mujoco.mj_forward(m, d)
-        tau[k] = [400.0, 200.0] * (q_d[k] - d.qpos) + [40.0, 20.0] * (qd_d[k] - d.qvel) + d.qfrc_bias  # PD + bias
-        d.qfrc_applied[:] = tau[k]
-        mujoco.mj_step(m, d)
+    T = m.opt.timestep
+    t, q, tau, x0 = _mujoco_run(mujoco, m, 1500, period=1.3, phase=1.0)
     # jaxarm's rollout of the true arm under the same torques agrees with MuJoCo's log to rounding: one model
-    sim = ja.Simulation(REPLAY, plant=truth, x0=np.concatenate([q_d[0], qd_d[0]]), dt=T, duration=N * T,
+    sim = ja.Simulation(REPLAY, plant=truth, x0=x0, dt=T, duration=len(t) * T,
                         control_period=T, u_max=np.inf, dtype="float64")
     gap = np.max(np.abs(np.asarray(ja.rollout(sim, jnp.asarray(tau)).q) - q))
     assert gap < 1e-10, gap  # measured: 2.2e-15 rad over 1.5 s
@@ -309,3 +371,30 @@ def test_an_arm_simulated_by_mujoco_is_identified_from_its_log():
     # measured: 7 identifiable (link1.mcy, link2.mcx, link2.mcy, link2.Izz, both fv, the elbow's armature), all
     # within 0.53 standard errors of the truth
     assert np.sum(fit.identifiable) >= 7 and np.all(z[fit.identifiable] < 3), dict(zip(fit.names, z))
+    # a held-out MuJoCo run of another motion, predicted by the identified arm (only the segments' start
+    # states fitted): within 1e-3 rad RMS (measured: about 1e-4, the noise)
+    t2, q2, tau2, _ = _mujoco_run(mujoco, m, 1000, period=0.9, phase=-0.5)
+    held = Log("held out", t2, q2 + 1e-4 * rng.normal(size=q2.shape), None, tau2, JOINTS, "applied")
+    check = identify([held], fit.arm, spec=Spec(links=False, joints=()), delays=(0,), sigma_q=1e-4)
+    assert np.all(check.rms < 1e-3), check.rms
+
+
+def _mujoco_run(mujoco, m, N, period, phase):
+    """MuJoCo's arm under a PD law (plus its bias forces) tracking a sinusoid: times, positions, torques
+    (held over each step) and the start state."""
+    d = mujoco.MjData(m)
+    T = m.opt.timestep
+    t = np.arange(N) * T
+    amp, off, w = np.array([0.8, 1.0]), np.array([0.3, 0.2]), 2 * np.pi / period
+    q_d = off + amp * np.sin(w * t[:, None] + np.array([0.0, phase]))
+    qd_d = amp * w * np.cos(w * t[:, None] + np.array([0.0, phase]))
+    d.qpos[:] = q_d[0]
+    d.qvel[:] = qd_d[0]
+    q, tau = np.zeros((N, 2)), np.zeros((N, 2))
+    for k in range(N):
+        q[k] = d.qpos
+        mujoco.mj_forward(m, d)
+        tau[k] = [400.0, 200.0] * (q_d[k] - d.qpos) + [40.0, 20.0] * (qd_d[k] - d.qvel) + d.qfrc_bias
+        d.qfrc_applied[:] = tau[k]
+        mujoco.mj_step(m, d)
+    return t, q, tau, np.concatenate([q_d[0], qd_d[0]])

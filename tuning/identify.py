@@ -1,8 +1,9 @@
 """python -m tuning.identify: fit the arm's model to logs of its runs, for the tuner to tune on.
 
 Reads every LOG (CSV or .npz: t, <joint>.position, <joint>.effort, optionally <joint>.velocity;
-joint names as the arm's), fits the arm's link masses, first moments and inertias (physically
-consistent), viscous and Coulomb friction and armature per joint, and the measurement delay
+joint names as the arm's; or a ROS 2 bag, .mcap, .db3 or its folder, with the rosbags extra: a
+sensor_msgs/JointState topic, efforts from it or from --effort-topic), fits the arm's link
+masses, first moments and inertias (physically consistent), viscous and Coulomb friction and armature per joint, and the measurement delay
 (a whole number of samples), by multiple shooting through the rollout (jaxarm.identify), and
 writes to --out:
 
@@ -46,13 +47,18 @@ def _ints(text):
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description=__doc__.split("\n\n", 1)[1].strip(),
                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("logs", nargs="+", metavar="LOG", help="logs of runs on the arm (.csv or .npz)")
+    p.add_argument("logs", nargs="+", metavar="LOG", help="logs of runs on the arm (.csv, .npz, or a ROS 2 bag)")
     p.add_argument("--arm", required=True, help="the nominal arm: puma560, panda or a URDF file")
     p.add_argument("--tip", default="", help="URDF arm: the link that ends the chain")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--torque", choices=("applied", "commanded"), default="applied",
                    help="the logged torque: applied (measured, or commanded after the drive's limit) or commanded "
                         "(before it: the arm's limit is applied) (default applied)")
+    p.add_argument("--topic", default=None,
+                   help="ROS 2 bags: the sensor_msgs/JointState topic (needed where a bag has several)")
+    p.add_argument("--effort-topic", default=None,
+                   help="ROS 2 bags: the efforts' topic, a JointState or a std_msgs/Float64MultiArray of commands in "
+                        "the arm's joint order (default: the JointState topic's own efforts)")
     p.add_argument("--delays", type=_ints, default=[0, 1, 2, 3],
                    help="candidate measurement delays, samples (default 0,1,2,3)")
     p.add_argument("--segment", type=float, default=0.25, help="multiple-shooting segment length, s (default 0.25)")
@@ -136,7 +142,8 @@ def main(argv=None) -> int:
         names = joint_names(nominal)
         limits = arms.defaults(args.arm, args.tip)["u_max"]
         revolute = [j == "revolute" for j in nominal.joints]
-        logs = [read_log(p, names, torque=args.torque, u_max=limits, revolute=revolute) for p in args.logs]
+        logs = [read_log(p, names, torque=args.torque, u_max=limits, revolute=revolute, topic=args.topic,
+                         effort_topic=args.effort_topic) for p in args.logs]
         io.prepare_folder(args.out)
     except ValueError as exc:
         sys.stderr.write(f"{PROG}: error: {exc}\n")

@@ -5,7 +5,13 @@ A log has named columns: ``t`` (s), and per joint ``<joint>.position`` (rad or m
 arm's (:func:`jaxarm.plants.joint_names`: a URDF's own, else joint1 .. jointn).  The torque
 channel is declared: ``"applied"`` (measured, or commanded after the drive's saturation: what
 the arm felt) or ``"commanded"`` (before saturation: the limit is applied to it when the arm is
-simulated).  Formats: CSV with a header row, and ``.npz`` with one array per column.
+simulated).  Formats: CSV with a header row, ``.npz`` with one array per column, and ROS 2 bags
+(a ``.mcap`` or ``.db3`` file, or the bag's folder) through the optional ``rosbags`` package
+(``pip install -e ".[ros]"``): a ``sensor_msgs/msg/JointState`` topic gives the time stamps, the
+positions, the velocities and, unless an effort topic is named, the efforts; an effort topic is
+another JointState topic or a ``std_msgs/msg/Float64MultiArray`` of commands in the arm's joint
+order (a ros2_control forward command controller's), each sample taking the latest command at or
+before its time stamp.
 
 Every log is read whole and checked before anything is fitted; a bad one gets a one-line
 ValueError naming the file, the column and the row (1 = the first data row): time stamps that
@@ -50,7 +56,126 @@ class Log(NamedTuple):
         return self.t.shape[0]
 
 
-def _columns(path: str) -> dict:
+BAG_EXTENSIONS = (".mcap", ".db3")
+JOINT_STATE = "sensor_msgs/msg/JointState"
+COMMANDS = "std_msgs/msg/Float64MultiArray"
+
+
+def _is_bag(path: str) -> bool:
+    return (os.path.splitext(path)[1].lower() in BAG_EXTENSIONS
+            or os.path.isfile(os.path.join(path, "metadata.yaml")))
+
+
+def _bag_columns(path: str, joints: Sequence[str], topic: Optional[str], effort_topic: Optional[str]) -> dict:
+    """Columns t, <joint>.position/.velocity/.effort of a ROS 2 bag (see the module docstring)."""
+    try:
+        from pathlib import Path
+
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+    except ImportError:
+        raise ValueError(f"{path}: reading ROS 2 bags needs the rosbags package (pip install -e \".[ros]\")") from None
+    try:
+        reader = AnyReader([Path(path)], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+        reader.open()
+    except Exception as exc:  # rosbags raises its own error types for unreadable bags
+        raise ValueError(f"{path}: not a readable ROS 2 bag ({exc})") from None
+    try:
+        states = [c for c in reader.connections if c.msgtype == JOINT_STATE]
+        if topic is not None:
+            states = [c for c in states if c.topic == topic]
+        topics = sorted({c.topic for c in states})
+        if len(topics) != 1:
+            found = sorted({f"{c.topic} ({c.msgtype})" for c in reader.connections})
+            what = f"no {JOINT_STATE} topic {topic!r}" if topic else (
+                f"{len(topics)} {JOINT_STATE} topics; name one with --topic" if topics else f"no {JOINT_STATE} topic")
+            raise ValueError(f"{path}: {what} (topics: {found})")
+        efforts = None
+        if effort_topic is not None:
+            efforts = [c for c in reader.connections if c.topic == effort_topic]
+            if not efforts or efforts[0].msgtype not in (JOINT_STATE, COMMANDS):
+                raise ValueError(f"{path}: the effort topic {effort_topic!r} must be a {JOINT_STATE} or a "
+                                 f"{COMMANDS} topic (topics: {sorted({c.topic for c in reader.connections})})")
+        n = len(joints)
+        t, received, q, v, e, have_v = [], [], [], [], [], True
+        for k, (conn, stamp, raw) in enumerate(reader.messages(connections=states)):
+            msg = reader.deserialize(raw, conn.msgtype)
+            where = {name: i for i, name in enumerate(msg.name)}
+            unknown = [name for name in msg.name if name not in joints]
+            if unknown:
+                raise ValueError(f"{path}: topic {topics[0]!r} message {k + 1} names joint {unknown[0]!r}, which the "
+                                 f"arm does not have (its joints: {list(joints)})")
+            missing = [j for j in joints if j not in where]
+            if missing:
+                raise ValueError(f"{path}: topic {topics[0]!r} message {k + 1} has no joint(s) {missing}")
+            order = [where[j] for j in joints]
+            t.append(_stamp(msg, stamp))
+            received.append(stamp)
+            q.append(np.asarray(msg.position, float)[order])
+            have_v = have_v and len(msg.velocity) == len(msg.name)
+            v.append(np.asarray(msg.velocity, float)[order] if have_v else np.zeros(n))
+            if efforts is None:
+                if len(msg.effort) != len(msg.name):
+                    raise ValueError(f"{path}: topic {topics[0]!r} message {k + 1} has no efforts; name the command "
+                                     "topic with --effort-topic")
+                e.append(np.asarray(msg.effort, float)[order])
+        if not t:
+            raise ValueError(f"{path}: topic {topics[0]!r} has no messages")
+        ns = np.asarray(t, np.int64)
+        if efforts is not None:
+            e = _held_commands(path, reader, efforts[0], joints, ns, np.asarray(received, np.int64))
+        cols = {"t": (ns - ns[0]) * 1e-9}  # integer nanoseconds first: a float of epoch seconds keeps only 0.2 us
+        for j, name in enumerate(joints):
+            cols[f"{name}.position"] = np.asarray(q)[:, j]
+            if have_v:
+                cols[f"{name}.velocity"] = np.asarray(v)[:, j]
+            cols[f"{name}.effort"] = np.asarray(e)[:, j]
+        return cols
+    finally:
+        reader.close()
+
+
+def _stamp(msg, received: int) -> int:
+    """A message's time, integer nanoseconds: its header's stamp, else the bag's receive time."""
+    ns = int(msg.header.stamp.sec) * 10**9 + int(msg.header.stamp.nanosec)
+    return ns if ns > 0 else int(received)
+
+
+def _held_commands(path, reader, conn, joints, stamped, received) -> np.ndarray:
+    """The latest command at or before each joint state (integer ns): by the header stamps for a JointState
+    effort topic, by the bag's receive times for a Float64MultiArray (it has no header)."""
+    n = len(joints)
+    times, values = [], []
+    for k, (c, stamp, raw) in enumerate(reader.messages(connections=[conn])):
+        msg = reader.deserialize(raw, c.msgtype)
+        if c.msgtype == COMMANDS:
+            data = np.asarray(msg.data, float)
+            if data.shape != (n,):
+                raise ValueError(f"{path}: topic {conn.topic!r} message {k + 1} holds {data.size} commands, the arm "
+                                 f"has {n} joints")
+            times.append(stamp)
+        else:
+            where = {name: i for i, name in enumerate(msg.name)}
+            if any(j not in where for j in joints) or len(msg.effort) != len(msg.name):
+                raise ValueError(f"{path}: topic {conn.topic!r} message {k + 1} lacks the efforts of {list(joints)}")
+            data = np.asarray(msg.effort, float)[[where[j] for j in joints]]
+            times.append(_stamp(msg, stamp))
+        values.append(data)
+    if not times:
+        raise ValueError(f"{path}: topic {conn.topic!r} has no messages")
+    t = received if conn.msgtype == COMMANDS else stamped
+    k = np.searchsorted(np.asarray(times, np.int64), t, side="right") - 1
+    if k[0] < 0:
+        raise ValueError(f"{path}: topic {conn.topic!r}: no command at or before the first joint state; trim the "
+                         "log's start")
+    return np.asarray(values)[k]
+
+
+def _columns(path: str, joints=(), topic=None, effort_topic=None) -> dict:
+    if _is_bag(path):
+        if not os.path.exists(path):
+            raise ValueError(f"{path}: no such bag")
+        return _bag_columns(path, joints, topic, effort_topic)
     ext = os.path.splitext(path)[1].lower()
     if not os.path.isfile(path):
         raise ValueError(f"{path}: no such log file")
@@ -70,7 +195,8 @@ def _columns(path: str) -> dict:
             raise ValueError(f"{path}: the columns differ in length ({sorted(lengths)})")
         return {k: v.astype(float) for k, v in cols.items()}
     if ext != ".csv":
-        raise ValueError(f"{path}: a log must be .csv or .npz (got {ext or 'no extension'!r})")
+        raise ValueError(f"{path}: a log must be .csv, .npz or a ROS 2 bag (.mcap, .db3 or its folder) (got "
+                         f"{ext or 'no extension'!r})")
     try:
         with open(path, newline="") as f:
             rows = list(csv.reader(f))
@@ -95,16 +221,19 @@ def _columns(path: str) -> dict:
 
 
 def read_log(path: str, joints: Sequence[str], *, torque: str = "applied", u_max=None,
-             revolute: Optional[Sequence[bool]] = None) -> Log:
+             revolute: Optional[Sequence[bool]] = None, topic: Optional[str] = None,
+             effort_topic: Optional[str] = None) -> Log:
     """Read and check the log at ``path`` for an arm with ``joints`` (names, in order).
 
+    ``topic``, ``effort_topic``: for a ROS 2 bag, the JointState topic (needed only where the bag has
+    several) and the topic of the efforts (default: the JointState's own).
     ``u_max``: the arm's torque limits (per joint; inf or None: unknown), against which torques are
     checked for plausibility; ``revolute``: which joints are revolute (their positions are checked to be
     radians; default all)."""
     if torque not in TORQUE_CHANNELS:
         raise ValueError(f"torque must be one of {list(TORQUE_CHANNELS)} (got {torque!r})")
-    cols = _columns(path)
     joints = tuple(joints)
+    cols = _columns(path, joints, topic, effort_topic)
     n = len(joints)
     tcol = "t" if "t" in cols else "time" if "time" in cols else None
     if tcol is None:
