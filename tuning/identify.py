@@ -3,9 +3,9 @@
 Reads every LOG (CSV or .npz: t, <joint>.position, <joint>.effort, optionally <joint>.velocity;
 joint names as the arm's; or a ROS 2 bag, .mcap, .db3 or its folder, with the rosbags extra: a
 sensor_msgs/JointState topic, efforts from it or from --effort-topic), fits the arm's link
-masses, first moments and inertias (physically consistent), viscous and Coulomb friction and armature per joint, and the measurement delay
-(a whole number of samples), by multiple shooting through the rollout (jaxarm.identify), and
-writes to --out:
+masses, first moments and inertias (physically consistent), viscous and Coulomb friction and
+armature per joint, and the measurement delay (a whole number of samples), by multiple shooting
+through the rollout (jaxarm.identify), and writes to --out:
 
   identified.json  estimates with standard errors, which the data determine, residuals, delay
   identified.urdf  the identified arm
