@@ -398,3 +398,41 @@ def _mujoco_run(mujoco, m, N, period, phase):
         d.qfrc_applied[:] = tau[k]
         mujoco.mj_step(m, d)
     return t, q, tau, np.concatenate([q_d[0], qd_d[0]])
+
+
+@pytest.mark.slow
+def test_the_designed_excitation_keeps_every_limit_and_starts_at_rest(tmp_path, capsys):
+    """--design on the planar URDF: its elbow has <limit lower=-3 upper=3 velocity=5 effort=50>, its
+    continuous shoulder none, so it gets home +- --q-range and --qd-max (here tight: 0.3 rad/s)."""
+    from tuning.identify import main
+
+    out = tmp_path / "ex"
+    assert main(["--design", "--arm", PLANAR, "--out", str(out), "--period", "2", "--harmonics", "3",
+                 "--design-steps", "60", "--cycles", "2", "--rate", "500", "--q-range", "0.5", "--qd-max", "0.3"]) == 0
+    r = json.load(open(out / "excitation.json"))
+    lines = (out / "excitation.csv").read_text().splitlines()
+    data = np.array([[float(x) for x in ln.split(",")] for ln in lines[1:]])
+    cols = dict(zip(lines[0].split(","), data.T))
+    t = cols["t"]
+    assert len(t) == 2000 and t[1] == pytest.approx(2e-3)
+    lower, upper = [-0.5, -3.0], [0.5, 3.0]
+    speed, effort = [0.3, 5.0], [np.inf, 50.0]
+    for j, name in enumerate(JOINTS):
+        q, qd, qdd, tau = (cols[f"{name}.{k}"] for k in ("position", "velocity", "acceleration", "effort"))
+        assert np.all(q > lower[j]) and np.all(q < upper[j]), name
+        assert np.max(np.abs(qd)) <= speed[j] and np.max(np.abs(tau)) <= effort[j], name
+        assert q[0] == 0.0 and abs(qd[0]) < 1e-12 and abs(qdd[0]) < 1e-9  # from rest at home
+        np.testing.assert_allclose(q[:1000], q[1000:], atol=1e-12)  # periodic
+        # the series' derivatives are the positions' (central differences, O(dt^2))
+        np.testing.assert_allclose(np.gradient(q, t)[1:-1], qd[1:-1], atol=2e-4 * max(1.0, np.max(np.abs(qd))))
+        np.testing.assert_allclose(np.gradient(qd, t)[1:-1], qdd[1:-1], atol=1e-3 * max(1.0, np.max(np.abs(qdd))))
+    assert r["limits"]["velocity"] == speed and r["limits"]["from_the_arm"]["velocity"] == [False, True]
+    assert r["determined_combinations"] == 9 and r["condition_number"] < r["condition_number_initial"]
+    assert 0 < r["scaled_to_keep_limits"] <= 1
+    assert "every limit kept" in capsys.readouterr().out
+    # bad input: one line, nothing written
+    for argv, needle in ((["--design", "x.csv"], "reads no LOG"), (["--design", "--harmonics", "1"], "harmonics"),
+                         (["--design", "--period", "0"], "period must be in (0, inf) s")):
+        bad = tmp_path / "bad"
+        assert main(argv + ["--arm", PLANAR, "--out", str(bad)]) == 2
+        assert needle in capsys.readouterr().err and not bad.exists()

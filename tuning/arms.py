@@ -36,6 +36,11 @@ HOME = {
 # Published joint torque limits (N m): Franka Emika, "Robot and interface specifications" (tau_max).
 # Corke & Armstrong-Helouvry's PUMA table gives none: its runs are unlimited unless u_max is set.
 EFFORT = {"panda": (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)}
+# Published joint position (rad) and speed (rad/s) limits: Franka Emika, "Robot and interface specifications"
+# (q_min, q_max, qdot_max).  The PUMA table gives none.
+POSITION = {"panda": ((-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973),
+                      (2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973))}
+SPEED = {"panda": (2.1750, 2.1750, 2.1750, 2.1750, 2.6100, 2.6100, 2.6100)}
 
 # keys whose defaults depend on the arm
 ARM_KEYS = ("amplitude", "phase", "offset", "target", "x0", "u_max", "tau_d", "fv")
@@ -182,6 +187,23 @@ def defaults(arm: str, tip: str = "") -> dict:
         "tau_d": [0.0],
         "fv": [],  # the model's own friction
     }
+
+
+def joint_limits(arm: str, tip: str = "") -> dict:
+    """Per joint: ``lower``, ``upper`` (rad), ``velocity`` (rad/s), ``effort`` (N m) of ``arm``: a URDF's
+    <limit> elements, a bundled arm's published limits; -inf/inf where none is known."""
+    import numpy as np
+
+    if is_urdf(arm):
+        from jaxarm.plants import urdf_joint_limits
+
+        return urdf_joint_limits(arm, tip=tip or None)
+    n = n_joints(arm, tip)
+    inf = np.full(n, np.inf)
+    lower, upper = (np.asarray(v, float) for v in POSITION[arm]) if arm in POSITION else (-inf, inf)
+    effort = ARMS[arm].effort if arm in ARMS else None
+    return {"lower": lower, "upper": upper, "velocity": np.asarray(SPEED.get(arm, inf), float),
+            "effort": np.asarray(effort, float) if effort else inf}
 
 
 def scaled(arm, mass_scale: float):

@@ -15,6 +15,16 @@ through the rollout (jaxarm.identify), and writes to --out:
   fit.png          measured against predicted positions
 
 Nothing is written until every log has been read whole and checked.
+
+With --design (and no LOG) it writes instead an excitation trajectory to run on the arm and log:
+a finite Fourier series per joint from rest at the arm's home pose, keeping its position, speed and
+torque limits (a URDF's <limit> elements, a bundled arm's published ones; where a joint has none,
+home +- --q-range and --qd-max) and minimising the identification regressor's condition number:
+
+  excitation.csv   t, <joint>.position, .velocity, .acceleration and .effort (the nominal arm's
+                   torque: a feed-forward, and the check of the limit), --cycles periods at --rate
+  excitation.json  the series' coefficients, the limits kept, the condition number before and after
+  excitation.png   the motion and its torques against the limits
 """
 
 from __future__ import annotations
@@ -26,6 +36,7 @@ import sys
 
 PROG = "python -m tuning.identify"
 OUTPUTS = {"result": "identified.json", "urdf": "identified.urdf", "config": "config.toml", "plot": "fit.png"}
+DESIGN_OUTPUTS = {"csv": "excitation.csv", "result": "excitation.json", "plot": "excitation.png"}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -47,7 +58,7 @@ def _ints(text):
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description=__doc__.split("\n\n", 1)[1].strip(),
                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("logs", nargs="+", metavar="LOG", help="logs of runs on the arm (.csv, .npz, or a ROS 2 bag)")
+    p.add_argument("logs", nargs="*", metavar="LOG", help="logs of runs on the arm (.csv, .npz, or a ROS 2 bag)")
     p.add_argument("--arm", required=True, help="the nominal arm: puma560, panda or a URDF file")
     p.add_argument("--tip", default="", help="URDF arm: the link that ends the chain")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -67,7 +78,123 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=int, default=200,
                    help="Levenberg-Marquardt iterations per delay, at most (default 200)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    d = p.add_argument_group("excitation design (--design)")
+    d.add_argument("--design", action="store_true", help="write an excitation trajectory instead of fitting logs")
+    d.add_argument("--period", type=float, default=10.0, help="the series' period, s (default 10)")
+    d.add_argument("--harmonics", type=int, default=5, help="harmonics per joint (default 5)")
+    d.add_argument("--cycles", type=int, default=2, help="periods written (default 2)")
+    d.add_argument("--rate", type=float, default=1000.0, help="samples per second written, Hz (default 1000)")
+    d.add_argument("--q-range", type=float, default=1.0,
+                   help="joints without position limits stay within home +- this, rad (default 1)")
+    d.add_argument("--qd-max", type=float, default=1.0,
+                   help="joints without a speed limit stay below this, rad/s (default 1)")
+    d.add_argument("--design-steps", type=int, default=400, help="optimiser steps (default 400)")
+    d.add_argument("--seed", type=int, default=0, help="the random series the design starts from (default 0)")
     return p
+
+
+def _design(args) -> int:
+    """--design: the excitation trajectory (see the module docstring)."""
+    from tuning import arms, io
+
+    checks = [("period", args.period, 0, math.inf, "s"), ("rate", args.rate, 0, math.inf, "Hz"),
+              ("q-range", args.q_range, 0, math.inf, "rad"), ("qd-max", args.qd_max, 0, math.inf, "rad/s")]
+    for name, v, lo, hi, unit in checks:
+        if not lo < v < hi:
+            raise ValueError(f"{name} must be in (0, inf) {unit} (got {v})")
+    for name, v, lo, hi in (("harmonics", args.harmonics, 2, 50), ("cycles", args.cycles, 1, 1000),
+                            ("design-steps", args.design_steps, 1, 100000)):
+        if not lo <= v <= hi:
+            raise ValueError(f"{name} must be in [{lo}, {hi}] (got {v})")
+    if args.logs:
+        raise ValueError("--design writes an excitation and reads no LOG; give one or the other")
+    arms.check_name(args.arm)
+    if arms.closed_form(args.arm):
+        raise ValueError(f"arm: the design needs a serial-chain model (a URDF file or a registered model); "
+                         f"{args.arm!r} is a closed form")
+    import numpy as np
+
+    nominal = arms.load(args.arm, args.tip)
+    home = np.broadcast_to(np.asarray(arms.defaults(args.arm, args.tip)["offset"], float), (nominal.n_joints,))
+    lim = arms.joint_limits(args.arm, args.tip)
+    given = {k: np.isfinite(v) for k, v in lim.items()}
+    lower = np.where(given["lower"], lim["lower"], home - args.q_range)
+    upper = np.where(given["upper"], lim["upper"], home + args.q_range)
+    speed = np.where(given["velocity"], lim["velocity"], args.qd_max)
+    io.prepare_folder(args.out)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    from jaxarm import cache
+    from jaxarm.identify.excite import Limits, design, series
+    from jaxarm.plants import joint_names
+
+    cache.enable()
+    d = design(nominal, Limits(lower, upper, speed, lim["effort"]), home, period=args.period,
+               harmonics=args.harmonics, steps=args.design_steps, seed=args.seed)
+    t = np.arange(int(round(args.cycles * args.period * args.rate))) / args.rate
+    q, qd, qdd = (np.asarray(x) for x in series(jnp.asarray(d.a), jnp.asarray(d.b), jnp.asarray(d.q0), d.period,
+                                                 jnp.asarray(t)))
+    tau = np.asarray(jax.vmap(nominal.inverse_dynamics)(jnp.asarray(q), jnp.asarray(qd), jnp.asarray(qdd)))
+    names = joint_names(nominal)
+    cols = ["t"] + [f"{j}.{k}" for j in names for k in ("position", "velocity", "acceleration", "effort")]
+    rows = [",".join(cols)]
+    for k in range(len(t)):
+        vals = [t[k]] + [x for j in range(len(names)) for x in (q[k, j], qd[k, j], qdd[k, j], tau[k, j])]
+        rows.append(",".join(repr(float(v)) for v in vals))
+    path = {k: os.path.join(args.out, v) for k, v in DESIGN_OUTPUTS.items()}
+    inf = lambda v: [float(x) if np.isfinite(x) else None for x in v]  # noqa: E731  (JSON has no inf)
+    result = {
+        "arm": args.arm, "joints": list(names), "period_s": d.period, "harmonics": args.harmonics,
+        "start_pose": d.q0.tolist(), "coefficients": {"a": d.a.tolist(), "b": d.b.tolist()},
+        "series": "q_j(t) = q0_j + sum_l a_jl/(w l) sin(w l t) - b_jl/(w l) (cos(w l t) - 1), w = 2 pi/period",
+        "condition_number": d.condition, "condition_number_initial": d.condition_initial,
+        "determined_combinations": d.rank, "scaled_to_keep_limits": d.scale,
+        "limits": {"lower": lower.tolist(), "upper": upper.tolist(), "velocity": speed.tolist(),
+                   "effort": inf(lim["effort"]),
+                   "from_the_arm": {k: v.tolist() for k, v in given.items()}},
+        "peak": d.peak, "files": dict(DESIGN_OUTPUTS),
+    }
+    io.write_text(path["csv"], "\n".join(rows) + "\n")
+    _design_plot(t, q, qd, tau, lower, upper, speed, lim["effort"], names, path["plot"])
+    io.write_json(path["result"], result)
+    print(f"excitation of {len(names)} joints over {d.period:g} s: regressor condition number "
+          f"{d.condition_initial:.3g} -> {d.condition:.3g} ({d.rank} combinations); every limit kept")
+    print(f"wrote {', '.join(path.values())}")
+    return 0
+
+
+def _design_plot(t, q, qd, tau, lower, upper, speed, effort, names, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from tuning import io
+
+    n = len(names)
+    fig, axes = plt.subplots(n, 3, figsize=(12, 1.7 * n + 1), sharex=True, squeeze=False)
+    for j in range(n):
+        for c, (y, lo, hi, label) in enumerate(((q[:, j], lower[j], upper[j], "q (rad)"),
+                                                (qd[:, j], -speed[j], speed[j], "q' (rad/s)"),
+                                                (tau[:, j], -effort[j], effort[j], "tau (N m)"))):
+            ax = axes[j, c]
+            ax.plot(t, y, lw=1.0)
+            for v in (lo, hi):
+                if np.isfinite(v):
+                    ax.axhline(v, color="r", lw=0.8, ls="--")
+            ax.set_ylabel(f"{names[j]} {label}", fontsize=8)
+    for c in range(3):
+        axes[-1, c].set_xlabel("t (s)")
+    axes[0, 0].set_title("position and its limits (dashed)", fontsize=9)
+    axes[0, 1].set_title("speed", fontsize=9)
+    axes[0, 2].set_title("nominal torque", fontsize=9)
+    fig.tight_layout()
+    io.write_figure(fig, path)
+    plt.close(fig)
 
 
 def _scenarios(fit, names) -> list:
@@ -121,7 +248,15 @@ def _plot(fit, path):
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    if args.design:
+        try:
+            return _design(args)
+        except ValueError as exc:
+            sys.stderr.write(f"{PROG}: error: {exc}\n")
+            return 2
     try:
+        if not args.logs:
+            raise ValueError("give at least one LOG (or --design for an excitation trajectory)")
         if not 0 < args.segment < math.inf:
             raise ValueError(f"segment must be in (0, inf) s (got {args.segment})")
         if args.noise is not None and not 0 < args.noise < math.inf:

@@ -246,6 +246,28 @@ def urdf_effort_limits(source: str, *, tip: Optional[str] = None):
     return out
 
 
+def urdf_joint_limits(source: str, *, tip: Optional[str] = None) -> dict:
+    """The ``<limit lower upper velocity effort>`` of each moving joint of the chain :func:`from_urdf` builds,
+    in joint order: arrays (n,) ``lower``, ``upper`` (rad or m; -inf, inf for a continuous joint or where
+    none is given), ``velocity`` and ``effort`` (inf where none, or a non-positive one, is given)."""
+    joints, _ = _parse_urdf(source, tip=tip)
+    out = {k: [] for k in ("lower", "upper", "velocity", "effort")}
+    for j in joints:
+        lim = j.find("limit")
+        where = f"joint {j.get('name')!r} limit"
+        bounded = lim is not None and j.get("type") != "continuous" and "lower" in lim.attrib and "upper" in lim.attrib
+        lo = _floats(lim, "lower", [0.0], where)[0] if bounded else -np.inf
+        hi = _floats(lim, "upper", [0.0], where)[0] if bounded else np.inf
+        if bounded and not lo < hi:
+            raise ValueError(f"{where}: lower {lo:g} must be below upper {hi:g}")
+        out["lower"].append(lo)
+        out["upper"].append(hi)
+        for k in ("velocity", "effort"):
+            v = _floats(lim, k, [0.0], where)[0] if lim is not None and k in lim.attrib else 0.0
+            out[k].append(float(v) if v > 0 else np.inf)
+    return {k: np.asarray(v, float) for k, v in out.items()}
+
+
 def to_urdf(arm: SerialArm, name: Optional[str] = None) -> str:
     """The arm as URDF text (base link, one link per joint, a fixed tool link); viscous friction as damping.
 
