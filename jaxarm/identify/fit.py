@@ -228,8 +228,9 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
              prior: float = 1.0, iterations: int = 200, rank_rtol: float = 1e-7, log=None) -> Fit:
     """Fit ``nominal``'s parameters (``spec``) to ``logs``; see the module docstring.
 
-    ``u_max``: the drive's limit, applied to "commanded" torques; ``sigma_q``: the position noise (rad; default
-    estimated from the residuals of the nominal fit's first pass); ``prior``: weight of the pull toward the
+    ``u_max``: the drive's limit, applied to "commanded" torques; ``sigma_q``: the position noise, the unit of
+    the residuals (rad; default 1e-3; the standard errors are rescaled by the residual variance, but it sets
+    the prior's weight against the data); ``prior``: weight of the pull toward the
     nominal parameters, per unit of their scale."""
     if not logs:
         raise ValueError("logs: give at least one log")
