@@ -323,7 +323,8 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log)
         return J
 
     z, cost, it2 = _lm(res, jac, np.concatenate([theta, x]), iterations, log, tol=1e-3)
-    return np.concatenate([np.asarray(_linear_of(jnp.asarray(z[:P]), lay)), z[P:]]), cost, it + it2, seg, res_pi, jac_pi
+    z_pi = np.concatenate([np.asarray(_linear_of(jnp.asarray(z[:P]), lay)), z[P:]])
+    return z_pi, cost, it + it2, seg, res_pi, jac_pi
 
 
 def _scales(arm: SerialArm, lay: Layout, pi_nom) -> np.ndarray:

@@ -6,17 +6,18 @@ physically consistent exactly when the pseudo-inertia
 
     J = [[Sigma, m c], [m c^T, m]],  Sigma = tr(I_o)/2 * 1 - I_o
 
-is positive definite, so the fit works on the log-Cholesky factor of J (J = L L^T, L lower
-triangular with a positive diagonal: log of the diagonal and the six entries below it), which
-every real vector maps to a consistent link.  Per joint, viscous friction fv, Coulomb friction fc
-and armature (reflected motor inertia) enter linearly too; they are fitted as their square roots
-there (the value is the coordinate squared), so they stay non-negative and can reach zero.
+is positive definite.  Per joint, viscous friction fv, Coulomb friction fc and armature
+(reflected motor inertia) enter linearly too, and must not be negative.
 
-A layout's ``coordinates`` say which of two parameterisations theta is: ``"log_cholesky"`` (the
-above), or ``"linear"`` (theta is pi itself).  In linear coordinates the directions the data cannot
-see are exactly flat and Gauss-Newton converges in a few steps, but nothing keeps the estimate
-consistent (:func:`consistent` checks it); the log-Cholesky map bends those flat directions into
-curved valleys, along which Gauss-Newton crawls.
+A layout's ``coordinates`` say which of two parameterisations theta is.  ``"linear"``: theta is pi
+itself; the directions the data cannot see are exactly flat there and Gauss-Newton converges in a
+few steps, but nothing keeps the estimate physical (:func:`consistent` checks it).
+``"log_cholesky"``: per link the log-Cholesky factor of J (J = L L^T, L lower triangular with a
+positive diagonal: log of the diagonal and the six entries below it), per joint parameter its
+square root (the value is the coordinate squared), so every real vector is a physical arm; that
+map bends the flat directions into curved valleys, along which Gauss-Newton crawls.  The fit
+(:mod:`jaxarm.identify.fit`) uses the first, :func:`nearest_consistent` between them, and the
+second to finish.
 """
 
 from __future__ import annotations
