@@ -14,6 +14,7 @@ from experiments import (
     theorem_3_4_2,
     time_to_result,
     tuning_baselines,
+    worked_example,
 )
 
 
@@ -136,3 +137,20 @@ def test_time_to_result(tmp_path):
     assert warm["compilations"]["compiled"] <= 2 < cold["compilations"]["compiled"]
     assert warm["tuned_gains"] == cold["tuned_gains"]
     assert "same tuned gains: True" in (tmp_path / "table.md").read_text()
+
+
+@pytest.mark.slow
+def test_worked_example(tmp_path):
+    """Design, a MuJoCo log, identification, tuning on the identified and the nominal model, export, and the
+    exported actuators back on the MuJoCo arm, at a small size."""
+    pytest.importorskip("mujoco")
+    files = run(worked_example, tmp_path)
+    assert {"results.json", "table.md", "tracking.png", "excitation_log.csv", "actuators_identified.xml"} <= files
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert res["delay_found"] == res["delay_true"] == 1
+    assert len(res["parameters"]) >= 7 and all(abs(p["error_in_stderr"]) < 4 for p in res["parameters"])
+    assert max(res["held_out_prediction_rms_rad"]) < 1e-3
+    ident, nom = res["tuned"]["identified"], res["tuned"]["nominal"]
+    # the identified model predicts what its gains do on the robot; the nominal one much less well (measured
+    # at this size: 1.8e-4 against 2.6e-3 rad at most)
+    assert ident["gap_max"] < 5e-4 and ident["gap_max"] < nom["gap_max"] / 3

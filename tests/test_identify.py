@@ -273,6 +273,9 @@ def test_the_delay_is_found_and_the_command_line_feeds_the_tuner(tmp_path):
     assert abs(by["shoulder.fv"]["estimate"] - 0.4) < 3 * by["shoulder.fv"]["stderr"]
     cfg = TuneConfig.from_toml(str(out / "config.toml")).validate()
     assert cfg.delay == 1 and cfg.arm == os.path.abspath(out / "identified.urdf")
+    from tuning import arms
+
+    assert cfg.u_max == arms.defaults(PLANAR)["u_max"]  # the nominal's limits, not the URDF writer's 1e6
     assert cfg.fc == pytest.approx([0.3, 0.2], abs=0.05) and [s["name"] for s in cfg.scenarios][0] == "identified"
     arm = build_plant(cfg)
     assert arm.joint_names == JOINTS and abs(by["elbow.armature"]["estimate"] - 0.02) < 3 * by["elbow.armature"][

@@ -208,14 +208,16 @@ def _scenarios(fit, names) -> list:
     return items
 
 
-def _config(fit, urdf_path, names) -> str:
+def _config(fit, urdf_path, names, u_max) -> str:
+    """The tuner's configuration of the identified arm; ``u_max``: the nominal arm's torque limits (a URDF
+    written by to_urdf holds no real ones), kept."""
     from tuning.config import TuneConfig, to_toml
 
     joint = {n: (float(e)) for n, e in zip(fit.names, fit.estimate)}
     fc = [max(0.0, joint.get(f"{j}.fc", 0.0)) for j in names]
     armature = [max(0.0, joint.get(f"{j}.armature", 0.0)) for j in names]
     cfg = TuneConfig(arm=urdf_path, fc=fc, armature=armature, delay=fit.delay, control_period=fit.T, dt=fit.T,
-                     scenarios=_scenarios(fit, names))
+                     u_max=[float(u) for u in u_max], scenarios=_scenarios(fit, names))
     cfg.validate()
     return ("# the identified arm (python -m tuning.identify); tune on it with\n"
             "# python -m tuning.optimize --config THIS_FILE --out DIR\n" + to_toml(cfg))
@@ -311,7 +313,7 @@ def main(argv=None) -> int:
         "files": dict(OUTPUTS),
     }
     io.write_text(path["urdf"], to_urdf(arm, name="identified"))
-    io.write_text(path["config"], _config(fit, urdf_abs, names))
+    io.write_text(path["config"], _config(fit, urdf_abs, names, limits))
     _plot(fit, path["plot"])
     io.write_json(path["result"], result)
     ident = [n for n, ok in zip(fit.names, fit.identifiable) if ok]

@@ -1,0 +1,13 @@
+<?xml version="1.0"?>
+<!--
+jaxarm export of result.json: law mujoco_position, control period 1 ms
+format mujoco: exactly the tuned law
+-->
+<!-- include it in the arm's model (<include file=...>): timestep is the control period, at which MuJoCo evaluates the actuators -->
+<mujoco model="jaxarm gains">
+  <option timestep="0.0010000000000000009"/>
+  <actuator>
+    <position name="shoulder" joint="shoulder" kp="22953.992715231187" kv="96.20974046207478" forcelimited="false"/>
+    <position name="elbow" joint="elbow" kp="10456.107072698556" kv="34.74687761561983" forcelimited="false"/>
+  </actuator>
+</mujoco>
