@@ -329,7 +329,8 @@ def test_the_nearest_physical_arm_solves_its_convex_problem():
 @pytest.mark.slow
 def test_an_arm_simulated_by_mujoco_is_identified_from_its_log():
     """The log comes from another simulator: MuJoCo (RK4 at the log's period, the torque held over each
-    sample) runs the true planar arm, built from the URDF's frames, under a PD law computed in Python on its
+    sample) runs the true planar arm, built from the URDF's frames (experiments.worked_example's MJCF), under a
+    PD law computed in Python on its
     own state.  jaxarm then fits viscous friction, armature and every inertial parameter to that log.
     (MuJoCo's frictionloss is a constraint, not the smoothed Coulomb term, so the true arm has none.)"""
     mujoco = pytest.importorskip("mujoco")
@@ -337,27 +338,15 @@ def test_an_arm_simulated_by_mujoco_is_identified_from_its_log():
 
     from jaxarm.identify import Spec
     from jaxarm.identify.fit import REPLAY
+    from experiments.worked_example import TRUTH
     from jaxarm.identify.model import initial_theta, layout
-    from jaxarm.plants.serial import STANDARD_GRAVITY
 
     truth = dataclasses.replace(_truth(), fc=None)
-    xml = f"""
-<mujoco model="planar">
-  <option gravity="0 0 -{STANDARD_GRAVITY!r}" integrator="RK4" timestep="0.001"/>
-  <worldbody>
-    <body name="upper" quat="{float(np.cos(np.pi / 4))!r} {float(np.sin(np.pi / 4))!r} 0 0">
-      <joint name="shoulder" axis="0 0 1" damping="0.4" armature="0.05"/>
-      <inertial pos="0.9 0.05 0" mass="1.3" diaginertia="0.01 0.02 0.03"/>
-      <body name="fore" pos="1 0 0">
-        <joint name="elbow" axis="0 0 1" damping="0.2" armature="0.02"/>
-        <inertial pos="0.95 -0.04 0" mass="0.8" diaginertia="0.01 0.015 0.02"/>
-      </body>
-    </body>
-  </worldbody>
-</mujoco>"""
-    m = mujoco.MjModel.from_xml_string(xml)
-    T = m.opt.timestep
-    t, q, tau, x0 = _mujoco_run(mujoco, m, 1500, period=1.3, phase=1.0)
+    for key in ("mass", "com", "fv", "armature"):  # the MJCF's robot is this test's true arm
+        np.testing.assert_array_equal(getattr(truth, key), TRUTH[key])
+    np.testing.assert_array_equal(truth.inertia, [np.diag(v) for v in TRUTH["inertia"]])
+    T = 1e-3
+    t, q, tau, x0 = _mujoco_run(mujoco, 1500, period=1.3, phase=1.0)
     # jaxarm's rollout of the true arm under the same torques agrees with MuJoCo's log to rounding: one model
     sim = ja.Simulation(REPLAY, plant=truth, x0=x0, dt=T, duration=len(t) * T,
                         control_period=T, u_max=np.inf, dtype="float64")
@@ -376,30 +365,22 @@ def test_an_arm_simulated_by_mujoco_is_identified_from_its_log():
     assert np.sum(fit.identifiable) >= 7 and np.all(z[fit.identifiable] < 3), dict(zip(fit.names, z))
     # a held-out MuJoCo run of another motion, predicted by the identified arm (only the segments' start
     # states fitted): within 1e-3 rad RMS (measured: about 1e-4, the noise)
-    t2, q2, tau2, _ = _mujoco_run(mujoco, m, 1000, period=0.9, phase=-0.5)
+    t2, q2, tau2, _ = _mujoco_run(mujoco, 1000, period=0.9, phase=-0.5)
     held = Log("held out", t2, q2 + 1e-4 * rng.normal(size=q2.shape), None, tau2, JOINTS, "applied")
     check = identify([held], fit.arm, spec=Spec(links=False, joints=()), delays=(0,), sigma_q=1e-4)
     assert np.all(check.rms < 1e-3), check.rms
 
 
-def _mujoco_run(mujoco, m, N, period, phase):
-    """MuJoCo's arm under a PD law (plus its bias forces) tracking a sinusoid: times, positions, torques
-    (held over each step) and the start state."""
-    d = mujoco.MjData(m)
-    T = m.opt.timestep
+def _mujoco_run(mujoco, N, period, phase):
+    """The MuJoCo robot of experiments.worked_example (the true arm here) under a PD law plus its bias forces,
+    tracking a sinusoid: times, positions, torques (held over each step) and the start state."""
+    from experiments.worked_example import T, _pd_run
+
     t = np.arange(N) * T
     amp, off, w = np.array([0.8, 1.0]), np.array([0.3, 0.2]), 2 * np.pi / period
     q_d = off + amp * np.sin(w * t[:, None] + np.array([0.0, phase]))
     qd_d = amp * w * np.cos(w * t[:, None] + np.array([0.0, phase]))
-    d.qpos[:] = q_d[0]
-    d.qvel[:] = qd_d[0]
-    q, tau = np.zeros((N, 2)), np.zeros((N, 2))
-    for k in range(N):
-        q[k] = d.qpos
-        mujoco.mj_forward(m, d)
-        tau[k] = [400.0, 200.0] * (q_d[k] - d.qpos) + [40.0, 20.0] * (qd_d[k] - d.qvel) + d.qfrc_bias
-        d.qfrc_applied[:] = tau[k]
-        mujoco.mj_step(m, d)
+    q, tau = _pd_run(mujoco, q_d, qd_d, np.concatenate([q_d[0], qd_d[0]]))
     return t, q, tau, np.concatenate([q_d[0], qd_d[0]])
 
 
