@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxarm.identify.model import Spec, arm_of, initial_theta, layout
+from jaxarm.identify.model import Spec, arm_of, initial_theta, layout, scales
 from jaxarm.plants.serial import SerialArm
 
 
@@ -107,10 +107,8 @@ def design(arm: SerialArm, limits: Limits, q0, *, period: float = 10.0, harmonic
         raise ValueError(f"q0: holding it takes {np.abs(g0).tolist()} N m, beyond the effort limits "
                          f"{lim.effort.tolist()}")
     lay = layout(arm, spec, "linear")
-    from jaxarm.identify.fit import _scales
-
     pi_nom = initial_theta(arm, lay)
-    colscale = jnp.asarray(_scales(arm, lay, pi_nom))
+    colscale = jnp.asarray(scales(arm, lay, pi_nom))
     t = jnp.linspace(0.0, period, samples, endpoint=False)
     w = 2 * math.pi / period
     speed = np.where(np.isfinite(lim.velocity), lim.velocity, 1.0)
@@ -160,17 +158,20 @@ def design(arm: SerialArm, limits: Limits, q0, *, period: float = 10.0, harmonic
         return ok, (q, qd, tau)
 
     f = 1.0
-    if not keeps(1.0)[0]:
-        lo, hi = 0.0, 1.0
+    ok, (q, qd, tau) = keeps(1.0)
+    if not ok:  # the largest scale that keeps every limit, by bisection; keeps(0) holds (q0 checked above)
+        lo, hi, (q, qd, tau) = 0.0, 1.0, keeps(0.0)[1]
         for _ in range(30):
             mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if keeps(mid)[0] else (lo, mid)
+            ok, traces = keeps(mid)
+            if ok:
+                lo, (q, qd, tau) = mid, traces
+            else:
+                hi = mid
         f = lo
         if f <= 1e-3:
             raise ValueError("no excitation about q0 keeps the limits; move q0 away from them")
     x = x * f
-    ok, (q, qd, tau) = keeps(1.0)
-    assert ok
     cond = float(np.exp(_condition_terms(condition(x), rank)))
     peak = {"position_excursion": np.max(np.abs(q - q0), 0).tolist(), "speed": np.max(np.abs(qd), 0).tolist(),
             "torque": np.max(np.abs(tau), 0).tolist()}

@@ -30,8 +30,8 @@ import numpy as np
 
 from jaxarm.controllers import Controller
 from jaxarm.identify.logs import Log
-from jaxarm.identify.model import (Layout, Spec, arm_of, consistent, initial_theta, layout, linear_of,
-                                  nearest_consistent, theta_of_linear)
+from jaxarm.identify.model import (Spec, arm_of, consistent, initial_theta, layout, linear_of,
+                                  nearest_consistent, scales, theta_of_linear)
 from jaxarm.plants.serial import SerialArm
 from jaxarm.rollout import rollout
 from jaxarm.simulation import Simulation
@@ -240,7 +240,7 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
             raise ValueError(f"{lg.path}: {lg.q.shape[1]} joints, the arm {n}")
     lay = layout(nominal, spec)
     pi_nom = initial_theta(nominal, lay._replace(coordinates="linear"))
-    scale = _scales(nominal, lay, pi_nom)
+    scale = scales(nominal, lay, pi_nom)
     L = max(2, int(round(segment / logs[0].T)))
     sigma = float(sigma_q) if sigma_q else 1e-3
     fits = {}
@@ -325,17 +325,3 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log)
     z, cost, it2 = _lm(res, jac, np.concatenate([theta, x]), iterations, log, tol=1e-3)
     z_pi = np.concatenate([np.asarray(_linear_of(jnp.asarray(z[:P]), lay)), z[P:]])
     return z_pi, cost, it + it2, seg, res_pi, jac_pi
-
-
-def _scales(arm: SerialArm, lay: Layout, pi_nom) -> np.ndarray:
-    """A magnitude per linear parameter: the total mass, mass x reach, mass x reach^2; friction and armature
-    in the same units per rad."""
-    m = float(np.sum(np.asarray(arm.mass, float)))
-    reach = float(np.sum(np.linalg.norm(np.asarray(arm.origin_pos, float), axis=1))) + 0.1
-    out = []
-    if lay.spec.links:
-        for _ in range(lay.n):
-            out += [m] + [m * reach] * 3 + [m * reach ** 2] * 6
-    out += [m * reach ** 2] * (len(lay.spec.joints) * lay.n)
-    return np.maximum(np.asarray(out), np.abs(pi_nom) * 0.1)
-

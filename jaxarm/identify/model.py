@@ -196,7 +196,7 @@ def consistent(pi, lay: Layout) -> bool:
     pi = np.asarray(pi, float)
     links = 10 * lay.n if lay.spec.links else 0
     return bool(np.all(np.isfinite(pi))) and bool(np.all(pi[links:] >= 0)) and all(
-        np.linalg.eigvalsh(np.asarray(pseudo_of_linear(jnp.asarray(pi[10 * i:10 * i + 10]))))[0] > 0
+        np.linalg.eigvalsh(_host_pseudo(pi[10 * i:10 * i + 10]))[0] > 0
         for i in range(lay.n if lay.spec.links else 0))
 
 
@@ -204,6 +204,11 @@ def consistent(pi, lay: Layout) -> bool:
 def _basis() -> np.ndarray:
     """(10, 4, 4): a link's pseudo-inertia J = sum_k pi_k E_k."""
     return np.stack([np.asarray(pseudo_of_linear(jnp.asarray(e))) for e in np.eye(10)])
+
+
+def _host_pseudo(pi10) -> np.ndarray:
+    """J of a link's pi (10,), on the host."""
+    return np.tensordot(np.asarray(pi10, float), _basis(), 1)
 
 
 def nearest_consistent(target, F, lay: Layout, start) -> np.ndarray:
@@ -218,7 +223,7 @@ def nearest_consistent(target, F, lay: Layout, start) -> np.ndarray:
     m = 4 * links + (len(target) - 10 * links)  # the barrier's degree
 
     def pseudo(pi, i):
-        return np.tensordot(pi[10 * i:10 * i + 10], E, 1)
+        return _host_pseudo(pi[10 * i:10 * i + 10])
 
     def barrier(pi):
         total = 0.0
@@ -268,5 +273,18 @@ def theta_of_linear(pi, lay: Layout) -> np.ndarray:
     """log-Cholesky theta of a strictly consistent ``pi`` (host)."""
     pi = np.asarray(pi, float)
     links = lay.n if lay.spec.links else 0
-    parts = [cholesky_coordinates(np.tensordot(pi[10 * i:10 * i + 10], _basis(), 1)) for i in range(links)]
+    parts = [cholesky_coordinates(_host_pseudo(pi[10 * i:10 * i + 10])) for i in range(links)]
     return np.concatenate(parts + [np.sqrt(np.maximum(pi[10 * links:], 0.0))])
+
+
+def scales(arm: SerialArm, lay: Layout, pi_nom) -> np.ndarray:
+    """A magnitude per linear parameter: the total mass, mass x reach, mass x reach^2; friction and armature
+    in the same units per rad."""
+    m = float(np.sum(np.asarray(arm.mass, float)))
+    reach = float(np.sum(np.linalg.norm(np.asarray(arm.origin_pos, float), axis=1))) + 0.1
+    out = []
+    if lay.spec.links:
+        for _ in range(lay.n):
+            out += [m] + [m * reach] * 3 + [m * reach ** 2] * 6
+    out += [m * reach ** 2] * (len(lay.spec.joints) * lay.n)
+    return np.maximum(np.asarray(out), np.abs(pi_nom) * 0.1)
