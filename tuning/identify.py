@@ -12,7 +12,7 @@ through the rollout (jaxarm.identify), and writes to --out:
   config.toml      the tuner's configuration of it: the URDF, Coulomb friction, armature and
                    delay, and a scenario set from the uncertainty (friction +-2 sigma, one more
                    sample of delay); python -m tuning.optimize --config DIR/config.toml tunes on it
-  fit.png          measured against predicted positions
+  fit.png          measured against predicted positions, and the residual per joint over the segments
 
 Nothing is written until every log has been read whole and checked.
 
@@ -234,14 +234,30 @@ def _plot(fit, path):
 
     S, L, n = fit.measured.shape
     t = np.arange(S * L) * fit.T
-    fig, axes = plt.subplots(n, 1, figsize=(9, 1.8 * n + 1), sharex=True, squeeze=False)
+    # per joint: the motion (measured against predicted) over its residual, on one time axis
+    fig, axes = plt.subplots(2 * n, 1, figsize=(9, 2.6 * n + 1), sharex=True, squeeze=False,
+                             gridspec_kw={"height_ratios": [2, 1] * n})
+    bounds = np.arange(1, S) * L * fit.T  # where a segment (a free start state) begins
     for j in range(n):
-        ax = axes[j, 0]
+        ax, rx = axes[2 * j, 0], axes[2 * j + 1, 0]
         ax.plot(t, fit.measured[:, :, j].ravel(), lw=1.2, label="measured")
         ax.plot(t, fit.predicted[:, :, j].ravel(), lw=0.8, ls="--", label="predicted (identified arm)")
         ax.set_ylabel(f"q{j + 1} (rad)")
         ax.set_title(f"joint {j + 1}: residual {fit.rms[j]:.2e} rad RMS", fontsize=9)
+        r = (fit.predicted[:, :, j] - fit.measured[:, :, j]).ravel()
+        rx.plot(t, r, lw=0.6, color="C3")
+        band = 2.0 * float(fit.sigma)
+        rx.axhspan(-band, band, color="0.85", zorder=0, label="2 sigma (all joints)")
+        rx.axhline(0.0, color="0.4", lw=0.6)
+        lim = max(float(np.max(np.abs(r))) if r.size else 0.0, 1.5 * band, 1e-12)
+        rx.set_ylim(-1.1 * lim, 1.1 * lim)
+        rx.set_ylabel("pred - meas (rad)", fontsize=8)
+        rx.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
+        for a in (ax, rx):
+            for b in bounds:
+                a.axvline(b, color="0.7", lw=0.5, ls=":")
     axes[0, 0].legend(fontsize=8)
+    axes[1, 0].legend(fontsize=7, loc="upper right")
     axes[-1, 0].set_xlabel("time in the segments (s)")
     fig.tight_layout()
     io.write_figure(fig, path)
