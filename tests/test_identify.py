@@ -232,6 +232,7 @@ def _true_linear():
 
 @pytest.mark.slow
 def test_identifiable_parameters_fall_within_3_standard_errors_over_20_noisy_logs():
+    """From the inverse-dynamics guess (the default start; from the nominal arm too on one seed)."""
     t, q, tau = _excitation(duration=1.5)
     truth = _true_linear()
     inside, total, ranks = 0, 0, set()
@@ -239,6 +240,14 @@ def test_identifiable_parameters_fall_within_3_standard_errors_over_20_noisy_log
         rng = np.random.default_rng(seed)
         log = Log(f"seed {seed}", t, q + 1e-4 * rng.normal(size=q.shape), None, tau, JOINTS, "applied")
         fit = identify([log], _nominal(), delays=(0,), sigma_q=1e-4)
+        assert fit.initial["method"] == "inverse_dynamics"  # the guess starts far closer than the nominal arm
+        assert fit.initial["cost_inverse_dynamics"] < 1e-2 * fit.initial["cost_nominal"]
+        if seed == 0:  # and the fit from it ends where the fit from the nominal arm ends
+            other = identify([log], _nominal(), delays=(0,), sigma_q=1e-4, initial="nominal")
+            assert other.initial["method"] == "nominal"
+            assert fit.rss_by_delay[0] == pytest.approx(other.rss_by_delay[0], rel=1e-6)
+            ok = fit.identifiable & other.identifiable
+            assert np.all(np.abs(fit.estimate - other.estimate)[ok] <= 0.05 * fit.stderr[ok])
         ranks.add(fit.rank)
         z = np.abs(fit.estimate - truth) / fit.stderr
         inside += int(np.sum(z[fit.identifiable] <= 3))
@@ -324,6 +333,49 @@ def test_the_nearest_physical_arm_solves_its_convex_problem():
     assert f(got) <= ref.fun * (1 + 1e-4) + 1e-7, (f(got), ref.fun)
     np.testing.assert_allclose(got, ref.x, atol=2e-3)
     assert got[-2] == pytest.approx(0.0, abs=1e-5)  # the negative armature lands on its bound
+
+
+def test_the_inverse_dynamics_guess_is_the_least_squares_fit_of_the_filtered_torque_equation():
+    """The guess minimises the weighted torque residual over the log (none lower, the true arm's included),
+    recovers the well-excited parameters once the filter's bias is small (noiseless log, 100 Hz), and
+    leaves the parameters the motion does not reach at their nominal values."""
+    import jax.numpy as jnp
+
+    from jaxarm.identify.fit import _regressor, inverse_dynamics_guess, zero_phase_rate
+    from jaxarm.identify.model import initial_theta, layout, scales
+
+    t, q, tau = _excitation(duration=1.5)
+    nominal, truth = _nominal(), _true_linear()
+    lay = layout(nominal)._replace(coordinates="linear")
+    pi_nom = initial_theta(nominal, lay)
+    scale = scales(nominal, layout(nominal), pi_nom)
+    log = Log("noiseless", t, q, None, tau, JOINTS, "applied")
+    fc, T = 100.0, 1e-3
+    guess = inverse_dynamics_guess([log], nominal, lay, 0, pi_nom, scale, cutoff_hz=fc)
+    # the same rows, built here: central-difference rates and accelerations, both filtered, the held torques' mean
+    qd = zero_phase_rate(q, T, fc)
+    qdd = zero_phase_rate(qd, T, fc)
+    held = 0.5 * (tau + np.concatenate([tau[:1], tau[:-1]]))
+    edge = int(np.ceil(3.0 / (2 * np.pi * fc * T)))
+    k = np.arange(edge, len(q) - edge)
+    Y = np.asarray(_regressor(nominal, lay, jnp.asarray(pi_nom), jnp.asarray(q[k]), jnp.asarray(qd[k]),
+                              jnp.asarray(qdd[k])))
+    w = np.tile(1.0 / np.std(held[k], axis=0), len(k))
+
+    def residual(pi):
+        return float(np.sum((w * (held[k].ravel() - Y @ pi)) ** 2))
+
+    assert residual(guess) <= residual(truth) * (1 + 1e-9)
+    rng = np.random.default_rng(0)
+    for _ in range(5):  # and no nearby point does better (the ridge is negligible against the data)
+        assert residual(guess) <= residual(guess + 1e-3 * scale * rng.normal(size=guess.shape)) * (1 + 1e-9)
+    names = dict(zip(lay.names, range(len(lay.names))))
+    for excited, rtol in (("link2.mcx", 0.01), ("link2.Izz", 0.01), ("shoulder.fv", 0.05)):
+        assert guess[names[excited]] == pytest.approx(truth[names[excited]], rel=rtol), excited
+    for unseen in ("link1.m", "link2.Ixx", "link1.mcz"):  # no column in the regressor: the nominal value
+        assert guess[names[unseen]] == pytest.approx(pi_nom[names[unseen]], abs=1e-9), unseen
+    with pytest.raises(ValueError, match="initial must be one of"):
+        identify([log], nominal, initial="regression")
 
 
 @pytest.mark.slow

@@ -77,6 +77,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="position noise std, rad, the unit of the residuals (default: 1e-3)")
     p.add_argument("--iterations", type=int, default=200,
                    help="Levenberg-Marquardt iterations per delay, at most (default 200)")
+    p.add_argument("--initial", choices=("inverse-dynamics", "nominal"), default="inverse-dynamics",
+                   help="where the fit starts: inverse-dynamics least squares on filtered accelerations (biased, "
+                        "a starting point only; kept where it fits the log better than the nominal arm), or the "
+                        "nominal arm (default: inverse-dynamics)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     d = p.add_argument_group("excitation design (--design)")
     d.add_argument("--design", action="store_true", help="write an excitation trajectory instead of fitting logs")
@@ -311,7 +315,7 @@ def main(argv=None) -> int:
     log = (lambda s: None) if args.quiet else (lambda s: print(s, flush=True))
     try:
         fit = identify(logs, nominal, u_max=limits, delays=args.delays, segment=args.segment, sigma_q=args.noise,
-                       iterations=args.iterations, log=log)
+                       iterations=args.iterations, initial=args.initial.replace("-", "_"), log=log)
     except ValueError as exc:
         sys.stderr.write(f"{PROG}: error: {exc}\n")
         return 2
@@ -322,7 +326,7 @@ def main(argv=None) -> int:
         "logs": [os.path.abspath(p) for p in args.logs], "arm": args.arm, "torque": args.torque,
         "delay_samples": fit.delay, "sampling_period_s": fit.T, "residual_rms_rad": fit.rms.tolist(),
         "residual_sigma_rad": fit.sigma, "rss_by_delay": {str(k): v for k, v in fit.rss_by_delay.items()},
-        "determined_combinations": fit.rank, "iterations": fit.iterations,
+        "determined_combinations": fit.rank, "iterations": fit.iterations, "initial": fit.initial,
         "parameters": [{"name": n, "estimate": float(e), "stderr": float(s), "nominal": float(m),
                         "identifiable": bool(ok)}
                        for n, e, s, m, ok in zip(fit.names, fit.estimate, fit.stderr, fit.nominal, fit.identifiable)],

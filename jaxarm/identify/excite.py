@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxarm.identify.model import Spec, arm_of, initial_theta, layout, scales
+from jaxarm.identify.model import Spec, arm_of, initial_theta, layout, regressor, scales
 from jaxarm.plants.serial import SerialArm
 
 
@@ -66,17 +66,6 @@ def series(a, b, q0, period, t):
     qd = c @ a.T + s @ b.T
     qdd = -(s * wl) @ a.T + (c * wl) @ b.T
     return q, qd, qdd
-
-
-def _regressor(arm: SerialArm, lay, pi, q, qd, qdd):
-    """(N n, P): d tau / d pi at each sample (the gravity, friction and armature parameters included), at the
-    parameters ``pi`` (any: tau is linear in them)."""
-
-    def tau(p, qk, qdk, qddk):
-        return arm_of(p, arm, lay).inverse_dynamics(qk, qdk, qddk)
-
-    Y = jax.vmap(jax.jacfwd(tau), in_axes=(None, 0, 0, 0))(pi, q, qd, qdd)  # (N, n, P)
-    return Y.reshape(-1, Y.shape[-1])
 
 
 def _condition_terms(W, rank):
@@ -123,7 +112,7 @@ def design(arm: SerialArm, limits: Limits, q0, *, period: float = 10.0, harmonic
 
     def condition(x):
         q, qd, qdd = motion(x, t)
-        return _regressor(arm, lay, jnp.asarray(pi_nom), q, qd, qdd) * colscale
+        return regressor(arm, lay, jnp.asarray(pi_nom), q, qd, qdd) * colscale
 
     W0 = np.asarray(condition(x0))
     sv = np.linalg.svd(W0, compute_uv=False)

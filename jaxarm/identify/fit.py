@@ -8,6 +8,10 @@ everything else, under the logged torques held over each sample (a law that repl
 residuals are the predicted minus the measured positions, and the mismatch between a segment's end
 and the next one's start.  A drifting open-loop prediction therefore never makes the fit ill-posed.
 
+The fit starts from inverse-dynamics least squares on filtered accelerations
+(:func:`inverse_dynamics_guess`; biased, so a start only, and kept only where it predicts the log
+better than the nominal arm) or from the nominal arm.
+
 The measurement delay is a whole number of samples, found by fitting each candidate and keeping the
 lowest residual.  Standard errors come from the Gauss-Newton approximation of the covariance,
 sigma^2 (J^T J)^-1 (sigma^2: the residual variance), mapped to the linear parameters.  Which linear
@@ -31,7 +35,7 @@ import numpy as np
 from jaxarm.controllers import Controller
 from jaxarm.identify.logs import Log
 from jaxarm.identify.model import (Spec, arm_of, consistent, initial_theta, layout, linear_of,
-                                  nearest_consistent, scales, theta_of_linear)
+                                  nearest_consistent, regressor, scales, theta_of_linear)
 from jaxarm.plants.serial import SerialArm
 from jaxarm.rollout import rollout
 from jaxarm.simulation import Simulation
@@ -113,6 +117,7 @@ class Fit(NamedTuple):
     predicted: np.ndarray  # (S, L, n) the identified arm's, from the fitted segment starts
     T: float  # the sampling period
     information: np.ndarray  # eigenvalues of the scaled information matrix, largest first (rank: those kept)
+    initial: Optional[dict] = None  # the start of the fit at the chosen delay: method, and both candidates' costs
 
 
 def _segment(theta, x0, tau, base, u_max, lay, T, commanded):
@@ -225,13 +230,18 @@ def _lm(res, jac, z, iterations, log=None, tol=0.0):
 
 def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_max=np.inf,
              delays: Sequence[int] = (0, 1, 2, 3), segment: float = 0.25, sigma_q: Optional[float] = None,
-             prior: float = 1.0, iterations: int = 200, rank_rtol: float = 1e-7, log=None) -> Fit:
+             prior: float = 1.0, iterations: int = 200, rank_rtol: float = 1e-7, initial: str = "inverse_dynamics",
+             log=None) -> Fit:
     """Fit ``nominal``'s parameters (``spec``) to ``logs``; see the module docstring.
 
     ``u_max``: the drive's limit, applied to "commanded" torques; ``sigma_q``: the position noise, the unit of
     the residuals (rad; default 1e-3; the standard errors are rescaled by the residual variance, but it sets
     the prior's weight against the data); ``prior``: weight of the pull toward the
-    nominal parameters, per unit of their scale."""
+    nominal parameters, per unit of their scale; ``initial``: where the fit starts, ``"inverse_dynamics"``
+    (:func:`inverse_dynamics_guess` at each candidate delay, kept where its cost is below the nominal
+    model's, else the nominal model) or ``"nominal"``."""
+    if initial not in INITIAL:
+        raise ValueError(f"initial must be one of {INITIAL} (got {initial!r})")
     if not logs:
         raise ValueError("logs: give at least one log")
     n = nominal.n_joints
@@ -246,11 +256,13 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
     fits = {}
     for d in delays:
         seg = cut(logs, L, int(d))
-        fits[int(d)] = _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log)
+        guess = (inverse_dynamics_guess(logs, nominal, lay._replace(coordinates="linear"), int(d), pi_nom, scale,
+                                        u_max) if initial == "inverse_dynamics" else None)
+        fits[int(d)] = _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log, guess)
         if log:
             log(f"delay {d} samples: residual cost {fits[int(d)][1]:.6e} after {fits[int(d)][2]} iterations")
     best = min(fits, key=lambda d: fits[d][1])
-    z, cost, it, seg, res, jac = fits[best]
+    z, cost, it, seg, res, jac, start = fits[best]
     lay = lay._replace(coordinates="linear")
     P = lay.size
     r = np.asarray(res(z))
@@ -279,14 +291,70 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
     return Fit(arm, lay.names, estimate, np.sqrt(np.maximum(np.diag(cov_pi), 0)),
                pi_nom, identifiable, int(P - null.shape[1]), best,
                np.sqrt(np.mean(data ** 2, axis=(0, 1))), {d: float(f[1]) for d, f in fits.items()}, it,
-               float(np.sqrt(s2)), seg.q, seg.q + data, seg.T, np.sort(w)[::-1])
+               float(np.sqrt(s2)), seg.q, seg.q + data, seg.T, np.sort(w)[::-1], start)
+
+
+_regressor = jax.jit(regressor, static_argnums=1)
+INITIAL = ("inverse_dynamics", "nominal")  # where the fit starts
+GUESS_ROWS = 20000  # rows of the inverse-dynamics regressor, at most (the logs are subsampled to it)
+
+
+def inverse_dynamics_guess(logs: Sequence[Log], nominal: SerialArm, lay, delay: int, pi_nom, scale, u_max=np.inf,
+                           cutoff_hz: float = 20.0, rtol: float = 1e-8) -> np.ndarray:
+    """Linear parameters pi from inverse-dynamics least squares, tau = Y(q, q', q'') pi: the fast initial guess.
+
+    Rates are the logged ones or zero-phase filtered differences of the positions, accelerations the
+    zero-phase filtered differences of the rates (:func:`zero_phase_rate`, ``cutoff_hz``); the samples
+    the filters' start-up touches are left out, the measured positions are shifted back by ``delay``
+    samples, and the torque at a sample is the mean of the two held over the intervals on either side
+    of it (the central difference's span).  Commanded torques are clipped at ``u_max`` first.  Each
+    joint's rows are weighted by one over its torque's spread, the columns scaled by the parameters'
+    magnitudes ``scale``, and a ridge of ``rtol`` of the largest eigenvalue keeps the directions the
+    data do not see at the nominal ``pi_nom``.
+
+    The estimate is biased: the filtered accelerations lag and smooth the true ones, and on
+    closed-loop data the torque is computed from the same noisy positions that enter the regressor,
+    so regressor and equation error are correlated.  It is therefore a starting point only; the
+    estimate is the output-error fit through the simulation, which has neither bias.
+    """
+    n = nominal.n_joints
+    rows = []
+    for lg in logs:
+        T = lg.T
+        N = lg.samples - delay
+        q = lg.q[delay:delay + N]
+        qd = lg.qdot[delay:delay + N] if lg.qdot is not None else zero_phase_rate(q, T, cutoff_hz)
+        qdd = zero_phase_rate(qd, T, cutoff_hz)
+        tau = np.asarray(lg.tau[:N], float)
+        if lg.torque == "commanded":
+            lim = np.broadcast_to(np.asarray(u_max, float), (n,))
+            tau = np.clip(tau, -lim, lim)
+        tau = 0.5 * (tau + np.concatenate([tau[:1], tau[:-1]]))  # held over [k-1, k) and [k, k+1)
+        edge = int(np.ceil(3.0 / (2 * np.pi * cutoff_hz * T)))  # three of the filter's time constants
+        keep = np.arange(edge, N - edge)
+        rows.append((q[keep], qd[keep], qdd[keep], tau[keep]))
+    q, qd, qdd, tau = (np.concatenate([r[i] for r in rows]) for i in range(4))
+    if q.shape[0] < 2:
+        raise ValueError("logs: too short for the inverse-dynamics guess (the filters' start-up takes every sample)")
+    stride = max(1, int(np.ceil(q.shape[0] * n / GUESS_ROWS)))
+    q, qd, qdd, tau = q[::stride], qd[::stride], qdd[::stride], tau[::stride]
+    Y = np.asarray(_regressor(nominal, lay, jnp.asarray(pi_nom), jnp.asarray(q), jnp.asarray(qd),
+                              jnp.asarray(qdd)))  # (N n, P), joint fastest
+    w = 1.0 / np.maximum(np.std(tau, axis=0), 1e-12)  # per joint
+    W = np.tile(w, q.shape[0])
+    A = Y * W[:, None] * scale[None, :]
+    b = (tau.ravel() - Y @ pi_nom) * W
+    H = A.T @ A
+    lam = rtol * max(float(np.max(np.linalg.eigvalsh((H + H.T) / 2))), 1e-300)
+    x = np.linalg.solve(H + lam * np.eye(H.shape[0]), A.T @ b)
+    return np.asarray(pi_nom, float) + scale * x
 
 
 _linear_of = jax.jit(linear_of, static_argnums=1)
 _dlinear_of = jax.jit(jax.jacfwd(linear_of), static_argnums=1)
 
 
-def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log):
+def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log, guess=None):
     """The fit at one delay, in three stages.  (1) LM in linear coordinates from the nominal model: a few
     steps, since the directions the data do not see are flat there.  If that estimate is a physical arm,
     it is the answer.  Else (2) the physical arm nearest it in the metric of the cost's quadratic model
@@ -294,13 +362,26 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log)
     :func:`~jaxarm.identify.model.nearest_consistent`), and (3) LM in log-Cholesky coordinates from there,
     the segment states moved with it, which then starts at the bottom of the curved valley instead of
     crawling down it.  Returns the estimate in linear coordinates, the cost, the iterations, the
-    segments, and the residual and Jacobian functions of linear coordinates."""
+    segments, the residual and Jacobian functions of linear coordinates, and where stage 1 started.
+    Stage 1 starts from ``guess`` (the inverse-dynamics estimate) where its cost is below the nominal
+    model's, else from the nominal model."""
     P = lay.size
     lin = lay._replace(coordinates="linear")
     res, jac = _residual_fns(nominal, lin, seg, u_max, sigma, pi_nom, scale, prior)
-    z, cost, it = _lm(res, jac, np.concatenate([pi_nom, seg.x0.ravel()]), iterations, log, tol=1e-3)
+    x0 = seg.x0.ravel()
+    z = np.concatenate([pi_nom, x0])
+    origin = {"method": "nominal", "cost_nominal": _cost(res, z)}
+    if guess is not None:
+        z_guess = np.concatenate([guess, x0])
+        origin["cost_inverse_dynamics"] = _cost(res, z_guess)
+        if origin["cost_inverse_dynamics"] < origin["cost_nominal"]:
+            z, origin["method"] = z_guess, "inverse_dynamics"
+    if log:
+        log(f"  start: {origin['method'].replace('_', ' ')} ("
+            + ", ".join(f"{k[5:].replace('_', ' ')} model cost {v:.6e}" for k, v in origin.items() if k != "method") + ")")
+    z, cost, it = _lm(res, jac, z, iterations, log, tol=1e-3)
     if not lay.spec.links or (np.isfinite(cost) and consistent(z[:P], lin)):
-        return z, cost, it, seg, res, jac
+        return z, cost, it, seg, res, jac, origin
     if log:
         log("  the linear-coordinate estimate is not physically consistent: its nearest consistent model")
     J = jac(z)
@@ -324,4 +405,12 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log)
 
     z, cost, it2 = _lm(res, jac, np.concatenate([theta, x]), iterations, log, tol=1e-3)
     z_pi = np.concatenate([np.asarray(_linear_of(jnp.asarray(z[:P]), lay)), z[P:]])
-    return z_pi, cost, it + it2, seg, res_pi, jac_pi
+    return z_pi, cost, it + it2, seg, res_pi, jac_pi, origin
+
+
+def _cost(res, z) -> float:
+    """|res(z)|^2, inf where it is not finite."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        r = np.asarray(res(z))
+        c = float(r @ r)
+    return c if np.isfinite(c) else float("inf")

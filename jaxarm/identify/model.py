@@ -26,6 +26,7 @@ import dataclasses
 import functools
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -288,3 +289,15 @@ def scales(arm: SerialArm, lay: Layout, pi_nom) -> np.ndarray:
             out += [m] + [m * reach] * 3 + [m * reach ** 2] * 6
     out += [m * reach ** 2] * (len(lay.spec.joints) * lay.n)
     return np.maximum(np.asarray(out), np.abs(pi_nom) * 0.1)
+
+
+def regressor(arm: SerialArm, lay: Layout, pi, q, qd, qdd):
+    """(N n, P): the identification regressor Y, d tau / d pi at each sample (tau = Y pi: the gravity,
+    friction and armature parameters included), at the linear parameters ``pi`` (any: tau is linear in
+    them, so the Jacobian is exact)."""
+
+    def tau(p, qk, qdk, qddk):
+        return arm_of(p, arm, lay).inverse_dynamics(qk, qdk, qddk)
+
+    Y = jax.vmap(jax.jacfwd(tau), in_axes=(None, 0, 0, 0))(pi, q, qd, qdd)  # (N, n, P)
+    return Y.reshape(-1, Y.shape[-1])
