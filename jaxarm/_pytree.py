@@ -149,3 +149,34 @@ def components(a):
     """
     a = jnp.asarray(a)
     return [jnp.squeeze(p, 0) for p in jax.lax.split(a, (1,) * a.shape[0])]
+
+
+def tied_to(tree, *sources):
+    """``tree`` with every leaf made to depend, by adding an exact zero, on every floating leaf of ``sources``.
+
+    A loop's initial carry (zeros, the start state) often depends on none of the rollout's
+    inputs, so ``vmap`` first treats it as unbatched and ``jvp`` as having no tangent, and
+    the scan's rules then trace its body again, once per carry found to change: each
+    layer of ``vmap`` (over gains, tangents, scenarios) and of ``jvp`` runs its fixpoint a
+    second or third time.  A carry tied to the inputs is batched (and has a tangent) from
+    the start wherever one of them is, so every layer traces the body once.  The added
+    term is ``0 * x`` of the finite part of each input (an infinite torque limit adds 0,
+    not NaN); its value is exactly zero and its cost a few operations before the loop.
+    """
+    parts = [jnp.sum(jnp.where(jnp.isfinite(x), x, 0) * 0) for x in jax.tree.leaves(sources)
+             if jnp.issubdtype(jnp.result_type(x), jnp.floating)]
+    if not parts:
+        return tree
+    zero = sum(parts[1:], parts[0])
+
+    def tie(a):
+        kind = jnp.result_type(a)
+        if jnp.issubdtype(kind, jnp.floating):
+            return a + zero.astype(kind)
+        if kind == jnp.bool_:
+            return a | (zero != 0)
+        if jnp.issubdtype(kind, jnp.integer):
+            return a + zero.astype(kind)
+        return a
+
+    return jax.tree.map(tie, tree)

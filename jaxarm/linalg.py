@@ -15,6 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxarm._pytree import tied_to
+
 
 def expm(M, degree: int = 24, target: float = 2.0):
     """Matrix exponential by scaling and squaring with a Taylor polynomial, accurate for large norms.
@@ -118,5 +120,6 @@ def power_radius(A, squarings: int = 24):
         A = A / s[..., None, None]
         return A @ A, log_r + jnp.log(s) * 2.0 ** (-k.astype(A.dtype))
 
-    _, log_r = jax.lax.fori_loop(0, squarings + 1, body, (A, jnp.zeros(A.shape[:-2], A.dtype)))
+    # the sum tied to A: batched (and with a tangent) wherever A is, so each vmap/jvp layer traces the loop once
+    _, log_r = jax.lax.fori_loop(0, squarings + 1, body, tied_to((A, jnp.zeros(A.shape[:-2], A.dtype)), A))
     return jnp.exp(log_r)

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 
 from jaxarm import actuator as act
 from jaxarm import sensors
-from jaxarm._pytree import components
+from jaxarm._pytree import components, tied_to
 from jaxarm.actuator import saturate
 from jaxarm.controllers import Observation
 from jaxarm.integrate import rk4_step
@@ -156,6 +156,7 @@ def run(sim: Simulation, gains, record: bool):
     sstate0 = () if sensor.ideal else sensors.init(sensor, q0, qd0)
     astate0 = act.init(n, dtype) if actuator.dynamic else ()
     carry0 = ((q0, qd0), ctrl.init(n, dtype), sstate0, astate0, zeros, (summary0, comp0))
+    carry0 = tied_to(carry0, sim, gains)  # batched and with a tangent from the start: one trace of the body per layer
     # the noise depends on the key and the sample only: drawn once, before the scan
     noise = sensors.noise_sequence(key, sim.samples, n, dtype) if sensor.noisy else jnp.zeros((sim.samples, 0), dtype)
     (x, _, _, _, _, (s, _)), rec = _scan(sample, carry0, (jnp.arange(sim.samples), noise), checkpoint=True)

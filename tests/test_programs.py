@@ -5,6 +5,7 @@ import dataclasses
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxarm as ja
 from jaxarm import analysis
@@ -55,3 +56,44 @@ def test_the_no_limit_check_reuses_the_nominal_program_and_margins_compile_once_
         m = margins_report(dataclasses.replace(sims[0], plant=sims[1].plant), gains)
     assert m["gain_margin"] > 1 and other.requests == 0, other.requests
     assert analysis.loop_margins(sims[0], gains) is not None
+
+
+def test_a_tied_carry_is_unchanged_batched_from_the_start_and_traced_once_per_layer():
+    """tied_to adds an exact zero that depends on the inputs: values (an infinite limit among the inputs
+    included) and gradients are unchanged, the result is batched under vmap wherever an input is, and the
+    rollout's scan body is batched once per vmap layer instead of once per carry found to change."""
+    import jax
+    from jax._src.interpreters import batching
+
+    from jaxarm._pytree import tied_to
+
+    x = jnp.array([1.0, -2.0, 3.0])
+    tree = (jnp.zeros(2), jnp.array(3, jnp.int32), jnp.array(False), jnp.ones(()))
+    out = tied_to(tree, {"gains": x, "limit": jnp.inf, "key": jnp.array([1, 2], jnp.uint32)})
+    for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(tree)):
+        assert a.dtype == b.dtype and np.array_equal(np.asarray(a), np.asarray(b))
+    g = jax.grad(lambda v: jnp.sum(tied_to(jnp.ones(2), v)) + jnp.sum(v ** 2))(x)
+    np.testing.assert_array_equal(np.asarray(g), np.asarray(2 * x))
+    with pytest.raises(ValueError):  # batched: it cannot be returned as unbatched
+        jax.vmap(lambda v: tied_to(jnp.zeros(2), v), out_axes=None)(jnp.ones((4, 3)))
+    assert jax.vmap(lambda v: jnp.zeros(2), out_axes=None)(jnp.ones((4, 3))).shape == (2,)  # untied: unbatched
+
+    problem = build_problem(TuneConfig(duration=0.05))
+    calls = []
+    original = batching.batch_jaxpr
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    theta = jnp.asarray(np.repeat(np.asarray(problem.theta0, np.float32)[None], 2, 0))
+    sim = problem.final
+    f = lambda th: jax.vmap(lambda t: ja.evaluate(sim, to_params(t, problem.space)).ise)(th)
+    batching.batch_jaxpr = counting
+    try:
+        jax.make_jaxpr(f)(theta)
+    finally:
+        batching.batch_jaxpr = original
+    # 50 samples: one scan (no segments), batched once; untied, the fixpoint needs more passes, one more
+    # for each carry found to start unbatched and come out batched
+    assert len(calls) == 1, len(calls)
