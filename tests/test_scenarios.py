@@ -1,13 +1,12 @@
 """Scenario sets and deployability constraints: the robust objective the tuner uses by default."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jaxarm as ja
 from jaxarm import analysis
-from tuning import costs, scenarios
+from tuning import costs
 from tuning.config import TuneConfig
 from tuning.params import to_params
 from tuning.problem import build_problem, constraint_radii, objective, penalty

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxarm.identify.model import Spec, arm_of, initial_theta, layout, regressor, scales
+from jaxarm.identify.model import Spec, initial_theta, layout, regressor, scales
 from jaxarm.plants.serial import SerialArm
 
 
