@@ -342,7 +342,7 @@ def test_the_inverse_dynamics_guess_is_the_least_squares_fit_of_the_filtered_tor
     import jax.numpy as jnp
 
     from jaxarm.identify.fit import _regressor, inverse_dynamics_guess, zero_phase_rate
-    from jaxarm.identify.model import initial_theta, layout, scales
+    from jaxarm.identify.model import Spec, initial_theta, layout, scales
 
     t, q, tau = _excitation(duration=1.5)
     nominal, truth = _nominal(), _true_linear()
@@ -376,6 +376,8 @@ def test_the_inverse_dynamics_guess_is_the_least_squares_fit_of_the_filtered_tor
         assert guess[names[unseen]] == pytest.approx(pi_nom[names[unseen]], abs=1e-9), unseen
     with pytest.raises(ValueError, match="initial must be one of"):
         identify([log], nominal, initial="regression")
+    none = layout(nominal, Spec(links=False, joints=()), "linear")  # nothing to fit: no guess to make
+    assert inverse_dynamics_guess([log], nominal, none, 0, np.zeros(0), np.zeros(0)).shape == (0,)
 
 
 @pytest.mark.slow

@@ -318,6 +318,8 @@ def inverse_dynamics_guess(logs: Sequence[Log], nominal: SerialArm, lay, delay: 
     estimate is the output-error fit through the simulation, which has neither bias.
     """
     n = nominal.n_joints
+    if lay.size == 0:  # nothing to fit (the delay and the segment states only)
+        return np.asarray(pi_nom, float)
     rows = []
     for lg in logs:
         T = lg.T
