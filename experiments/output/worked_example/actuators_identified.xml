@@ -7,7 +7,7 @@ format mujoco: exactly the tuned law
 <mujoco model="jaxarm gains">
   <option timestep="0.0010000000000000009"/>
   <actuator>
-    <position name="shoulder" joint="shoulder" kp="22953.992715231187" kv="96.20974046207478" forcelimited="false"/>
-    <position name="elbow" joint="elbow" kp="10456.107072698556" kv="34.74687761561983" forcelimited="false"/>
+    <position name="shoulder" joint="shoulder" kp="22989.2572473174" kv="96.24392375870818" forcelimited="false"/>
+    <position name="elbow" joint="elbow" kp="10377.243171735368" kv="34.39097365298362" forcelimited="false"/>
   </actuator>
 </mujoco>
