@@ -379,6 +379,8 @@ def test_the_inverse_dynamics_guess_is_the_least_squares_fit_of_the_filtered_tor
         identify([log], nominal, initial="regression")
     none = layout(nominal, Spec(links=False, joints=()), "linear")  # nothing to fit: no guess to make
     assert inverse_dynamics_guess([log], nominal, none, 0, np.zeros(0), np.zeros(0)).shape == (0,)
+    short = Log("short", t[:40], q[:40], None, tau[:40], JOINTS, "applied")  # the filters' start-up is all of it
+    assert inverse_dynamics_guess([short], nominal, lay, 0, pi_nom, scale) is None
 
 
 @pytest.mark.slow

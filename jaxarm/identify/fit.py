@@ -300,7 +300,7 @@ GUESS_ROWS = 20000  # rows of the inverse-dynamics regressor, at most (the logs 
 
 
 def inverse_dynamics_guess(logs: Sequence[Log], nominal: SerialArm, lay, delay: int, pi_nom, scale, u_max=np.inf,
-                           cutoff_hz: float = 20.0, rtol: float = 1e-8) -> np.ndarray:
+                           cutoff_hz: float = 20.0, rtol: float = 1e-8) -> Optional[np.ndarray]:
     """Linear parameters pi from inverse-dynamics least squares, tau = Y(q, q', q'') pi: the fast initial guess.
 
     Rates are the logged ones or zero-phase filtered differences of the positions, accelerations the
@@ -310,7 +310,8 @@ def inverse_dynamics_guess(logs: Sequence[Log], nominal: SerialArm, lay, delay: 
     of it (the central difference's span).  Commanded torques are clipped at ``u_max`` first.  Each
     joint's rows are weighted by one over its torque's spread, the columns scaled by the parameters'
     magnitudes ``scale``, and a ridge of ``rtol`` of the largest eigenvalue keeps the directions the
-    data do not see at the nominal ``pi_nom``.
+    data do not see at the nominal ``pi_nom``.  None where the logs are too short to leave a row per
+    parameter once the filters' start-up is dropped.
 
     The estimate is biased: the filtered accelerations lag and smooth the true ones, and on
     closed-loop data the torque is computed from the same noisy positions that enter the regressor,
@@ -336,8 +337,8 @@ def inverse_dynamics_guess(logs: Sequence[Log], nominal: SerialArm, lay, delay: 
         keep = np.arange(edge, N - edge)
         rows.append((q[keep], qd[keep], qdd[keep], tau[keep]))
     q, qd, qdd, tau = (np.concatenate([r[i] for r in rows]) for i in range(4))
-    if q.shape[0] < 2:
-        raise ValueError("logs: too short for the inverse-dynamics guess (the filters' start-up takes every sample)")
+    if q.shape[0] * n < lay.size:  # the filters' start-up takes (nearly) every sample: no guess
+        return None
     stride = max(1, int(np.ceil(q.shape[0] * n / GUESS_ROWS)))
     q, qd, qdd, tau = q[::stride], qd[::stride], qdd[::stride], tau[::stride]
     Y = np.asarray(_regressor(nominal, lay, jnp.asarray(pi_nom), jnp.asarray(q), jnp.asarray(qd),
@@ -357,7 +358,7 @@ _dlinear_of = jax.jit(jax.jacfwd(linear_of), static_argnums=1)
 
 
 def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log, guess=None):
-    """The fit at one delay, in three stages.  (1) LM in linear coordinates from the nominal model: a few
+    """The fit at one delay, in three stages.  (1) LM in linear coordinates from the initial guess: a few
     steps, since the directions the data do not see are flat there.  If that estimate is a physical arm,
     it is the answer.  Else (2) the physical arm nearest it in the metric of the cost's quadratic model
     about it, segment states eliminated (a convex problem solved on the host without simulating,
@@ -366,7 +367,7 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
     crawling down it.  Returns the estimate in linear coordinates, the cost, the iterations, the
     segments, the residual and Jacobian functions of linear coordinates, and where stage 1 started.
     Stage 1 starts from ``guess`` (the inverse-dynamics estimate) where its cost is below the nominal
-    model's, else from the nominal model."""
+    model's, else (or with no guess) from the nominal model."""
     P = lay.size
     lin = lay._replace(coordinates="linear")
     res, jac = _residual_fns(nominal, lin, seg, u_max, sigma, pi_nom, scale, prior)
