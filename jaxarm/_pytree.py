@@ -171,11 +171,9 @@ def tied_to(tree, *sources):
 
     def tie(a):
         kind = jnp.result_type(a)
-        if jnp.issubdtype(kind, jnp.floating):
-            return a + zero.astype(kind)
         if kind == jnp.bool_:
             return a | (zero != 0)
-        if jnp.issubdtype(kind, jnp.integer):
+        if jnp.issubdtype(kind, jnp.number):  # floating and integer leaves alike
             return a + zero.astype(kind)
         return a
 
