@@ -477,3 +477,106 @@ def test_the_designed_excitation_keeps_every_limit_and_starts_at_rest(tmp_path, 
         bad = tmp_path / "bad"
         assert main(argv + ["--arm", PLANAR, "--out", str(bad)]) == 2
         assert needle in capsys.readouterr().err and not bad.exists()
+
+
+def test_a_payload_block_adds_to_the_last_link_as_add_payload_does():
+    """The payload's pseudo-inertia, added to the last link's (both in its joint frame), is the same arm as
+    add_payload's parallel-axis composition; its tool-frame mass, centre and inertia come back unchanged,
+    on an arm whose tool frame is rotated and offset."""
+    import jax.numpy as jnp
+
+    from jaxarm.identify.model import (Spec, arm_of, initial_theta, layout, payload_in_joint_frame,
+                                       payload_in_tool_frame)
+
+    c, s = np.cos(0.7), np.sin(0.7)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+    arm = dataclasses.replace(_truth(), tool_rot=R, tool_pos=np.array([0.1, -0.05, 0.02]),  # strictly physical
+                              inertia=np.array([np.diag([0.012, 0.02, 0.03]), np.diag([0.01, 0.015, 0.02])]))
+    mass, com = 0.6, np.array([0.05, 0.02, -0.03])
+    I = np.array([[2e-3, 2e-4, -1e-4], [2e-4, 1.5e-3, 3e-4], [-1e-4, 3e-4, 1.2e-3]])
+    pj = payload_in_joint_frame(arm, mass, com, I)
+    for coordinates in ("linear", "log_cholesky"):
+        lay = layout(arm, Spec(payload=True), coordinates)
+        assert lay.names[20:30] == tuple(f"payload.{k}" for k in ("m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Ixz",
+                                                                    "Iyy", "Iyz", "Izz"))
+        theta = jnp.asarray(initial_theta(arm, lay, pj))
+        with_it = arm_of(theta, arm, lay, payload=1.0)
+        want = ja.add_payload(arm, mass, com, I)
+        for field in ("mass", "com", "inertia"):
+            np.testing.assert_allclose(np.asarray(getattr(with_it, field)), np.asarray(getattr(want, field)),
+                                       rtol=1e-12, atol=1e-15)
+        without = arm_of(theta, arm, lay, payload=0.0)
+        np.testing.assert_allclose(np.asarray(without.mass), np.asarray(arm.mass), rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(without.inertia), np.asarray(arm.inertia), atol=1e-14)
+    lin = layout(arm, Spec(payload=True), "linear")
+    m, c_t, I_t = payload_in_tool_frame(arm, initial_theta(arm, lin, pj)[20:30])
+    assert m == pytest.approx(mass, rel=1e-12)
+    np.testing.assert_allclose(c_t, com, atol=1e-14)
+    np.testing.assert_allclose(I_t, I, atol=1e-14)
+
+
+def _loaded(duration, phase, seed, payload=True):
+    """A noisy run of the true arm, carrying PAYLOAD (0.6 kg off the tool frame's origin, with an inertia of
+    its own) or not, on a wide sinusoid."""
+    arm = ja.add_payload(_truth(), *PAYLOAD) if payload else _truth()
+    traj = ja.Sinusoid(amplitude=np.array([0.8, 1.0]), period=1.3, phase=np.array([0.0, phase]),
+                       offset=np.array([0.3, 0.2]))
+    sim = ja.Simulation(ja.pd_gravity, plant=arm, trajectory=traj, dt=1e-3, duration=duration, control_period=1e-3,
+                        u_max=np.inf, dtype="float64")
+    tr = ja.rollout(sim, ja.Gains(np.array([400.0, 200.0]), np.array([40.0, 20.0])))
+    q = np.asarray(tr.q)
+    return np.asarray(tr.t), q + 1e-4 * np.random.default_rng(seed).normal(size=q.shape), np.asarray(tr.u_applied)
+
+
+PAYLOAD = (0.6, (0.05, 0.02, 0.0), np.diag([1e-3, 1e-3, 2e-3]))  # kg, m (tool frame), kg m^2 about its centre
+
+
+@pytest.mark.slow
+def test_a_payload_is_told_from_the_last_link_by_a_log_without_it(tmp_path, capsys):
+    """One log with the payload, one without: its mass, centre and inertia about the joint axis are
+    determined (the last link's own mass is not), within 3 standard errors of the truth; the configuration
+    carries it, with a scenario without it; and the loaded arm predicts a held-out loaded run.  Logs that all
+    carried it are refused as payload logs."""
+    from tuning.build import build_plant
+    from tuning.config import TuneConfig
+    from tuning.identify import main
+    from tuning.scenarios import scenario_config
+
+    empty = _write(tmp_path / "empty.npz", *_loaded(1.5, 1.0, 0, payload=False))
+    full = _write(tmp_path / "loaded.npz", *_loaded(1.5, 0.3, 1))
+    out = tmp_path / "id"
+    assert main([empty, "--payload-log", full, "--arm", PLANAR, "--out", str(out), "--delays", "0", "--noise",
+                 "1e-4", "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "payload: 0.5998 +- 0.00029 kg" in printed, printed  # the truth: 0.6 kg
+    r = json.load(open(out / "identified.json"))
+    assert r["determined_combinations"] == 15  # the arm's 11, and the payload's m, m cx, m cy and Izz
+    by = {p["name"]: p for p in r["parameters"]}
+    m, c, I = PAYLOAD
+    truth = {"payload.m": m, "payload.mcx": m * c[0], "payload.mcy": m * c[1],
+             "payload.Izz": I[2, 2] + m * (c[0] ** 2 + c[1] ** 2)}  # about the joint axis
+    for name, value in truth.items():
+        assert by[name]["identifiable"], name
+        assert abs(by[name]["estimate"] - value) <= 3 * by[name]["stderr"], (name, by[name], value)
+    assert not by["link2.m"]["identifiable"] and not by["payload.Ixx"]["identifiable"]
+    assert r["payload"]["mass"] == pytest.approx(m, rel=3e-3) and r["payload"]["mass_identifiable"]
+    np.testing.assert_allclose(r["payload"]["com"][:2], c[:2], atol=1e-3)
+    cfg = TuneConfig.from_toml(str(out / "config.toml")).validate()
+    assert cfg.payload == pytest.approx(r["payload"]["mass"]) and cfg.payload_com == pytest.approx(r["payload"]["com"])
+    names = [s["name"] for s in cfg.scenarios]
+    assert names[:2] == ["identified", "without the payload"]  # 2 sigma is far below 1 % of the mass here
+    assert "payload +2 sigma" not in names
+    loaded, bare = build_plant(cfg), build_plant(scenario_config(cfg, cfg.scenarios[1]))
+    assert float(loaded.mass[-1]) == pytest.approx(float(bare.mass[-1]) + r["payload"]["mass"], rel=1e-12)
+    assert float(bare.mass[-1]) == pytest.approx(by["link2.m"]["estimate"], rel=1e-9)  # the link's own, undetermined
+    # the loaded arm predicts the true loaded arm's motion on a run it was not fitted to
+    t2, q2, tau2 = _loaded(1.0, 0.6, 2)
+    from jaxarm.identify import Spec
+
+    check = identify([Log("held out", t2, q2, None, tau2, JOINTS, "applied")], loaded, spec=Spec(links=False, joints=()),
+                     delays=(0,), sigma_q=1e-4)
+    assert np.all(check.rms < 2e-4), check.rms
+    # payload logs only: refused, with the reason, and nothing written
+    assert main(["--payload-log", full, "--arm", PLANAR, "--out", str(tmp_path / "none"), "--quiet"]) == 2
+    assert "cannot be told from the last link" in capsys.readouterr().err
+    assert not (tmp_path / "none").exists()

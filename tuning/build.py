@@ -51,14 +51,21 @@ def build_trajectory(cfg: TuneConfig):
 def build_plant(cfg: TuneConfig) -> ja.RigidArm:
     """The configured arm (:mod:`tuning.arms`): a registered closed form built from the configuration (the
     book's: masses, lengths, gravity, friction), or a model (registered or URDF) with ``mass_scale`` on its
-    links, the configured friction and armature, and ``payload`` at the end."""
+    links, the configured friction and armature, and ``payload`` at the end (at ``payload_com`` in the tool frame,
+    with ``payload_inertia`` per kg about its centre)."""
     if arms.closed_form(cfg.arm):  # the registry's closed forms build from the configuration (the book's arm)
         return arms.ARMS[cfg.arm].configured(cfg)
     arm = arms.scaled(arms.load(cfg.arm, cfg.tip), cfg.mass_scale)
     change = {k: _joints(cfg, getattr(cfg, k)) for k in ("fv", "fc", "armature") if getattr(cfg, k)}
     if change:
         arm = dataclasses.replace(arm, **change)
-    return ja.add_payload(arm, cfg.payload) if cfg.payload else arm
+    if not cfg.payload:
+        return arm
+    inertia = None
+    if cfg.payload_inertia:  # per kg of payload: a scenario's payload change scales it
+        xx, xy, xz, yy, yz, zz = cfg.payload_inertia
+        inertia = cfg.payload * np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+    return ja.add_payload(arm, cfg.payload, com=tuple(cfg.payload_com) or (0.0, 0.0, 0.0), inertia=inertia)
 
 
 def build_sensor(cfg: TuneConfig) -> ja.Sensor:

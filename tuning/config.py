@@ -70,7 +70,7 @@ class _Config:
                    "state_or_empty": (0, 2 * n), "empty_or_joints": (0,) + per_joint}
         for o in OPTIONS:
             if o.kind == "vector":
-                ok = lengths[o.length] if isinstance(o.length, str) else (o.length,)
+                ok = lengths[o.length] if isinstance(o.length, str) else o.length if isinstance(o.length, tuple) else (o.length,)
                 v = getattr(self, o.name)
                 if len(v) not in ok:
                     raise ValueError(f"{o.name} must be a list of {' or '.join(map(str, ok))} numbers (got {v!r})")
@@ -93,6 +93,22 @@ class _Config:
         if not -last < self.payload < math.inf:
             raise ValueError(f"payload must be in (-m_last, inf) = ({-last:g}, inf) kg, m_last the last link's mass "
                              f"(got {self.payload!r})")
+        if arms.closed_form(self.arm) and (self.payload_com or self.payload_inertia):
+            raise ValueError("payload_com and payload_inertia apply to a URDF or bundled arm; a closed form "
+                             f"({self.arm!r}) carries its payload as a point mass at the tip")
+        if self.payload_inertia:
+            import numpy as np
+
+            if self.payload < 0:
+                raise ValueError("payload_inertia is per kg of payload, so payload must be in [0, inf) kg with it "
+                                 f"(got payload {self.payload!r})")
+
+            xx, xy, xz, yy, yz, zz = self.payload_inertia
+            w = np.linalg.eigvalsh(np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]]))
+            tol = 1e-9 * max(float(np.sum(np.abs(w))), 1e-300)
+            if w[0] < -tol or w[0] + w[1] < w[2] - tol:
+                raise ValueError("payload_inertia must be a physical inertia (positive semi-definite, principal "
+                                 f"moments satisfying the triangle inequality; got {self.payload_inertia!r})")
         if book and self.armature:
             raise ValueError("armature applies to a URDF or bundled arm; the book's arm (two_link) has none")
         target = {"control_toolbox": ("ros2_pid",), "ros2_antiwindup": ("ros2_pid",),

@@ -8,11 +8,16 @@ armature per joint, and the measurement delay (a whole number of samples), by mu
 through the rollout (jaxarm.identify), and writes to --out:
 
   identified.json  estimates with standard errors, which the data determine, residuals, delay
-  identified.urdf  the identified arm
+  identified.urdf  the identified arm (without the payload, where one was fitted)
   config.toml      the tuner's configuration of it: the URDF, Coulomb friction, armature and
-                   delay, and a scenario set from the uncertainty (friction +-2 sigma, one more
-                   sample of delay); python -m tuning.optimize --config DIR/config.toml tunes on it
+                   delay, the payload, and a scenario set from the uncertainty (friction +-2
+                   sigma, one more sample of delay; without the payload, its mass +-2 sigma);
+                   python -m tuning.optimize --config DIR/config.toml tunes on it
   fit.png          measured against predicted positions, and the residual per joint over the segments
+
+A payload on the last link cannot be told from the link in logs that all carried it. Give the
+logs taken with it as --payload-log and the others as LOG: its ten inertial parameters are then
+fitted besides the arm's, added to the last link's in the logs that carried it.
 
 Nothing is written until every log has been read whole and checked.
 
@@ -59,6 +64,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description=__doc__.split("\n\n", 1)[1].strip(),
                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("logs", nargs="*", metavar="LOG", help="logs of runs on the arm (.csv, .npz, or a ROS 2 bag)")
+    p.add_argument("--payload-log", action="append", default=[], metavar="LOG",
+                   help="a log taken with a payload on the last link (repeat for several); the LOG arguments are "
+                        "then the logs taken without it, and the payload is fitted besides the arm")
+    p.add_argument("--payload-mass", type=float, default=None, metavar="KG",
+                   help="--payload-log: the payload's nominal mass, kg, at the tool frame's origin, which what the "
+                        "data do not determine is pulled toward (default: the last link's mass)")
     p.add_argument("--arm", required=True, help="the nominal arm: puma560, panda or a URDF file")
     p.add_argument("--tip", default="", help="URDF arm: the link that ends the chain")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -202,9 +213,17 @@ def _design_plot(t, q, qd, tau, lower, upper, speed, effort, names, path):
 
 
 def _scenarios(fit, names) -> list:
-    """Scenario tables from the uncertainty: friction at -2 and +2 standard errors, and one more sample of delay."""
+    """Scenario tables from the uncertainty: friction at -2 and +2 standard errors, and one more sample of delay;
+    with a payload, the arm without it and, where 2 standard errors are 1 % of its mass or more, its mass at
+    -2 and +2 of them."""
     fv = {n.split(".")[0]: (e, s) for n, e, s in zip(fit.names, fit.estimate, fit.stderr) if n.endswith(".fv")}
     items = [{"name": "identified"}]
+    if fit.payload:
+        m, s = fit.payload["mass"], fit.payload["mass_stderr"]
+        items.append({"name": "without the payload", "payload": -m})
+        if 2 * s >= 0.01 * m:
+            items += [{"name": "payload -2 sigma", "payload": -min(2 * s, 0.99 * m)},
+                      {"name": "payload +2 sigma", "payload": 2 * s}]
     if fv:
         for sign, label in ((-1, "friction -2 sigma"), (1, "friction +2 sigma")):
             items.append({"name": label, "fv": [max(0.0, float(fv[j][0] + sign * 2 * fv[j][1])) for j in names]})
@@ -220,8 +239,14 @@ def _config(fit, urdf_path, names, u_max) -> str:
     joint = {n: (float(e)) for n, e in zip(fit.names, fit.estimate)}
     fc = [max(0.0, joint.get(f"{j}.fc", 0.0)) for j in names]
     armature = [max(0.0, joint.get(f"{j}.armature", 0.0)) for j in names]
+    extra = {}
+    if fit.payload:
+        m = fit.payload["mass"]
+        I = [[float(x) for x in row] for row in fit.payload["inertia"]]
+        extra = dict(payload=m, payload_com=[float(x) for x in fit.payload["com"]],
+                     payload_inertia=[v / m for v in (I[0][0], I[0][1], I[0][2], I[1][1], I[1][2], I[2][2])])
     cfg = TuneConfig(arm=urdf_path, fc=fc, armature=armature, delay=fit.delay, control_period=fit.T, dt=fit.T,
-                     u_max=[float(u) for u in u_max], scenarios=_scenarios(fit, names))
+                     u_max=[float(u) for u in u_max], scenarios=_scenarios(fit, names), **extra)
     cfg.validate()
     return ("# the identified arm (python -m tuning.identify); tune on it with\n"
             "# python -m tuning.optimize --config THIS_FILE --out DIR\n" + to_toml(cfg))
@@ -278,7 +303,14 @@ def main(argv=None) -> int:
             return 2
     try:
         if not args.logs:
-            raise ValueError("give at least one LOG (or --design for an excitation trajectory)")
+            raise ValueError("give at least one LOG (or --design for an excitation trajectory)" + (
+                "; --payload-log logs need one taken without the payload, since from logs that all carried it a "
+                "payload cannot be told from the last link (give them as LOG: the link's estimate then includes it)"
+                if args.payload_log else ""))
+        if args.payload_mass is not None and not args.payload_log:
+            raise ValueError("--payload-mass applies with --payload-log only")
+        if args.payload_mass is not None and not 0 < args.payload_mass < math.inf:
+            raise ValueError(f"payload-mass must be in (0, inf) kg (got {args.payload_mass})")
         if not 0 < args.segment < math.inf:
             raise ValueError(f"segment must be in (0, inf) s (got {args.segment})")
         if args.noise is not None and not 0 < args.noise < math.inf:
@@ -301,6 +333,8 @@ def main(argv=None) -> int:
         revolute = [j == "revolute" for j in nominal.joints]
         logs = [read_log(p, names, torque=args.torque, u_max=limits, revolute=revolute, topic=args.topic,
                          effort_topic=args.effort_topic) for p in args.logs]
+        payload_logs = [read_log(p, names, torque=args.torque, u_max=limits, revolute=revolute, topic=args.topic,
+                                 effort_topic=args.effort_topic) for p in args.payload_log]
         io.prepare_folder(args.out)
     except ValueError as exc:
         sys.stderr.write(f"{PROG}: error: {exc}\n")
@@ -315,7 +349,8 @@ def main(argv=None) -> int:
     log = (lambda s: None) if args.quiet else (lambda s: print(s, flush=True))
     try:
         fit = identify(logs, nominal, u_max=limits, delays=args.delays, segment=args.segment, sigma_q=args.noise,
-                       iterations=args.iterations, initial=args.initial.replace("-", "_"), log=log)
+                       iterations=args.iterations, initial=args.initial.replace("-", "_"), payload_logs=payload_logs,
+                       payload_nominal=None if args.payload_mass is None else (args.payload_mass,), log=log)
     except ValueError as exc:
         sys.stderr.write(f"{PROG}: error: {exc}\n")
         return 2
@@ -323,7 +358,8 @@ def main(argv=None) -> int:
     urdf_abs = os.path.abspath(path["urdf"])
     arm = fit.arm
     result = {
-        "logs": [os.path.abspath(p) for p in args.logs], "arm": args.arm, "torque": args.torque,
+        "logs": [os.path.abspath(p) for p in args.logs], "payload_logs": [os.path.abspath(p) for p in args.payload_log],
+        "payload": fit.payload, "arm": args.arm, "torque": args.torque,
         "delay_samples": fit.delay, "sampling_period_s": fit.T, "residual_rms_rad": fit.rms.tolist(),
         "residual_sigma_rad": fit.sigma, "rss_by_delay": {str(k): v for k, v in fit.rss_by_delay.items()},
         "determined_combinations": fit.rank, "iterations": fit.iterations, "initial": fit.initial,
@@ -340,6 +376,9 @@ def main(argv=None) -> int:
     print(f"delay {fit.delay} samples; residual {', '.join(f'{x:.2e}' for x in fit.rms)} rad RMS per joint; "
           f"{fit.rank} parameter combinations determined by the data")
     print(f"identifiable: {', '.join(ident) if ident else 'none'}")
+    if fit.payload:
+        print(f"payload: {fit.payload['mass']:.4g} +- {fit.payload['mass_stderr']:.2g} kg at "
+              f"({', '.join(f'{c:.3g}' for c in fit.payload['com'])}) m in the tool frame")
     print(f"wrote {', '.join(path.values())}")
     return 0
 

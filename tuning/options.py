@@ -175,6 +175,11 @@ OPTIONS = (
        scenario="factor on every link mass, > 0", f32=True),
     _o("payload", "plant", "float", 0.0, "mass added at the end of the last link, kg, > minus that link's mass",
        scenario="kg added to the configured payload", f32=True),
+    _o("payload_com", "plant", "vector", [], "URDF or bundled arm: the payload's centre of mass in the tool frame, "
+       "m (x, y, z); [] = the tool frame's origin", check=FINITE, length=(0, 3), f32=True, since=1),
+    _o("payload_inertia", "plant", "vector", [], "URDF or bundled arm: the payload's inertia about its centre per "
+       "kg of payload, m^2 (Ixx, Ixy, Ixz, Iyy, Iyz, Izz in the tool frame; the inertia is payload times this, so "
+       "a scenario's payload change scales it); [] = a point mass", check=FINITE, length=(0, 6), f32=True, since=1),
     _o("fv", "plant", "vector", None, "viscous friction per joint, N m s/rad; 'model' = the model's own",
        check=NONNEGATIVE, length="joints_or_empty", words={"model": []}, scenario="viscous friction per joint",
        default_text="0 for two_link, 'model' for others"),

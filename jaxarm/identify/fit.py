@@ -26,6 +26,7 @@ them.
 from __future__ import annotations
 
 import functools
+import math
 from typing import NamedTuple, Optional, Sequence
 
 import jax
@@ -34,8 +35,8 @@ import numpy as np
 
 from jaxarm.controllers import Controller
 from jaxarm.identify.logs import Log
-from jaxarm.identify.model import (Spec, arm_of, consistent, initial_theta, layout, linear_of,
-                                  nearest_consistent, regressor, scales, theta_of_linear)
+from jaxarm.identify.model import (Spec, arm_of, consistent, initial_theta, layout, linear_of, nearest_consistent,
+                                  payload_in_joint_frame, payload_in_tool_frame, regressor, scales, theta_of_linear)
 from jaxarm.plants.serial import SerialArm
 from jaxarm.rollout import rollout
 from jaxarm.simulation import Simulation
@@ -73,13 +74,16 @@ class Segments(NamedTuple):
     follows: np.ndarray  # (S,) bool: segment s starts where segment s - 1 ends (same log)
     T: float
     commanded: bool
+    payload: Optional[np.ndarray] = None  # (S,) 1.0 where the segment's log carried the payload, else 0.0
 
 
-def cut(logs: Sequence[Log], L: int, delay: int) -> Segments:
-    """Segments of ``L`` samples; the position measured at sample k + delay is the arm's at k."""
+def cut(logs: Sequence[Log], L: int, delay: int, carried: Optional[Sequence[bool]] = None) -> Segments:
+    """Segments of ``L`` samples; the position measured at sample k + delay is the arm's at k.  ``carried``:
+    per log, whether it was taken with the payload."""
     T = logs[0].T
-    taus, qs, x0s, follows = [], [], [], []
-    for log in logs:
+    taus, qs, x0s, follows, flags = [], [], [], [], []
+    carried = [False] * len(logs) if carried is None else list(carried)
+    for log, loaded in zip(logs, carried):
         if abs(log.T - T) > 1e-6 * T:
             raise ValueError(f"{log.path}: sampled every {log.T:g} s, the first log every {T:g} s; identify logs "
                              "of one rate together")
@@ -94,8 +98,9 @@ def cut(logs: Sequence[Log], L: int, delay: int) -> Segments:
             qs.append(log.q[k + delay:k + delay + L])
             x0s.append(np.concatenate([log.q[k + delay], qdot[k + delay]]))
             follows.append(s > 0)
+            flags.append(float(loaded))
     return Segments(np.stack(taus), np.stack(qs), np.stack(x0s), np.asarray(follows), T,
-                    logs[0].torque == "commanded")
+                    logs[0].torque == "commanded", np.asarray(flags))
 
 
 class Fit(NamedTuple):
@@ -118,12 +123,15 @@ class Fit(NamedTuple):
     T: float  # the sampling period
     information: np.ndarray  # eigenvalues of the scaled information matrix, largest first (rank: those kept)
     initial: Optional[dict] = None  # the start of the fit at the chosen delay: method, and both candidates' costs
+    payload: Optional[dict] = None  # where a payload was fitted: its mass, centre and inertia in the tool frame
+    loaded: Optional[SerialArm] = None  # the identified arm carrying it
 
 
-def _segment(theta, x0, tau, base, u_max, lay, T, commanded):
-    """The identified arm's positions over one segment from ``x0`` under ``tau`` (L, n), and its final state."""
+def _segment(theta, x0, tau, loaded, base, u_max, lay, T, commanded):
+    """The identified arm's positions over one segment from ``x0`` under ``tau`` (L, n), and its final state;
+    ``loaded``: 1.0 where the segment's log carried the payload."""
     L = tau.shape[0]
-    sim = Simulation(REPLAY, plant=arm_of(theta, base, lay), x0=x0, dt=T, duration=L * T, control_period=T,
+    sim = Simulation(REPLAY, plant=arm_of(theta, base, lay, payload=loaded), x0=x0, dt=T, duration=L * T, control_period=T,
                      u_max=u_max if commanded else np.inf, dtype="float64")
     tr = rollout(sim, tau)
     return tr.q, tr.x_final
@@ -133,16 +141,16 @@ _STATIC = ("lay", "T", "commanded")
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _run(theta, x0s, tau, base, u_max, lay, T, commanded):
-    return jax.vmap(_segment, in_axes=(None, 0, 0, None, None, None, None, None))(theta, x0s, tau, base, u_max, lay,
-                                                                                     T, commanded)
+def _run(theta, x0s, tau, loaded, base, u_max, lay, T, commanded):
+    return jax.vmap(_segment, in_axes=(None, 0, 0, 0) + (None,) * 5)(theta, x0s, tau, loaded, base, u_max, lay, T,
+                                                                    commanded)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _derivatives(theta, x0s, tau, base, u_max, lay, T, commanded):
+def _derivatives(theta, x0s, tau, loaded, base, u_max, lay, T, commanded):
     jac = jax.jacfwd(_segment, argnums=(0, 1))
-    return jax.vmap(jac, in_axes=(None, 0, 0, None, None, None, None, None))(theta, x0s, tau, base, u_max, lay, T,
-                                                                              commanded)
+    return jax.vmap(jac, in_axes=(None, 0, 0, 0) + (None,) * 5)(theta, x0s, tau, loaded, base, u_max, lay, T,
+                                                               commanded)
 
 
 def _residual_fns(base, lay, seg, u_max, sigma_q, theta_nom, scale, prior):
@@ -156,15 +164,16 @@ def _residual_fns(base, lay, seg, u_max, sigma_q, theta_nom, scale, prior):
     w_cont = np.concatenate([np.full(n, 1.0 / sigma_q), np.full(n, seg.T / sigma_q)])
     link = np.asarray(seg.follows[1:], float)[:, None] * w_cont  # (S - 1, 2n)
     tau = jnp.asarray(seg.tau)
+    loaded = jnp.asarray(seg.payload if seg.payload is not None else np.zeros(S))
 
     def prior_res(theta):
         return prior * (linear_of(theta, lay) - theta_nom) / scale
 
     def run(theta, x0s):
-        return _run(theta, x0s, tau, **args)
+        return _run(theta, x0s, tau, loaded, **args)
 
     def derivatives(theta, x0s):
-        (dq_th, dq_x), (dxf_th, dxf_x) = _derivatives(theta, x0s, tau, **args)
+        (dq_th, dq_x), (dxf_th, dxf_x) = _derivatives(theta, x0s, tau, loaded, **args)
         return dq_th, dq_x, dxf_th, dxf_x, jax.jacfwd(prior_res)(theta)
 
     def residual(z):
@@ -231,8 +240,16 @@ def _lm(res, jac, z, iterations, log=None, tol=0.0):
 def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_max=np.inf,
              delays: Sequence[int] = (0, 1, 2, 3), segment: float = 0.25, sigma_q: Optional[float] = None,
              prior: float = 1.0, iterations: int = 200, rank_rtol: float = 1e-7, initial: str = "inverse_dynamics",
-             log=None) -> Fit:
+             payload_logs: Sequence[Log] = (), payload_nominal=None, log=None) -> Fit:
     """Fit ``nominal``'s parameters (``spec``) to ``logs``; see the module docstring.
+
+    ``payload_logs``: logs taken with a payload on the last link, the others without it.  Given any, a
+    payload's ten inertial parameters are fitted besides (``Spec.payload``): in those logs its pseudo-inertia
+    adds to the last link's, and the logs without it tell the two apart (from logs that all carried it, a
+    payload cannot be told from the link: give those as ``logs`` and the link's estimate includes it).
+    ``payload_nominal``: (mass, com, inertia about its centre) in the tool frame, its nominal value, which
+    the prior pulls what the data do not determine toward (default: a point mass of the last link's mass at
+    the tool frame's origin).  ``Fit.arm`` is then the arm without it and ``Fit.loaded`` with it.
 
     ``u_max``: the drive's limit, applied to "commanded" torques; ``sigma_q``: the position noise, the unit of
     the residuals (rad; default 1e-3; the standard errors are rescaled by the residual variance, but it sets
@@ -243,21 +260,33 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
     if initial not in INITIAL:
         raise ValueError(f"initial must be one of {INITIAL} (got {initial!r})")
     if not logs:
-        raise ValueError("logs: give at least one log")
+        raise ValueError("logs: give at least one log" + (" taken without the payload: from logs that all carried "
+                         "it a payload cannot be told from the last link" if payload_logs else ""))
+    carried = [False] * len(logs) + [True] * len(payload_logs)
+    logs = list(logs) + list(payload_logs)
+    spec = spec._replace(payload=bool(payload_logs))
     n = nominal.n_joints
     for lg in logs:
         if lg.q.shape[1] != n:
             raise ValueError(f"{lg.path}: {lg.q.shape[1]} joints, the arm {n}")
+    nominal_payload = None
+    if payload_logs:
+        m, c, I = (max(float(nominal.mass[-1]), 1e-3), None, None) if payload_nominal is None else (
+            tuple(payload_nominal) + (None, None))[:3]
+        c = (0.0, 0.0, 0.0) if c is None else c
+        if not 0 < float(m) < math.inf:
+            raise ValueError(f"payload_nominal: the mass must be in (0, inf) kg (got {m!r})")
+        nominal_payload = payload_in_joint_frame(nominal, m, c, I)
     lay = layout(nominal, spec)
-    pi_nom = initial_theta(nominal, lay._replace(coordinates="linear"))
+    pi_nom = initial_theta(nominal, lay._replace(coordinates="linear"), nominal_payload)
     scale = scales(nominal, lay, pi_nom)
     L = max(2, int(round(segment / logs[0].T)))
     sigma = float(sigma_q) if sigma_q else 1e-3
     fits = {}
     for d in delays:
-        seg = cut(logs, L, int(d))
+        seg = cut(logs, L, int(d), carried)
         guess = (inverse_dynamics_guess(logs, nominal, lay._replace(coordinates="linear"), int(d), pi_nom, scale,
-                                        u_max) if initial == "inverse_dynamics" else None)
+                                        u_max, carried=carried) if initial == "inverse_dynamics" else None)
         fits[int(d)] = _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log, guess)
         if log:
             log(f"delay {d} samples: residual cost {fits[int(d)][1]:.6e} after {fits[int(d)][2]} iterations")
@@ -288,10 +317,18 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
         w, null = np.zeros(0), np.zeros((0, 0))
     identifiable = np.linalg.norm(null, axis=1) < 0.1 if null.size else np.ones(P, bool)
     arm = arm_of(jnp.asarray(z[:P]), nominal, lay, nonnegative=True)
-    return Fit(arm, lay.names, estimate, np.sqrt(np.maximum(np.diag(cov_pi), 0)),
+    stderr = np.sqrt(np.maximum(np.diag(cov_pi), 0))
+    payload, loaded = None, None
+    if lay.spec.payload:
+        k = 10 * (lay.bodies - 1)
+        m, c, I = payload_in_tool_frame(nominal, estimate[k:k + 10])
+        payload = {"mass": m, "com": c.tolist(), "inertia": I.tolist(), "mass_stderr": float(stderr[k]),
+                   "mass_identifiable": bool(identifiable[k])}
+        loaded = arm_of(jnp.asarray(z[:P]), nominal, lay, nonnegative=True, payload=1.0)
+    return Fit(arm, lay.names, estimate, stderr,
                pi_nom, identifiable, int(P - null.shape[1]), best,
                np.sqrt(np.mean(data ** 2, axis=(0, 1))), {d: float(f[1]) for d, f in fits.items()}, it,
-               float(np.sqrt(s2)), seg.q, seg.q + data, seg.T, np.sort(w)[::-1], start)
+               float(np.sqrt(s2)), seg.q, seg.q + data, seg.T, np.sort(w)[::-1], start, payload, loaded)
 
 
 _regressor = jax.jit(regressor, static_argnums=1)
@@ -300,7 +337,8 @@ GUESS_ROWS = 20000  # rows of the inverse-dynamics regressor, at most (the logs 
 
 
 def inverse_dynamics_guess(logs: Sequence[Log], nominal: SerialArm, lay, delay: int, pi_nom, scale, u_max=np.inf,
-                           cutoff_hz: float = 20.0, rtol: float = 1e-8) -> Optional[np.ndarray]:
+                           cutoff_hz: float = 20.0, rtol: float = 1e-8,
+                           carried: Optional[Sequence[bool]] = None) -> Optional[np.ndarray]:
     """Linear parameters pi from inverse-dynamics least squares, tau = Y(q, q', q'') pi: the fast initial guess.
 
     Rates are the logged ones or zero-phase filtered differences of the positions, accelerations the
@@ -311,7 +349,8 @@ def inverse_dynamics_guess(logs: Sequence[Log], nominal: SerialArm, lay, delay: 
     joint's rows are weighted by one over its torque's spread, the columns scaled by the parameters'
     magnitudes ``scale``, and a ridge of ``rtol`` of the largest eigenvalue keeps the directions the
     data do not see at the nominal ``pi_nom``.  None where the logs are too short to leave a row per
-    parameter once the filters' start-up is dropped.
+    parameter once the filters' start-up is dropped.  ``carried``: per log, whether the layout's payload
+    rode on the last link.
 
     The estimate is biased: the filtered accelerations lag and smooth the true ones, and on
     closed-loop data the torque is computed from the same noisy positions that enter the regressor,
@@ -322,7 +361,8 @@ def inverse_dynamics_guess(logs: Sequence[Log], nominal: SerialArm, lay, delay: 
     if lay.size == 0:  # nothing to fit (the delay and the segment states only)
         return np.asarray(pi_nom, float)
     rows = []
-    for lg in logs:
+    carried = [False] * len(logs) if carried is None else list(carried)
+    for lg, loaded in zip(logs, carried):
         T = lg.T
         N = lg.samples - delay
         q = lg.q[delay:delay + N]
@@ -335,16 +375,19 @@ def inverse_dynamics_guess(logs: Sequence[Log], nominal: SerialArm, lay, delay: 
         tau = 0.5 * (tau + np.concatenate([tau[:1], tau[:-1]]))  # held over [k-1, k) and [k, k+1)
         edge = int(np.ceil(3.0 / (2 * np.pi * cutoff_hz * T)))  # three of the filter's time constants
         keep = np.arange(edge, N - edge)
-        rows.append((q[keep], qd[keep], qdd[keep], tau[keep]))
-    q, qd, qdd, tau = (np.concatenate([r[i] for r in rows]) for i in range(4))
-    if q.shape[0] * n < lay.size:  # the filters' start-up takes (nearly) every sample: no guess
+        rows.append((q[keep], qd[keep], qdd[keep], tau[keep], float(loaded)))
+    total = sum(r[0].shape[0] for r in rows)
+    if total * n < lay.size:  # the filters' start-up takes (nearly) every sample: no guess
         return None
-    stride = max(1, int(np.ceil(q.shape[0] * n / GUESS_ROWS)))
-    q, qd, qdd, tau = q[::stride], qd[::stride], qdd[::stride], tau[::stride]
-    Y = np.asarray(_regressor(nominal, lay, jnp.asarray(pi_nom), jnp.asarray(q), jnp.asarray(qd),
-                              jnp.asarray(qdd)))  # (N n, P), joint fastest
+    stride = max(1, int(np.ceil(total * n / GUESS_ROWS)))
+    Ys = []
+    for r in rows:
+        q, qd, qdd = (jnp.asarray(x[::stride]) for x in r[:3])
+        Ys.append(np.asarray(_regressor(nominal, lay, jnp.asarray(pi_nom), q, qd, qdd, r[4])))  # (N n, P), joint fastest
+    Y = np.concatenate(Ys)
+    tau = np.concatenate([r[3][::stride] for r in rows])
     w = 1.0 / np.maximum(np.std(tau, axis=0), 1e-12)  # per joint
-    W = np.tile(w, q.shape[0])
+    W = np.tile(w, tau.shape[0])
     A = Y * W[:, None] * scale[None, :]
     b = (tau.ravel() - Y @ pi_nom) * W
     H = A.T @ A
@@ -383,7 +426,7 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
         log(f"  start: {origin['method'].replace('_', ' ')} ("
             + ", ".join(f"{k[5:].replace('_', ' ')} model cost {v:.6e}" for k, v in origin.items() if k != "method") + ")")
     z, cost, it = _lm(res, jac, z, iterations, log, tol=1e-3)
-    if not lay.spec.links or (np.isfinite(cost) and consistent(z[:P], lin)):
+    if not lay.bodies or (np.isfinite(cost) and consistent(z[:P], lin)):
         return z, cost, it, seg, res, jac, origin
     if log:
         log("  the linear-coordinate estimate is not physically consistent: its nearest consistent model")
@@ -392,7 +435,8 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
     K = np.linalg.pinv(H[P:, P:]) @ H[P:, :P]  # the segment states' best shift per unit shift of pi: -K
     F = H[:P, :P] - H[:P, P:] @ K
     target = z[:P]
-    start = np.concatenate([pi_nom[:10 * lay.n], np.maximum(target[10 * lay.n:], 1e-3 * scale[10 * lay.n:])])
+    k = 10 * lay.bodies
+    start = np.concatenate([pi_nom[:k], np.maximum(target[k:], 1e-3 * scale[k:])])
     pi = nearest_consistent(target, (F + F.T) / 2, lay, start)
     theta = theta_of_linear(pi, lay)
     x = z[P:] - K @ (pi - target)

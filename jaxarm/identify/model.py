@@ -41,10 +41,13 @@ REGULARISE = 1e-2  # a point mass's pseudo-inertia is singular: its Sigma gets t
 
 class Spec(NamedTuple):
     """Which parameters are fitted: ``links`` (the inertial ones of every link), ``joints`` (a subset of
-    :data:`JOINT_KEYS`, per joint)."""
+    :data:`JOINT_KEYS`, per joint), ``payload`` (the ten inertial parameters of a payload carried by the last
+    link in some of the logs, in that link's joint frame: in those logs its pseudo-inertia adds to the last
+    link's, so the logs without it tell the two apart)."""
 
     links: bool = True
     joints: tuple = JOINT_KEYS
+    payload: bool = False
 
 
 def pseudo_inertia(m, c, I_c):
@@ -99,6 +102,11 @@ class Layout(NamedTuple):
     def size(self) -> int:
         return len(self.names)
 
+    @property
+    def bodies(self) -> int:
+        """Blocks of ten inertial parameters at the head of theta: the links' (if fitted), then the payload's."""
+        return (self.n if self.spec.links else 0) + int(self.spec.payload)
+
 
 COORDINATES = ("log_cholesky", "linear")
 
@@ -111,6 +119,8 @@ def layout(arm: SerialArm, spec: Spec = Spec(), coordinates: str = "log_cholesky
     names = []
     if spec.links:
         names += [f"link{i + 1}.{k}" for i in range(n) for k in LINK_KEYS]
+    if spec.payload:
+        names += [f"payload.{k}" for k in LINK_KEYS]
     names += [f"{joints[j]}.{k}" for k in spec.joints for j in range(n)]
     return Layout(spec, n, tuple(names), coordinates)
 
@@ -120,43 +130,72 @@ def _joint_vector(arm, key, n):
     return np.broadcast_to(np.asarray(0.0 if v is None else v, float), (n,))
 
 
-def initial_theta(arm: SerialArm, lay: Layout) -> np.ndarray:
+def payload_in_joint_frame(arm: SerialArm, mass, com=(0.0, 0.0, 0.0), inertia=None):
+    """A payload of ``mass`` at ``com`` with ``inertia`` about its centre (default: a point mass), both in
+    the tool frame (as :func:`~jaxarm.plants.serial.add_payload` takes them), as (m, c, I_c) in the last
+    link's joint frame, where the identification's payload parameters live."""
+    R, p = np.asarray(arm._tool_rot(), float), np.asarray(arm._tool_pos(), float)
+    I = np.zeros((3, 3)) if inertia is None else np.asarray(inertia, float)
+    return float(mass), R @ np.asarray(com, float) + p, R @ I @ R.T
+
+
+def payload_in_tool_frame(arm: SerialArm, pi10):
+    """(mass, com, inertia about the centre) of a payload's linear parameters, in the tool frame (host)."""
+    m, c, I_c = (np.asarray(x, float) for x in from_pseudo_inertia(jnp.asarray(_host_pseudo(pi10))))
+    R, p = np.asarray(arm._tool_rot(), float), np.asarray(arm._tool_pos(), float)
+    return float(m), R.T @ (c - p), R.T @ I_c @ R
+
+
+def initial_theta(arm: SerialArm, lay: Layout, payload=None) -> np.ndarray:
     """theta of ``arm`` (a link without a positive-definite pseudo-inertia, a point mass, gets one by
-    :data:`REGULARISE`, in either coordinates)."""
+    :data:`REGULARISE`, in either coordinates).  ``payload``: the nominal payload (m, c, I_c) in the last
+    link's joint frame (:func:`payload_in_joint_frame`), where the layout has one; default a point mass
+    of the last link's mass at the tool frame's origin."""
+    if lay.spec.payload and payload is None:
+        payload = payload_in_joint_frame(arm, max(float(arm.mass[-1]), 1e-3))
     if lay.coordinates == "linear":
-        links = Layout(Spec(lay.spec.links, ()), lay.n, (), "log_cholesky")
-        pi = np.asarray(linear_of(jnp.asarray(initial_theta(arm, links)), links))
+        links = Layout(lay.spec._replace(joints=()), lay.n, (), "log_cholesky")
+        pi = np.asarray(linear_of(jnp.asarray(initial_theta(arm, links, payload)), links))
         return np.concatenate([pi] + [_joint_vector(arm, k, lay.n) for k in lay.spec.joints])
     n = lay.n
     parts = []
-    if lay.spec.links:
-        for i in range(n):
-            m = float(arm.mass[i])
-            c = np.asarray(arm.com[i], float)
-            J = np.array(pseudo_inertia(jnp.asarray(m), jnp.asarray(c), jnp.asarray(arm.inertia[i], float)))
-            if m <= 0:
-                J[3, 3] = 1e-3
-            if np.linalg.eigvalsh(J)[0] <= 1e-9 * max(np.trace(J), 1e-12):  # a point mass: no log-Cholesky factor
-                J[:3, :3] += REGULARISE * max(m, 1e-3) * (c @ c + 1e-6) * np.eye(3)
-            parts.append(cholesky_coordinates(J))
+    bodies = [(float(arm.mass[i]), np.asarray(arm.com[i], float), np.asarray(arm.inertia[i], float))
+              for i in range(n)] if lay.spec.links else []
+    if lay.spec.payload:
+        bodies.append(tuple(payload))
+    for m, c, I_c in bodies:
+        c = np.asarray(c, float)
+        J = np.array(pseudo_inertia(jnp.asarray(m), jnp.asarray(c), jnp.asarray(I_c, float)))
+        if m <= 0:
+            J[3, 3] = 1e-3
+        if np.linalg.eigvalsh(J)[0] <= 1e-9 * max(np.trace(J), 1e-12):  # a point mass: no log-Cholesky factor
+            J[:3, :3] += REGULARISE * max(m, 1e-3) * (c @ c + 1e-6) * np.eye(3)
+        parts.append(cholesky_coordinates(J))
     for k in lay.spec.joints:
         parts.append(np.sqrt(np.maximum(_joint_vector(arm, k, n), 0.0)))
     return np.concatenate(parts) if parts else np.zeros(0)
 
 
-def arm_of(theta, base: SerialArm, lay: Layout, nonnegative: bool = False) -> SerialArm:
+def arm_of(theta, base: SerialArm, lay: Layout, nonnegative: bool = False, payload=0.0) -> SerialArm:
     """``base`` with the fitted parameters of ``theta`` (differentiable).  ``nonnegative``: friction and
-    armature below zero (an estimate within its error of zero) become zero, as a SerialArm needs."""
+    armature below zero (an estimate within its error of zero) become zero, as a SerialArm needs.
+    ``payload`` (0 or 1, traced or not): whether the layout's payload rides on the last link, its
+    pseudo-inertia added to the link's (both in the link's joint frame, so they add)."""
     n, i = lay.n, 0
     change = {}
-    if lay.spec.links:
-        ms, cs, Is = [], [], []
-        for _ in range(n):
-            m, c, I_c = from_pseudo_inertia(_pseudo(theta[i:i + 10], lay))
-            ms.append(m)
-            cs.append(c)
-            Is.append(I_c)
+    if lay.spec.links or lay.spec.payload:
+        Js = []
+        for _ in range(n if lay.spec.links else 0):
+            Js.append(_pseudo(theta[i:i + 10], lay))
             i += 10
+        if lay.spec.payload:
+            if not lay.spec.links:
+                dt = jnp.result_type(theta, float)
+                Js = [pseudo_inertia(jnp.asarray(base.mass[k], dt), jnp.asarray(base.com[k], dt),
+                                     jnp.asarray(base.inertia[k], dt)) for k in range(n)]
+            Js[-1] = Js[-1] + payload * _pseudo(theta[i:i + 10], lay)
+            i += 10
+        ms, cs, Is = zip(*(from_pseudo_inertia(J) for J in Js))
         change.update(mass=jnp.stack(ms), com=jnp.stack(cs), inertia=jnp.stack(Is))
     for k in lay.spec.joints:
         v = theta[i:i + n] if lay.coordinates == "linear" else theta[i:i + n] ** 2
@@ -169,11 +208,10 @@ def linear_of(theta, lay: Layout):
     """The linear parameters (named by ``lay.names``) of ``theta`` (differentiable)."""
     if lay.coordinates == "linear":
         return theta
-    n, i, out = lay.n, 0, []
-    if lay.spec.links:
-        for _ in range(n):
-            out.append(linear_of_pseudo(pseudo_of_coordinates(theta[i:i + 10])))
-            i += 10
+    i, out = 0, []
+    for _ in range(lay.bodies):
+        out.append(linear_of_pseudo(pseudo_of_coordinates(theta[i:i + 10])))
+        i += 10
     out.append(theta[i:] ** 2)
     return jnp.concatenate(out)
 
@@ -195,10 +233,9 @@ def consistent(pi, lay: Layout) -> bool:
     """Whether the linear parameters ``pi`` are a physical arm (host): every link's pseudo-inertia positive
     definite, friction and armature not negative."""
     pi = np.asarray(pi, float)
-    links = 10 * lay.n if lay.spec.links else 0
+    links = 10 * lay.bodies
     return bool(np.all(np.isfinite(pi))) and bool(np.all(pi[links:] >= 0)) and all(
-        np.linalg.eigvalsh(_host_pseudo(pi[10 * i:10 * i + 10]))[0] > 0
-        for i in range(lay.n if lay.spec.links else 0))
+        np.linalg.eigvalsh(_host_pseudo(pi[10 * i:10 * i + 10]))[0] > 0 for i in range(lay.bodies))
 
 
 @functools.lru_cache(maxsize=1)
@@ -218,7 +255,7 @@ def nearest_consistent(target, F, lay: Layout, start) -> np.ndarray:
     armature, a convex problem, solved on the host by a log-barrier path (Boyd and Vandenberghe, 11.3)
     from ``start``, a strictly consistent pi, to a duality gap below 1e-6 (the quadratic's units)."""
     target, F = np.asarray(target, float), np.asarray(F, float)
-    links = lay.n if lay.spec.links else 0
+    links = lay.bodies
     E = _basis()
     j = slice(10 * links, len(target))
     m = 4 * links + (len(target) - 10 * links)  # the barrier's degree
@@ -273,7 +310,7 @@ def nearest_consistent(target, F, lay: Layout, start) -> np.ndarray:
 def theta_of_linear(pi, lay: Layout) -> np.ndarray:
     """log-Cholesky theta of a strictly consistent ``pi`` (host)."""
     pi = np.asarray(pi, float)
-    links = lay.n if lay.spec.links else 0
+    links = lay.bodies
     parts = [cholesky_coordinates(_host_pseudo(pi[10 * i:10 * i + 10])) for i in range(links)]
     return np.concatenate(parts + [np.sqrt(np.maximum(pi[10 * links:], 0.0))])
 
@@ -284,20 +321,19 @@ def scales(arm: SerialArm, lay: Layout, pi_nom) -> np.ndarray:
     m = float(np.sum(np.asarray(arm.mass, float)))
     reach = float(np.sum(np.linalg.norm(np.asarray(arm.origin_pos, float), axis=1))) + 0.1
     out = []
-    if lay.spec.links:
-        for _ in range(lay.n):
-            out += [m] + [m * reach] * 3 + [m * reach ** 2] * 6
+    for _ in range(lay.bodies):
+        out += [m] + [m * reach] * 3 + [m * reach ** 2] * 6
     out += [m * reach ** 2] * (len(lay.spec.joints) * lay.n)
     return np.maximum(np.asarray(out), np.abs(pi_nom) * 0.1)
 
 
-def regressor(arm: SerialArm, lay: Layout, pi, q, qd, qdd):
+def regressor(arm: SerialArm, lay: Layout, pi, q, qd, qdd, payload=0.0):
     """(N n, P): the identification regressor Y, d tau / d pi at each sample (tau = Y pi: the gravity,
     friction and armature parameters included), at the linear parameters ``pi`` (any: tau is linear in
-    them, so the Jacobian is exact)."""
+    them, so the Jacobian is exact); ``payload``: whether the layout's payload rides on the last link."""
 
     def tau(p, qk, qdk, qddk):
-        return arm_of(p, arm, lay).inverse_dynamics(qk, qdk, qddk)
+        return arm_of(p, arm, lay, payload=payload).inverse_dynamics(qk, qdk, qddk)
 
     Y = jax.vmap(jax.jacfwd(tau), in_axes=(None, 0, 0, 0))(pi, q, qd, qdd)  # (N, n, P)
     return Y.reshape(-1, Y.shape[-1])
