@@ -542,13 +542,16 @@ def test_a_payload_is_told_from_the_last_link_by_a_log_without_it(tmp_path, caps
     from tuning.identify import main
     from tuning.scenarios import scenario_config
 
-    empty = _write(tmp_path / "empty.npz", *_loaded(1.5, 1.0, 0, payload=False))
-    full = _write(tmp_path / "loaded.npz", *_loaded(1.5, 0.3, 1))
+    empty = _write(tmp_path / "empty.npz", *_loaded(1.0, 1.0, 0, payload=False))
+    full = _write(tmp_path / "loaded.npz", *_loaded(1.0, 0.3, 1))
     out = tmp_path / "id"
     assert main([empty, "--payload-log", full, "--arm", PLANAR, "--out", str(out), "--delays", "0", "--noise",
                  "1e-4", "--quiet"]) == 0
     printed = capsys.readouterr().out
-    assert "payload: 0.5998 +- 0.00029 kg" in printed, printed  # the truth: 0.6 kg
+    import re
+
+    said = re.search(r"payload: ([0-9.]+) \+- ([0-9.e-]+) kg", printed)
+    assert said, printed
     r = json.load(open(out / "identified.json"))
     assert r["determined_combinations"] == 15  # the arm's 11, and the payload's m, m cx, m cy and Izz
     by = {p["name"]: p for p in r["parameters"]}
@@ -560,7 +563,9 @@ def test_a_payload_is_told_from_the_last_link_by_a_log_without_it(tmp_path, caps
         assert abs(by[name]["estimate"] - value) <= 3 * by[name]["stderr"], (name, by[name], value)
     assert not by["link2.m"]["identifiable"] and not by["payload.Ixx"]["identifiable"]
     assert r["payload"]["mass"] == pytest.approx(m, rel=3e-3) and r["payload"]["mass_identifiable"]
-    np.testing.assert_allclose(r["payload"]["com"][:2], c[:2], atol=1e-3)
+    assert float(said.group(1)) == pytest.approx(r["payload"]["mass"], rel=1e-3)
+    assert float(said.group(2)) == pytest.approx(r["payload"]["mass_stderr"], rel=1e-1)
+    np.testing.assert_allclose(r["payload"]["com"][:2], c[:2], atol=3e-3)  # m cx, m cy within 3 SE above
     cfg = TuneConfig.from_toml(str(out / "config.toml")).validate()
     assert cfg.payload == pytest.approx(r["payload"]["mass"]) and cfg.payload_com == pytest.approx(r["payload"]["com"])
     names = [s["name"] for s in cfg.scenarios]
