@@ -477,6 +477,12 @@ def test_the_designed_excitation_keeps_every_limit_and_starts_at_rest(tmp_path, 
         bad = tmp_path / "bad"
         assert main(argv + ["--arm", PLANAR, "--out", str(bad)]) == 2
         assert needle in capsys.readouterr().err and not bad.exists()
+    # a failure found only by the design (the home pose needs more than the elbow's limit to hold): the folder
+    # it had made goes too
+    weak = tmp_path / "weak.urdf"
+    weak.write_text(open(PLANAR).read().replace('effort="50"', 'effort="0.01"'))
+    assert main(["--design", "--arm", str(weak), "--out", str(tmp_path / "bad"), "--design-steps", "5"]) == 2
+    assert "beyond the effort limits" in capsys.readouterr().err and not (tmp_path / "bad").exists()
 
 
 def test_a_payload_block_adds_to_the_last_link_as_add_payload_does():

@@ -136,7 +136,7 @@ def _design(args) -> int:
     lower = np.where(given["lower"], lim["lower"], home - args.q_range)
     upper = np.where(given["upper"], lim["upper"], home + args.q_range)
     speed = np.where(given["velocity"], lim["velocity"], args.qd_max)
-    io.prepare_folder(args.out)
+    created = io.prepare_folder(args.out)
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -147,8 +147,12 @@ def _design(args) -> int:
     from jaxarm.plants import joint_names
 
     cache.enable()
-    d = design(nominal, Limits(lower, upper, speed, lim["effort"]), home, period=args.period,
-               harmonics=args.harmonics, steps=args.design_steps, seed=args.seed)
+    try:
+        d = design(nominal, Limits(lower, upper, speed, lim["effort"]), home, period=args.period,
+                   harmonics=args.harmonics, steps=args.design_steps, seed=args.seed)
+    except ValueError:
+        io.discard_folder(args.out, created)  # nothing half-written: not even the empty folder
+        raise
     t = np.arange(int(round(args.cycles * args.period * args.rate))) / args.rate
     q, qd, qdd = (np.asarray(x) for x in series(jnp.asarray(d.a), jnp.asarray(d.b), jnp.asarray(d.q0), d.period,
                                                  jnp.asarray(t)))
@@ -335,7 +339,7 @@ def main(argv=None) -> int:
                          effort_topic=args.effort_topic) for p in args.logs]
         payload_logs = [read_log(p, names, torque=args.torque, u_max=limits, revolute=revolute, topic=args.topic,
                                  effort_topic=args.effort_topic) for p in args.payload_log]
-        io.prepare_folder(args.out)
+        created = io.prepare_folder(args.out)
     except ValueError as exc:
         sys.stderr.write(f"{PROG}: error: {exc}\n")
         return 2
@@ -352,6 +356,7 @@ def main(argv=None) -> int:
                        iterations=args.iterations, initial=args.initial.replace("-", "_"), payload_logs=payload_logs,
                        payload_nominal=None if args.payload_mass is None else (args.payload_mass,), log=log)
     except ValueError as exc:
+        io.discard_folder(args.out, created)
         sys.stderr.write(f"{PROG}: error: {exc}\n")
         return 2
     path = {k: os.path.join(args.out, v) for k, v in OUTPUTS.items()}

@@ -69,10 +69,12 @@ def write_figure(fig, path: str, dpi: int = 120) -> None:
     write_atomic(path, buf.getvalue())
 
 
-def prepare_folder(path: str) -> None:
-    """Create ``path`` if needed and check it can be written, before anything is computed."""
+def prepare_folder(path: str) -> bool:
+    """Create ``path`` if needed and check it can be written, before anything is computed; whether it was
+    created (for :func:`discard_folder` when the run fails before writing into it)."""
     if os.path.exists(path) and not os.path.isdir(path):
         raise ValueError(f"out: {path!r} exists and is not a folder")
+    created = not os.path.exists(path)
     try:
         os.makedirs(path, exist_ok=True)
         fd, probe = tempfile.mkstemp(dir=path, prefix=TMP_PREFIX, suffix="probe")
@@ -80,6 +82,16 @@ def prepare_folder(path: str) -> None:
         os.unlink(probe)
     except OSError as exc:
         raise ValueError(f"out: cannot write to folder {path!r}: {exc.strerror or exc}") from None
+    return created
+
+
+def discard_folder(path: str, created: bool) -> None:
+    """Remove ``path`` where :func:`prepare_folder` created it and nothing has been written into it since."""
+    if created:
+        try:
+            os.rmdir(path)  # only an empty folder goes
+        except OSError:
+            pass
 
 
 def remove_leftovers(path: str) -> list:
