@@ -5,6 +5,8 @@
   continuous margins.
 - :mod:`jaxarm.analysis.sampled`: the joint under zero-order hold at the control period, with
   delay and rate estimation: loop matrices, spectral radius, gain and delay margins.
+- :mod:`jaxarm.analysis.noise`: how much sensor noise reaches the torque: the stationary RMS of u and
+  of its step per sample in the sampled loop, by a discrete Lyapunov equation.
 - :mod:`jaxarm.analysis.simulation`: a whole Simulation: the configurations of its motion, the
   inertia range, the coupled loop's margins over the motion, torque feasibility.
 """
@@ -14,9 +16,10 @@ from jaxarm.analysis.continuous import (
     pd_transfer, pid_characteristic, pid_transfer, poles, routh_hurwitz_stable, routh_ki_bound, step_response,
     steady_state_error_bound,
 )
+from jaxarm.analysis.noise import NoiseGain, noise_gain, stationary_covariance
 from jaxarm.analysis.sampled import (
-    GAIN_GRID, MARGIN_KEYS, loop_matrix, sampled_loop_matrix, sampled_margins, spectral_radius, zoh_arm,
-    zoh_joint,
+    GAIN_GRID, MARGIN_KEYS, loop_matrix, noisy_loop_matrix, sampled_loop_matrix, sampled_margins, spectral_radius,
+    zoh_arm, zoh_joint,
 )
 from jaxarm.analysis.simulation import (
     SampledArm, configurations, feasibility, inertia_range, loop_margins, loop_radius, required_torque,
@@ -25,10 +28,10 @@ from jaxarm.analysis.simulation import (
 from jaxarm.linalg import expm, host_radius, power_radius
 
 __all__ = [
-    "GAIN_GRID", "MARGIN_KEYS", "SampledArm", "configurations", "continuous_margins", "critical_gains", "expm",
+    "GAIN_GRID", "MARGIN_KEYS", "NoiseGain", "SampledArm", "configurations", "continuous_margins", "critical_gains", "expm",
     "feasibility", "frequency_response", "host_radius", "inertia_range", "loop_margins", "loop_matrix",
-    "loop_radius", "natural_frequency_damping", "pd_characteristic", "pd_transfer", "pid_characteristic",
+    "loop_radius", "natural_frequency_damping", "noise_gain", "noisy_loop_matrix", "pd_characteristic", "pd_transfer", "pid_characteristic",
     "pid_transfer", "poles", "power_radius", "required_torque", "routh_hurwitz_stable", "routh_ki_bound",
     "sampled_arm", "sampled_loop_matrix", "sampled_margins", "sampled_radius", "spectral_radius",
-    "step_response", "steady_state_error_bound", "zoh_arm", "zoh_joint",
+    "stationary_covariance", "step_response", "steady_state_error_bound", "zoh_arm", "zoh_joint",
 ]

@@ -87,6 +87,22 @@ def loop_matrix(Ad, Bd, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pol
     default ``delay``, which may then be traced: unused taps add only zero
     eigenvalues), and the rate filter's (last position, last rate).
     """
+    return _loop(Ad, Bd, kp, kv, ki, T, delay=delay, velocity=velocity, rate_pole=rate_pole, integral=integral,
+                 line=line)[0]
+
+
+def noisy_loop_matrix(Ad, Bd, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pole=0.0, integral=True,
+                      line=None):
+    """(A, C, G) of the loop of :func:`loop_matrix` driven by measurement noise: z_{k+1} = A z_k + G w_{k+1},
+    u_k = C z_k, where z is :func:`loop_matrix`'s state followed by two blocks of n holding the noise of the
+    current sample, w_k = (position noise, rate noise), white, added to what the law measures (and to what
+    the rate filter stores as its last position).  The noise enters the sensor before its delay line, so
+    the law sees that of sample k - delay: for white noise, the same statistics."""
+    return _loop(Ad, Bd, kp, kv, ki, T, delay=delay, velocity=velocity, rate_pole=rate_pole, integral=integral,
+                 line=line, noise=True)
+
+
+def _loop(Ad, Bd, kp, kv, ki, T, *, delay, velocity, rate_pole, integral, line, noise=False):
     if line is None:
         line = _check_loop(delay, velocity)
     elif velocity not in VELOCITY_SOURCES:
@@ -94,9 +110,10 @@ def loop_matrix(Ad, Bd, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pol
     Ad, Bd = jnp.asarray(Ad), jnp.asarray(Bd)
     n = Bd.shape[-1]
     dtype = Ad.dtype
-    blocks = 2 + int(integral) + 2 * line + (2 if velocity == "difference" else 0)
     b_eps, b_line = 2, 2 + int(integral)  # line slot j (1..line) is blocks b_line + 2(j-1), +1
     b_filt = b_line + 2 * line
+    b_noise = b_filt + (2 if velocity == "difference" else 0)
+    blocks = b_noise + (2 if noise else 0)
     eye = jnp.eye(n, dtype=dtype)
     E = lambda b: jnp.kron(jax.nn.one_hot(b, blocks, dtype=dtype)[None, :], eye)  # (n, blocks n) selector
     th, om = E(0), E(1)
@@ -105,6 +122,8 @@ def loop_matrix(Ad, Bd, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pol
     else:
         tap = jnp.where(delay == 0, 0, b_line + 2 * (jnp.asarray(delay) - 1))
         m_th, m_om = E(tap), E(tap + 1)
+    if noise:  # what the law measures: the delayed sample plus that sample's noise
+        m_th, m_om = m_th + E(b_noise), m_om + E(b_noise + 1)
     if velocity == "difference":
         r = rate_pole * E(b_filt + 1) + (1 - rate_pole) / T * (m_th - E(b_filt))
     else:
@@ -121,7 +140,11 @@ def loop_matrix(Ad, Bd, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pol
         rows.append(x if j == 0 else jnp.concatenate([E(b_line + 2 * (j - 1)), E(b_line + 2 * (j - 1) + 1)]))
     if velocity == "difference":
         rows += [m_th, r]
-    return jnp.concatenate(rows)
+    if not noise:
+        return jnp.concatenate(rows), u
+    rows += [jnp.zeros((2 * n, blocks * n), dtype)]  # the next sample's noise comes in through G
+    G = jnp.concatenate([jnp.zeros(((blocks - 2) * n, 2 * n), dtype), jnp.eye(2 * n, dtype=dtype)])
+    return jnp.concatenate(rows), u, G
 
 
 def sampled_loop_matrix(J, B, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pole=0.0, integral=True,
