@@ -2,17 +2,20 @@
 
 MuJoCo, an independent simulator, stands for the robot: the planar two-link arm of
 tests/data/planar_two_link.urdf with every inertial parameter changed, viscous friction and
-armature it does not declare, and a logger that reads the joints one sample late with 1e-4 rad of
-noise.  jaxarm is told only the URDF.  In one run:
+armature it does not declare, a payload it carries on the last link (a rigid body of its own, off
+the tool frame's origin), and a logger that reads the joints one sample late with 1e-4 rad of
+noise.  jaxarm is told only the URDF, and which log carried the payload.  In one run:
 
 1. ``python -m tuning.identify --design`` writes an excitation within the URDF's limits;
-2. MuJoCo runs it under a PD law (its own bias forces added) and logs it as a CSV;
-3. ``python -m tuning.identify`` fits the arm, the friction, the armature and the delay to the log,
-   and its model predicts a held-out MuJoCo run;
+2. MuJoCo runs it under a PD law (its own bias forces added), once without the payload and once
+   with it, and logs both as CSV;
+3. ``python -m tuning.identify LOG --payload-log LOG`` fits the arm, the payload, the friction, the
+   armature and the delay to the two logs, and its model of the loaded arm predicts a held-out
+   MuJoCo run with the payload;
 4. ``python -m tuning.optimize --law mujoco_position`` tunes MuJoCo position actuators on the
-   identified model, and again on the nominal URDF for comparison;
+   identified model (carrying the identified payload), and again on the nominal URDF for comparison;
 5. ``python -m tuning.export --format mujoco`` writes both as MJCF actuators, which run on the MuJoCo
-   arm, next to what jaxarm predicted for them.
+   arm with its payload, next to what jaxarm predicted for them.
 
 Needs the ``mujoco`` package (a test extra).  The logger's delay is identified and reported; the
 tuning runs with no measurement delay, since MuJoCo's actuators read the true state.
@@ -36,14 +39,17 @@ TRUTH = {  # the robot: link frames as the URDF's; centres and inertias (about t
     "mass": [1.3, 0.8], "com": [[0.9, 0.05, 0.0], [0.95, -0.04, 0.0]],
     "inertia": [[0.01, 0.02, 0.03], [0.01, 0.015, 0.02]], "fv": [0.4, 0.2], "armature": [0.05, 0.02],
 }
+PAYLOAD = {"mass": 0.5, "com": [1.0, 0.03, 0.0], "inertia": [1e-3, 1e-3, 1.5e-3]}  # in the tool frame (link 2's)
 DELAY, NOISE, T = 1, 1e-4, 1e-3
 
 
-def _mjcf(actuators: str = "") -> str:
+def _mjcf(actuators: str = "", payload: bool = True) -> str:
     from jaxarm.plants.serial import STANDARD_GRAVITY
 
     c, i = TRUTH["com"], TRUTH["inertia"]
     fmt = lambda v: " ".join(repr(float(x)) for x in v)  # noqa: E731
+    load = (f'<body name="payload"><inertial pos="{fmt(PAYLOAD["com"])}" mass="{PAYLOAD["mass"]!r}" '
+            f'diaginertia="{fmt(PAYLOAD["inertia"])}"/></body>')  # welded to link 2
     return f"""<mujoco model="planar">
   <option gravity="0 0 -{STANDARD_GRAVITY!r}" integrator="RK4" timestep="{T!r}"/>
   <worldbody>
@@ -53,6 +59,7 @@ def _mjcf(actuators: str = "") -> str:
       <body name="fore" pos="1 0 0">
         <joint name="elbow" axis="0 0 1" damping="{TRUTH['fv'][1]!r}" armature="{TRUTH['armature'][1]!r}"/>
         <inertial pos="{fmt(c[1])}" mass="{TRUTH['mass'][1]!r}" diaginertia="{fmt(i[1])}"/>
+        {load if payload else ""}
       </body>
     </body>
   </worldbody>
@@ -60,9 +67,10 @@ def _mjcf(actuators: str = "") -> str:
 </mujoco>"""
 
 
-def _pd_run(mujoco, q_d, qd_d, x0):
-    """The robot under PD + its bias forces tracking (q_d, qd_d): true positions and applied torques."""
-    m = mujoco.MjModel.from_xml_string(_mjcf())
+def _pd_run(mujoco, q_d, qd_d, x0, payload=True):
+    """The robot (with its payload or without) under PD + its bias forces tracking (q_d, qd_d): true positions
+    and applied torques."""
+    m = mujoco.MjModel.from_xml_string(_mjcf(payload=payload))
     d = mujoco.MjData(m)
     d.qpos[:], d.qvel[:] = x0[:2], x0[2:]
     N = len(q_d)
@@ -131,8 +139,10 @@ def main(argv=None) -> int:
     x0 = np.concatenate([q_d[0], qd_d[0]])
     # 2. the robot runs it, and a held-out motion
     rng = np.random.default_rng(0)
-    q, tau = _pd_run(mujoco, q_d, qd_d, x0)
+    q, tau = _pd_run(mujoco, q_d, qd_d, x0, payload=False)
     log = _log_csv(os.path.join(out, "excitation_log.csv"), q, tau, rng)
+    q, tau = _pd_run(mujoco, q_d, qd_d, x0)
+    loaded_log = _log_csv(os.path.join(out, "excitation_payload_log.csv"), q, tau, rng)
     th = np.arange(1000) * T
     w = 2 * math.pi / 0.9
     hq = np.array([0.3, 0.2]) + np.array([0.5, 0.8]) * np.sin(w * th[:, None] + np.array([0.0, -0.5]))
@@ -145,8 +155,8 @@ def main(argv=None) -> int:
         import shutil
 
         shutil.rmtree(id_dir)
-    assert identify.main([log, "--arm", URDF, "--out", id_dir, "--delays", "0,1,2", "--noise", repr(NOISE),
-                          *quiet]) == 0
+    assert identify.main([log, "--payload-log", loaded_log, "--arm", URDF, "--out", id_dir, "--delays", "0,1,2",
+                          "--noise", repr(NOISE), *quiet]) == 0
     fit = json.load(open(os.path.join(id_dir, "identified.json")))
     truth = _true_parameters()
     params = []
@@ -173,7 +183,8 @@ def main(argv=None) -> int:
         xml = os.path.join(out, f"actuators_{name}.xml")
         assert export.main([os.path.join(tdir, "result.json"), "--format", "mujoco", "--out", xml]) == 0
         runs[name] = _compare(mujoco, result, xml)
-    res = {"delay_found": fit["delay_samples"], "delay_true": DELAY, "determined_combinations":
+    res = {"delay_found": fit["delay_samples"], "delay_true": DELAY, "payload_true": PAYLOAD,
+           "payload_found": fit["payload"], "determined_combinations":
            fit["determined_combinations"], "residual_rms_rad": fit["residual_rms_rad"], "parameters": params,
            "held_out_prediction_rms_rad": predicted, "tuned": {k: {kk: vv for kk, vv in v.items() if kk != "traces"}
                                                               for k, v in runs.items()}}
@@ -182,7 +193,11 @@ def main(argv=None) -> int:
     lines = ["| identifiable parameter | truth | estimate | error / SE | nominal |", "| --- | --- | --- | --- | --- |"]
     lines += [f"| {r['name']} | {r['truth']:.4g} | {r['estimate']:.4g} | {r['error_in_stderr']:+.2f} | "
               f"{r['nominal']:.4g} |" for r in params]
-    lines += ["", f"delay found: {fit['delay_samples']} samples (true {DELAY}); held-out prediction "
+    pl = fit["payload"]
+    lines += ["", f"payload found: {pl['mass']:.4g} +- {pl['mass_stderr']:.2g} kg at "
+              f"({', '.join(f'{x:.3g}' for x in pl['com'])}) m (true {PAYLOAD['mass']:g} kg at "
+              f"({', '.join(f'{x:g}' for x in PAYLOAD['com'])}) m, tool frame)"]
+    lines += ["", f"delay found: {fit['delay_samples']} samples (true {DELAY}); held-out prediction (with the payload) "
               f"{', '.join(f'{x:.2e}' for x in predicted)} rad RMS per joint", "",
               "| tuned on | kp | kv | MuJoCo tracking RMS (rad) | jaxarm's prediction (rad) | gap max (rad) |",
               "| --- | --- | --- | --- | --- | --- |"]
@@ -196,18 +211,20 @@ def _true_parameters() -> dict:
     """The robot's linear parameters by name (pi of jaxarm.identify.model), from TRUTH."""
     import dataclasses
 
-    from jaxarm.identify.model import initial_theta, layout
+    from jaxarm.identify.model import Spec, initial_theta, layout, payload_in_joint_frame
     from jaxarm.plants import from_urdf
 
     arm = dataclasses.replace(from_urdf(URDF), mass=np.array(TRUTH["mass"]), com=np.array(TRUTH["com"]),
                               inertia=np.array([np.diag(v) for v in TRUTH["inertia"]]), fv=np.array(TRUTH["fv"]),
                               fc=None, armature=np.array(TRUTH["armature"]))
-    lay = layout(arm, coordinates="linear")
-    return dict(zip(lay.names, initial_theta(arm, lay).tolist()))
+    lay = layout(arm, Spec(payload=True), coordinates="linear")
+    load = payload_in_joint_frame(arm, PAYLOAD["mass"], PAYLOAD["com"], np.diag(PAYLOAD["inertia"]))
+    return dict(zip(lay.names, initial_theta(arm, lay, load).tolist()))
 
 
 def _held_out_prediction(id_dir, held_csv):
-    """The identified arm (its URDF and config) predicting the held-out log: only segment starts fitted."""
+    """The identified arm (its URDF and config, the payload on) predicting the held-out log, taken with the payload:
+    only segment starts fitted."""
     from jaxarm.identify import Spec, identify, read_log
     from tuning.build import build_plant
     from tuning.config import TuneConfig

@@ -141,7 +141,7 @@ def test_time_to_result(tmp_path):
 
 @pytest.mark.slow
 def test_worked_example(tmp_path):
-    """Design, a MuJoCo log, identification, tuning on the identified and the nominal model, export, and the
+    """Design, MuJoCo logs with and without a payload, identification, tuning on the identified and the nominal model, export, and the
     exported actuators back on the MuJoCo arm, at a small size."""
     pytest.importorskip("mujoco")
     files = run(worked_example, tmp_path)
@@ -149,6 +149,8 @@ def test_worked_example(tmp_path):
     res = json.loads((tmp_path / "results.json").read_text())
     assert res["delay_found"] == res["delay_true"] == 1
     assert len(res["parameters"]) >= 7 and all(abs(p["error_in_stderr"]) < 4 for p in res["parameters"])
+    found = {p["name"] for p in res["parameters"]}  # the payload told from link 2 by the log without it
+    assert {"payload.m", "payload.mcx", "payload.Izz"} <= found and "link2.m" not in found
     assert max(res["held_out_prediction_rms_rad"]) < 1e-3
     ident, nom = res["tuned"]["identified"], res["tuned"]["nominal"]
     # the identified model predicts what its gains do on the robot; the nominal one much less well (measured

@@ -7,7 +7,7 @@ format mujoco: exactly the tuned law
 <mujoco model="jaxarm gains">
   <option timestep="0.0010000000000000009"/>
   <actuator>
-    <position name="shoulder" joint="shoulder" kp="22989.2572473174" kv="96.24392375870818" forcelimited="false"/>
-    <position name="elbow" joint="elbow" kp="10377.243171735368" kv="34.39097365298362" forcelimited="false"/>
+    <position name="shoulder" joint="shoulder" kp="19866.24208318189" kv="94.51509591288176" forcelimited="false"/>
+    <position name="elbow" joint="elbow" kp="11620.143107648762" kv="34.870827027994" forcelimited="false"/>
   </actuator>
 </mujoco>

@@ -7,7 +7,7 @@ format mujoco: exactly the tuned law
 <mujoco model="jaxarm gains">
   <option timestep="0.001"/>
   <actuator>
-    <position name="shoulder" joint="shoulder" kp="17985.37985136092" kv="74.20827496153072" forcelimited="false"/>
-    <position name="elbow" joint="elbow" kp="10013.186379726476" kv="20.62986904284408" forcelimited="false"/>
+    <position name="shoulder" joint="shoulder" kp="17985.37985150894" kv="74.20827496322599" forcelimited="false"/>
+    <position name="elbow" joint="elbow" kp="10013.186379846164" kv="20.629869040689297" forcelimited="false"/>
   </actuator>
 </mujoco>
