@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import textwrap
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -111,9 +114,11 @@ def tracking(result: dict, traces, path: str) -> None:
         ax.set_ylabel("torque (N m)")
         ax.legend(loc="upper right", fontsize=7 if n <= 2 else 5, ncol=1 if n <= 2 else 3)
         ax.grid(alpha=0.3)
-    fig.suptitle(f"{result['config'].get('arm', 'two_link')}, {result['config']['law']}, anti-windup {result['config']['antiwindup']}, "
-                 f"limits {limits} N m, T = {1e3 * result['config']['control_period']:g} ms: "
-                 "before and after tuning")
+    arm = str(result["config"].get("arm", "two_link"))
+    arm = os.path.basename(arm) if arm.lower().endswith(".urdf") else arm  # a URDF by its file name, not its path
+    title = (f"{arm}, {result['config']['law']}, anti-windup {result['config']['antiwindup']}, limits {limits} N m, "
+             f"T = {1e3 * result['config']['control_period']:g} ms: before and after tuning")
+    fig.suptitle("\n".join(textwrap.wrap(title, 110)), fontsize=10)  # long titles wrap instead of running off
     fig.tight_layout()
     _save(fig, path)
 
