@@ -107,3 +107,30 @@ def test_the_noise_gain_is_linear_in_the_noise_and_infinite_for_an_unstable_loop
     assert np.all(np.asarray(one.u_rms) >= KP)
     bad = noise_gain(Ad, Bd, KP * 1e4, KV, KI, T, noise_std=1.0)
     assert np.all(np.isinf(np.asarray(bad.u_rms)))
+
+
+@pytest.mark.parametrize("law, gains", [
+    (ja.classical_pid, ja.Gains(np.array([2500.0, 2500.0]), np.array([100.0, 100.0]), np.array([1000.0, 1000.0]))),
+    (ja.pd_computed_torque, ja.Gains(np.array([400.0, 400.0]), np.array([40.0, 40.0]))),
+], ids=["classical PID", "PD computed torque"])
+def test_the_arm_s_noise_gain_is_what_its_noisy_nonlinear_rollouts_show(law, gains):
+    """loop_noise on the book's arm held at a pose (linearised there; computed torque's outer loop mapped
+    through M(q)) against the noise's share of u in rollouts of the nonlinear arm, with noise small
+    enough (1e-5 rad) for the arm to stay linear about the pose."""
+    from jaxarm import analysis as an
+
+    q0 = np.array([0.3, 0.8])
+    sensor = ja.Sensor(noise_std=1e-5, rate_noise_std=1e-4)
+
+    def sim(s):
+        return ja.Simulation(law, plant=ja.TwoLinkArm(), trajectory=ja.SetPoint(q_final=q0, q_initial=q0),
+                             x0=np.concatenate([q0, np.zeros(2)]), dt=T / 2, duration=6.0, control_period=T,
+                             u_max=np.inf, sensor=s, dtype="float64")
+
+    clean = np.asarray(ja.rollout(sim(ja.Sensor()), gains).u_cmd)[::2]
+    u = np.stack([np.asarray(ja.rollout(dataclasses.replace(sim(sensor), key=k), gains).u_cmd)[::2] - clean
+                  for k in jax.random.split(jax.random.PRNGKey(1), 8)])[:, 1000:]
+    want = an.loop_noise(sim(sensor), gains, points=4)
+    np.testing.assert_allclose(np.sqrt(np.mean(u ** 2, axis=(0, 1))), want["u_rms"], rtol=0.03)
+    np.testing.assert_allclose(np.sqrt(np.mean(np.diff(u, axis=1) ** 2, axis=(0, 1))), want["du_rms"], rtol=0.03)
+    assert an.loop_noise(sim(ja.Sensor()), gains)["u_rms"].tolist() == [0.0, 0.0]  # a sensor without noise

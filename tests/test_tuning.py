@@ -258,9 +258,18 @@ def test_result_reports_deployability_margins_and_loop_checks(tmp_path):
     assert x["checks"]["fine_dt"]["dt"] == 2.5e-4 and x["checks"]["fine_dt"]["control_period"] == 1e-3
     assert x["checks"]["period_x2"]["control_period"] == 2e-3
     assert x["checks"]["no_limit"]["diverged"] and not x["diverged"]
+    # the noise gain: none for the unstable loop (no stationary variance); the tuned gains' in the linear loop,
+    # at least kp times the reference noise, which reaches u directly
+    assert x["noise"]["du_rms"] == [None, None] and x["noise"]["du_beyond_half_limit"] == [None, None]
+    g, noise = r["tuned"]["gains"], r["tuned"]["noise"]
+    assert noise["reference"] == "12-bit encoder and 1 mrad position noise"
+    floor = np.asarray(g["kp"]) * np.sqrt(1e-6 + (2 * np.pi / 4096) ** 2 / 12)
+    assert np.all(np.asarray(noise["u_rms"]) >= floor * (1 - 1e-6))
+    assert all(0.0 <= v <= 1.0 for v in noise["du_beyond_half_limit"])
     text = format_report(r)
     assert "DIVERGED at t =" in text and "gain margin" in text and "T = 1 ms" in text and "dt = 1 ms" in text
-    json.dumps(r["initial"], allow_nan=False)  # margins and checks are strict JSON
+    assert "noise to torque (linear loop, 12-bit encoder and 1 mrad position noise): torque step RMS [inf, inf]" in text
+    json.dumps(r["initial"], allow_nan=False)  # margins, checks and the noise gain are strict JSON
 
 
 def test_stalled_steps_leave_their_budget_to_the_polish(tmp_path, monkeypatch):

@@ -166,6 +166,13 @@ def format_report(r: dict) -> str:
         if x["diverged"]:
             row += f"  DIVERGED at t = {x['diverged_at']:.3f} s"
         lines.append(row)
+    noise = [r[k].get("noise") for k in ("initial", "tuned")]
+    if all(x and "du_rms" in x for x in noise):
+        steps = lambda x: _fmt_list(x["du_rms"], lambda v: "inf" if v is None else f"{v:.3g}")  # noqa: E731
+        share = lambda x: _fmt_list(x["du_beyond_half_limit"], lambda v: "n/a" if v is None else pct(v))  # noqa: E731
+        lines.append(f"noise to torque (linear loop, {noise[0]['reference']}): torque step RMS {steps(noise[0])} -> "
+                     f"{steps(noise[1])} N m per sample; steps beyond half the limit (Gaussian) {share(noise[0])} -> "
+                     f"{share(noise[1])}")
     for key in ("initial", "tuned"):
         x = r[key]
         parts = []

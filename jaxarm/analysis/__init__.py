@@ -22,14 +22,15 @@ from jaxarm.analysis.sampled import (
     zoh_arm, zoh_joint,
 )
 from jaxarm.analysis.simulation import (
-    SampledArm, configurations, feasibility, inertia_range, loop_margins, loop_radius, required_torque,
-    sampled_arm, sampled_radius,
+    REFERENCE_NOISE, SampledArm, configurations, feasibility, inertia_range, loop_margins, loop_noise, loop_radius,
+    required_torque, sampled_arm, sampled_radius,
 )
 from jaxarm.linalg import expm, host_radius, power_radius
 
 __all__ = [
-    "GAIN_GRID", "MARGIN_KEYS", "NoiseGain", "SampledArm", "configurations", "continuous_margins", "critical_gains", "expm",
-    "feasibility", "frequency_response", "host_radius", "inertia_range", "loop_margins", "loop_matrix",
+    "GAIN_GRID", "MARGIN_KEYS", "NoiseGain", "REFERENCE_NOISE", "SampledArm", "configurations",
+    "continuous_margins", "critical_gains", "expm",
+    "feasibility", "frequency_response", "host_radius", "inertia_range", "loop_margins", "loop_matrix", "loop_noise",
     "loop_radius", "natural_frequency_damping", "noise_gain", "noisy_loop_matrix", "pd_characteristic", "pd_transfer", "pid_characteristic",
     "pid_transfer", "poles", "power_radius", "required_torque", "routh_hurwitz_stable", "routh_ki_bound",
     "sampled_arm", "sampled_loop_matrix", "sampled_margins", "sampled_radius", "spectral_radius",

@@ -210,6 +210,57 @@ def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 
     }
 
 
+REFERENCE_NOISE = {"quantum": 2 * np.pi / 4096, "noise_std": 1e-3}  # a 12-bit encoder and 1 mrad of noise
+
+
+def loop_noise(sim, gains, *, points: int = 32, B=0.0, noise_std=None, rate_noise_std=None, quantum=None):
+    """Worst-case noise-to-torque gain of ``sim``'s sampled loop with ``gains`` over the configurations of
+    its motion (:func:`jaxarm.analysis.noise.noise_gain` on the loops of :func:`loop_margins`).
+
+    The noise levels default to the sensor's own (``None`` there: none); a quantum counts as noise of
+    variance quantum^2/12 (the joint moving).  Returns ``None`` for a law outside the PD/PID family, else
+    per joint (max over the configurations) ``u_rms`` and ``du_rms`` (N m, the change per control sample)
+    of the torque the law commands, the noise's share of it alone: linear loop, no saturation.
+    Computed-torque laws command M(q) times their outer loop's output, so their torque's statistics are
+    those of the outer loop mapped through M(q) at each configuration."""
+    lin = _linearised(sim, points, B)
+    if lin is None:
+        return None
+    n = sim.plant.n_joints
+    dtype = lin.Ad.dtype
+    kp, kv, ki = _gains(gains, n, lin.integral, dtype, sim.controller.loop_gains, lin.T)
+    s = sim.sensor
+    level = lambda given, own: np.broadcast_to(np.asarray(  # noqa: E731
+        (0.0 if own is None else own) if given is None else given, float), (n,))
+    levels = (level(noise_std, s.noise_std), level(rate_noise_std, s.rate_noise_std), level(quantum, s.quantum))
+    if s.velocity == "difference":
+        levels = (levels[0], np.zeros(n), levels[2])
+    u_cov, du_cov = _noise_covariances(lin.Ad, lin.Bd, kp, kv, ki, lin.T, float(np.asarray(s.rate_pole)),
+                                       *(jnp.asarray(v, dtype) for v in levels), delay=int(np.asarray(s.delay)),
+                                       velocity=s.velocity, integral=lin.integral)
+    u_cov, du_cov = np.asarray(u_cov, float), np.asarray(du_cov, float)
+    if lin.kind != "independent":  # the torque is b^-1 M(q) times the outer loop's output
+        b = np.broadcast_to(np.asarray(sim.plant.input_gain(), float), (n,))
+        M = np.asarray(_mass_matrices(sim.plant, lin.qs.astype(dtype)), float) / b[:, None]
+        u_cov, du_cov = (np.einsum("pij,pjk,plk->pil", M, c, M) for c in (u_cov, du_cov))
+    rms = lambda c: np.sqrt(np.maximum(np.diagonal(c, axis1=-2, axis2=-1), 0.0)).max(axis=0)  # noqa: E731
+    return {"u_rms": rms(u_cov), "du_rms": rms(du_cov), "noise_std": levels[0], "rate_noise_std": levels[1],
+            "quantum": levels[2]}
+
+
+@functools.partial(jax.jit, static_argnames=("delay", "velocity", "integral"))
+def _noise_covariances(Ad, Bd, kp, kv, ki, T, rate_pole, noise_std, rate_noise_std, quantum, *, delay, velocity,
+                       integral):
+    from jaxarm.analysis.noise import noise_gain
+
+    def one(Ad, Bd):
+        g = noise_gain(Ad, Bd, kp, kv, ki, T, noise_std=noise_std, rate_noise_std=rate_noise_std, quantum=quantum,
+                       delay=delay, velocity=velocity, rate_pole=rate_pole, integral=integral)
+        return g.u_cov, g.du_cov
+
+    return jax.vmap(one)(Ad, Bd)
+
+
 def required_torque(sim, points_per_second: int = 1000):
     """Peak |u| per joint the plant needs to follow the desired trajectory exactly (inverse dynamics).
 
