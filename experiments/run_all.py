@@ -6,10 +6,12 @@ import sys
 import time
 
 from experiments import (
-    digital_control, example_3_4_4, gain_grids, real_loop, steady_state, theorem_3_4_2, tuning_baselines,
+    digital_control, example_3_4_4, gain_grids, noise_to_torque, real_loop, steady_state, theorem_3_4_2,
+    tuning_baselines,
 )
 
-ALL = [example_3_4_4, steady_state, theorem_3_4_2, digital_control, gain_grids, real_loop, tuning_baselines]
+ALL = [example_3_4_4, steady_state, theorem_3_4_2, digital_control, gain_grids, real_loop, tuning_baselines,
+       noise_to_torque]
 
 
 def main(argv=None) -> int:

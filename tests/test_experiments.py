@@ -9,6 +9,7 @@ from experiments import (
     digital_control,
     example_3_4_4,
     gain_grids,
+    noise_to_torque,
     real_loop,
     steady_state,
     theorem_3_4_2,
@@ -156,3 +157,14 @@ def test_worked_example(tmp_path):
     # the identified model predicts what its gains do on the robot; the nominal one much less well (measured
     # at this size: 1.8e-4 against 2.6e-3 rad at most)
     assert ident["gap_max"] < 5e-4 and ident["gap_max"] < nom["gap_max"] / 3
+
+
+@pytest.mark.slow
+def test_noise_to_torque(tmp_path):
+    """The book's, the default and the noise-bounded tuned gains with a 12-bit encoder and 1 mrad of noise."""
+    files = run(noise_to_torque, tmp_path)
+    assert {"results.json", "table.md", "torque.png"} <= files
+    sets = json.loads((tmp_path / "results.json").read_text())["sets"]
+    assert len(sets) == 3 and sets["book"]["tv1_over_book"] == 1.0
+    bounded = sets["tuned, max_noise_step 0.19"]
+    assert max(bounded["linear_du_rms"]) <= 0.19 * 35.0 * 1.01 and all(0 <= x <= 1 for x in bounded["jump_share"])

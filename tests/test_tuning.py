@@ -300,3 +300,28 @@ def test_stalled_steps_leave_their_budget_to_the_polish(tmp_path, monkeypatch):
     # no polish: every step runs
     r0 = tune(TuneConfig(out=str(tmp_path / "none"), **{**SHORT, "polish": 0}), log=quiet)
     assert r0["stalled_at"] is None and r0["history"]["polish"] is None and r0["history"]["iteration"][-1] == 8
+
+
+def test_the_noise_step_bound_is_kept_and_is_the_linear_loop_s(tmp_path):
+    """--max-noise-step: the tuned gains meet it, by the report's own loop_noise (32 configurations) as well as
+    by the constraint's (8), and the constraint's ratio is that noise step over the bound; without a finite
+    limit, or for a law with no linear-loop model, it is refused naming the option."""
+    from jaxarm import analysis
+    from tuning.problem import noise_ratios
+
+    bound = 0.19
+    cfg = TuneConfig(out=str(tmp_path), duration=1.0, iterations=6, starts=2, explore=8, scenario_set="nominal",
+                     max_noise_step=bound)
+    r = tune(cfg, log=quiet)
+    assert r["constraints"]["max_noise_step_N_m"] == [bound * 35.0] * 2 and r["constraints"]["met"]
+    assert max(r["tuned"]["noise"]["du_rms"]) <= bound * 35.0 * 1.01
+    problem = build_problem(cfg)
+    g = r["tuned"]["gains"]
+    gains = ja.Gains(*(jnp.asarray(g[k], jnp.float32) for k in ("kp", "kv", "ki")))
+    ratio = np.asarray(noise_ratios(problem.constraints, gains))
+    step = analysis.loop_noise(problem.final, gains, points=8, **analysis.REFERENCE_NOISE)["du_rms"]
+    np.testing.assert_allclose(ratio, step / (bound * 35.0), rtol=1e-4)
+    assert np.all(ratio < 1)
+    for change, needle in ((dict(u_max=[math.inf]), "finite u_max"), (dict(law="digital_pid"), "no sampled-loop model")):
+        with pytest.raises(ValueError, match=needle):
+            build_problem(TuneConfig(max_noise_step=bound, **change))

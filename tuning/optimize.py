@@ -199,8 +199,10 @@ def format_report(r: dict) -> str:
                          f"{100 * max(a['chatter']):.1f}% -> {100 * max(b['chatter']):.1f}%   gain margin {gm(a)} -> {gm(b)}")
     c = r.get("constraints")
     if c:
+        noise = c.get("max_noise_step_N_m")
+        bound = "" if not noise else f", noise torque step <= {_fmt_list(noise, lambda v: f'{v:.3g}')} N m RMS"
         lines.append(f"constraints (gain margin >= {c['min_gain_margin']:g}, delay margin >= {c['min_delay_margin']} "
-                     f"samples, chatter <= {100 * c['max_chatter']:g}% in every scenario): "
+                     f"samples{bound}, chatter <= {100 * c['max_chatter']:g}% in every scenario): "
                      + ("met by the tuned gains" if c["met"] else "NOT MET by the tuned gains: no start satisfied them")
                      + ("" if c["margins_enforced"] else " (this law has no sampled-loop model: margins not enforced)"))
         lines.append(f"nominal cost: initial {r['initial']['nominal_cost']:.4e}, tuned {r['tuned']['nominal_cost']:.4e}")

@@ -224,6 +224,10 @@ OPTIONS = (
        "0 = stable only", check=Range(0, 10)),
     _o("margin_weight", "robustness", "float", 10.0, "weight of the margin penalty in training",
        check=NONNEGATIVE),
+    _o("max_noise_step", "robustness", "float", 0.0, "bound on the RMS torque step per control sample that a "
+       "12-bit encoder and 1 mrad of position noise cause in every scenario's linear loop, as a share of the "
+       "torque limit (0.19: about 1 % of steps beyond half the limit); 'off' = none", check=Range(0, 10),
+       words=OFF, since=1),
     _o("max_chatter", "robustness", "float", 0.01, "share of chattering samples a result may have in any "
        "scenario", check=Range(0, 1), words={"off": 1.0}),
     # cost and goals

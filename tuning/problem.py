@@ -43,6 +43,7 @@ class Constraints(NamedTuple):
     arms: tuple  # each scenario's linearised sampled loop (jaxarm.analysis.SampledArm), None: no model
     delta: float = 2e-6  # radius that counts as stable: < 1 - delta (power_radius is within ~1e-6)
     cushion: float = 1e-4  # the penalty starts this much inside 1 - delta, so its minimiser meets the constraint
+    noise_step: object = None  # (n,) bound on the RMS torque step the reference noise causes, N m; None: none
 
 
 class Problem(NamedTuple):
@@ -88,8 +89,16 @@ def build_problem(cfg: TuneConfig) -> Problem:
                                    points=CONSTRAINT_POINTS)
         if arm is None or not any(_same_arm(arm, a) for a in arms):
             arms.append(arm)
+    noise_step = None
+    if cfg.max_noise_step:
+        if any(a is None for a in arms):
+            raise ValueError(f"max_noise_step: law {cfg.law!r} has no sampled-loop model to bound the noise in")
+        u_max = np.broadcast_to(np.asarray(final.u_max, float), (cfg.n_joints,))
+        if not np.all(np.isfinite(u_max)):
+            raise ValueError("max_noise_step is a share of the torque limit: give every joint a finite u_max")
+        noise_step = cfg.max_noise_step * u_max
     constraints = Constraints(cfg.min_gain_margin, cfg.min_delay_margin, cfg.margin_weight, cfg.max_chatter,
-                              None if any(a is None for a in arms) else arms)
+                              None if any(a is None for a in arms) else arms, noise_step=noise_step)
     return Problem(train, final, space, spec, from_params(fixed, space), train_set, final_set, constraints)
 
 
@@ -116,8 +125,19 @@ def constraint_radii(c: Constraints, gains):
     return jnp.stack([analysis.sampled_radius(arm, gains, **kw) for arm in c.arms for kw in conds])
 
 
+def noise_ratios(c: Constraints, gains):
+    """Every scenario loop's RMS torque step per sample under the reference noise (a 12-bit encoder and 1 mrad,
+    :data:`jaxarm.analysis.REFERENCE_NOISE`) over its bound, per joint (< 1: met); None where none is set."""
+    if c.noise_step is None or c.arms is None:
+        return None
+    bound = jnp.asarray(c.noise_step)
+    return jnp.stack([analysis.sampled_noise_step(arm, gains, **analysis.REFERENCE_NOISE) / bound.astype(arm.Ad.dtype)
+                      for arm in c.arms]).ravel()
+
+
 def penalty_residuals(c: Constraints, gains):
-    """sqrt(weight) (rho - (1 - delta - cushion))_+ for every constraint radius; None if none apply.
+    """sqrt(weight) (rho - (1 - delta - cushion))_+ for every constraint radius, and sqrt(weight)
+    (ratio - (1 - cushion))_+ for every noise-step ratio; None if none apply.
 
     A quadratic penalty's minimiser lies a little outside the region it guards (by the
     objective's slope over twice the weight: ~1e-5 in radius for the book problem); the
@@ -126,7 +146,12 @@ def penalty_residuals(c: Constraints, gains):
     if r is None or not c.weight:
         return None
     r = jnp.where(jnp.isfinite(r), r, 10.0)
-    return jnp.sqrt(c.weight) * jnp.maximum(r - (1 - c.delta - c.cushion), 0.0)
+    out = jnp.sqrt(c.weight) * jnp.maximum(r - (1 - c.delta - c.cushion), 0.0)
+    ratios = noise_ratios(c, gains)
+    if ratios is None:
+        return out
+    ratios = jnp.where(jnp.isfinite(ratios), ratios, 10.0).astype(out.dtype)
+    return jnp.concatenate([out, jnp.sqrt(c.weight) * jnp.maximum(ratios - (1 - c.cushion), 0.0)])
 
 
 def penalty(c: Constraints, gains):
@@ -165,7 +190,9 @@ def feasible(problem: Problem, gains, summaries) -> jnp.ndarray:
     c = problem.constraints
     ok = ~jnp.any(summaries.diverged) & (jnp.max(summaries.chatter) <= c.max_chatter)
     r = constraint_radii(c, gains)
-    return ok if r is None else ok & jnp.all(r < 1 - c.delta)
+    ok = ok if r is None else ok & jnp.all(r < 1 - c.delta)
+    ratios = noise_ratios(c, gains)
+    return ok if ratios is None else ok & jnp.all(ratios < 1)
 
 
 def value_and_grad(f: Callable, mode: str) -> Callable:

@@ -396,6 +396,7 @@ class _Run:
             "feasibility": torque["nominal"],
             "scenario_feasibility": torque["scenarios"],
             "constraints": {"min_gain_margin": c.min_gain_margin, "min_delay_margin": c.min_delay_margin,
+                            "max_noise_step_N_m": None if c.noise_step is None else [float(x) for x in c.noise_step],
                             "max_chatter": c.max_chatter, "margins_enforced": c.arms is not None,
                             "met": after["constraints_met"]},
             "grad_mode_timings_s": state.timings,

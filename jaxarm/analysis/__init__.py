@@ -23,7 +23,7 @@ from jaxarm.analysis.sampled import (
 )
 from jaxarm.analysis.simulation import (
     REFERENCE_NOISE, SampledArm, configurations, feasibility, inertia_range, loop_margins, loop_noise, loop_radius,
-    required_torque, sampled_arm, sampled_radius,
+    required_torque, sampled_arm, sampled_noise_step, sampled_radius,
 )
 from jaxarm.linalg import expm, host_radius, power_radius
 
@@ -33,6 +33,6 @@ __all__ = [
     "feasibility", "frequency_response", "host_radius", "inertia_range", "loop_margins", "loop_matrix", "loop_noise",
     "loop_radius", "natural_frequency_damping", "noise_gain", "noisy_loop_matrix", "pd_characteristic", "pd_transfer", "pid_characteristic",
     "pid_transfer", "poles", "power_radius", "required_torque", "routh_hurwitz_stable", "routh_ki_bound",
-    "sampled_arm", "sampled_loop_matrix", "sampled_margins", "sampled_radius", "spectral_radius",
+    "sampled_arm", "sampled_loop_matrix", "sampled_noise_step", "sampled_margins", "sampled_radius", "spectral_radius",
     "stationary_covariance", "step_response", "steady_state_error_bound", "zoh_arm", "zoh_joint",
 ]

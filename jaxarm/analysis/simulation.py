@@ -114,6 +114,7 @@ class SampledArm(NamedTuple):
     rate_pole: float
     integral: bool
     loop_gains: Any = None  # the law's Controller.loop_gains
+    torque_map: Any = None  # (P, n, n) b^-1 M(q) where the law commands M(q) times its loop's output (computed torque)
 
 
 def sampled_arm(sim, *, points: int = 16, B=0.0) -> Optional[SampledArm]:
@@ -123,7 +124,37 @@ def sampled_arm(sim, *, points: int = 16, B=0.0) -> Optional[SampledArm]:
         return None
     s = sim.sensor
     return SampledArm(lin.Ad, lin.Bd, float(sim.period), int(np.asarray(s.delay)), s.velocity,
-                      float(np.asarray(s.rate_pole)), lin.integral, sim.controller.loop_gains)
+                      float(np.asarray(s.rate_pole)), lin.integral, sim.controller.loop_gains, _torque_map(sim, lin))
+
+
+def _torque_map(sim, lin):
+    """b^-1 M(q) at the configurations where the law's torque is M(q) times its loop's output, else None."""
+    if lin.kind == "independent":
+        return None
+    n = sim.plant.n_joints
+    b = jnp.broadcast_to(jnp.asarray(sim.plant.input_gain(), lin.Ad.dtype), (n,))
+    return _mass_matrices(sim.plant, lin.qs.astype(lin.Ad.dtype)) / b[:, None]
+
+
+def sampled_noise_step(arm: SampledArm, gains, *, noise_std=0.0, rate_noise_std=0.0, quantum=0.0):
+    """Largest RMS torque step per control sample (n,) over the configurations that the given noise causes
+    in the linear sampled loop (:func:`jaxarm.analysis.noise.noise_gain`), differentiable: the form of the
+    noise-to-torque bound a gradient can follow.  inf where a loop is unstable."""
+    from jaxarm.analysis.noise import noise_gain
+
+    kp, kv, ki = _gains(gains, arm.Bd.shape[-1], arm.integral, arm.Ad.dtype, arm.loop_gains, arm.T)
+    rate = rate_noise_std if arm.velocity == "measured" else 0.0
+
+    def one(Ad, Bd, Mq):
+        du = noise_gain(Ad, Bd, kp, kv, ki, arm.T, noise_std=noise_std, rate_noise_std=rate, quantum=quantum,
+                        delay=arm.delay, velocity=arm.velocity, rate_pole=arm.rate_pole,
+                        integral=arm.integral).du_cov
+        du = du if Mq is None else Mq @ du @ Mq.T
+        return jnp.sqrt(jnp.maximum(jnp.diagonal(du), 0.0))
+
+    if arm.torque_map is None:
+        return jnp.max(jax.vmap(lambda A, Bm: one(A, Bm, None))(arm.Ad, arm.Bd), axis=0)
+    return jnp.max(jax.vmap(one)(arm.Ad, arm.Bd, arm.torque_map), axis=0)
 
 
 def sampled_radius(arm: SampledArm, gains, *, gain_factor=1.0, extra_delay: int = 0):
@@ -239,9 +270,9 @@ def loop_noise(sim, gains, *, points: int = 32, B=0.0, noise_std=None, rate_nois
                                        *(jnp.asarray(v, dtype) for v in levels), delay=int(np.asarray(s.delay)),
                                        velocity=s.velocity, integral=lin.integral)
     u_cov, du_cov = np.asarray(u_cov, float), np.asarray(du_cov, float)
-    if lin.kind != "independent":  # the torque is b^-1 M(q) times the outer loop's output
-        b = np.broadcast_to(np.asarray(sim.plant.input_gain(), float), (n,))
-        M = np.asarray(_mass_matrices(sim.plant, lin.qs.astype(dtype)), float) / b[:, None]
+    M = _torque_map(sim, lin)
+    if M is not None:  # the torque is b^-1 M(q) times the outer loop's output
+        M = np.asarray(M, float)
         u_cov, du_cov = (np.einsum("pij,pjk,plk->pil", M, c, M) for c in (u_cov, du_cov))
     rms = lambda c: np.sqrt(np.maximum(np.diagonal(c, axis1=-2, axis2=-1), 0.0)).max(axis=0)  # noqa: E731
     return {"u_rms": rms(u_cov), "du_rms": rms(du_cov), "noise_std": levels[0], "rate_noise_std": levels[1],
