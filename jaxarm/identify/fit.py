@@ -8,6 +8,10 @@ everything else, under the logged torques held over each sample (a law that repl
 residuals are the predicted minus the measured positions, and the mismatch between a segment's end
 and the next one's start.  A drifting open-loop prediction therefore never makes the fit ill-posed.
 
+A payload on the last link is told from the link by logs taken with and without it (``payload_logs``):
+its ten inertial parameters are fitted besides, its pseudo-inertia added to the link's in the segments of
+the logs that carried it (a traced 0/1 per segment, so one program serves both kinds).
+
 The fit starts from inverse-dynamics least squares on filtered accelerations
 (:func:`inverse_dynamics_guess`; biased, so a start only, and kept only where it predicts the log
 better than the nominal arm) or from the nominal arm.
