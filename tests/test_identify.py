@@ -429,15 +429,15 @@ def test_an_arm_simulated_by_mujoco_is_identified_from_its_log():
 
 
 def _mujoco_run(mujoco, N, period, phase):
-    """The MuJoCo robot of experiments.worked_example (the true arm here) under a PD law plus its bias forces,
-    tracking a sinusoid: times, positions, torques (held over each step) and the start state."""
+    """The MuJoCo robot of experiments.worked_example without its payload (the true arm here) under a PD law plus
+    its bias forces, tracking a sinusoid: times, positions, torques (held over each step) and the start state."""
     from experiments.worked_example import T, _pd_run
 
     t = np.arange(N) * T
     amp, off, w = np.array([0.8, 1.0]), np.array([0.3, 0.2]), 2 * np.pi / period
     q_d = off + amp * np.sin(w * t[:, None] + np.array([0.0, phase]))
     qd_d = amp * w * np.cos(w * t[:, None] + np.array([0.0, phase]))
-    q, tau = _pd_run(mujoco, q_d, qd_d, np.concatenate([q_d[0], qd_d[0]]))
+    q, tau = _pd_run(mujoco, q_d, qd_d, np.concatenate([q_d[0], qd_d[0]]), payload=False)
     return t, q, tau, np.concatenate([q_d[0], qd_d[0]])
 
 
