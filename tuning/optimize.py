@@ -173,6 +173,14 @@ def format_report(r: dict) -> str:
         lines.append(f"noise to torque (linear loop, {noise[0]['reference']}): torque step RMS {steps(noise[0])} -> "
                      f"{steps(noise[1])} N m per sample; steps beyond half the limit (Gaussian) {share(noise[0])} -> "
                      f"{share(noise[1])}")
+    disks = [r[k].get("margins") or {} for k in ("initial", "tuned")]
+    if all("disk_margin" in m for m in disks):
+        disk = lambda m: (f"{m['disk_margin']:.3f} (gain x{m['lower_disk_gain_margin']:.2f}..x"  # noqa: E731
+                          + ("inf" if m["disk_gain_margin"] is None else f"{m['disk_gain_margin']:.2f}")
+                          + f" alone, phase +-{m['disk_phase_margin_deg']:.1f} deg alone, or a mix inside the disk; per joint "
+                          + _fmt_list(m["loop_disk_margin"], lambda v: f"{v:.3f}") + ")")
+        lines.append(f"disk margin at the plant input (all joints at once, worst over the motion): "
+                     f"{disk(disks[0])} -> {disk(disks[1])}")
     for key in ("initial", "tuned"):
         x = r[key]
         parts = []

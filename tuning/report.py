@@ -72,8 +72,9 @@ def within_deadline(fn, *args, seconds: Optional[float] = None):
     return True, box["value"]
 
 
-def margins_report(sim: ja.Simulation, gains: ja.Gains) -> Optional[dict]:
-    """Worst-case sampled-loop margins over the motion's configurations (jaxarm.analysis.loop_margins).
+def margins_report(sim: ja.Simulation, gains: ja.Gains, disk: bool = True) -> Optional[dict]:
+    """Worst-case sampled-loop margins over the motion's configurations (jaxarm.analysis.loop_margins), with
+    the disk margins where ``disk``.
 
     None when the law declares no linear-loop model; ``{"not_available": reason}`` when the
     computation did not finish within the report deadline (:func:`within_deadline`), or was
@@ -81,7 +82,7 @@ def margins_report(sim: ja.Simulation, gains: ja.Gains) -> Optional[dict]:
     wait, not each of its (up to 2 + 2 x scenarios) margins reports."""
     if STUCK:
         return {"not_available": f"not computed: an earlier report ({STUCK[0]}) did not finish"}
-    done, m = within_deadline(analysis.loop_margins, sim, gains)
+    done, m = within_deadline(functools.partial(analysis.loop_margins, disk=disk), sim, gains)
     if not done:
         return {"not_available": f"the margins did not finish within the report deadline (${DEADLINE_ENV})"}
     if m is None:
@@ -125,7 +126,7 @@ def scenarios_report(problem: Problem, gains: ja.Gains, judged=None) -> list:
     out = []
     for i, (name, sim) in enumerate(zip(problem.final_set.names, problem.final_set.sims)):
         one = jax.tree.map(lambda a: a[i], s)
-        m = margins_report(sim, gains)
+        m = margins_report(sim, gains, disk=False)
         out.append({"name": name, "cost": float(c[i]),
                     "mse": float(np.sum(np.asarray(one.ise)) / max(float(one.window_time), 1e-12)),
                     **deployability(one),

@@ -5,6 +5,8 @@
   continuous margins.
 - :mod:`jaxarm.analysis.sampled`: the joint under zero-order hold at the control period, with
   delay and rate estimation: loop matrices, spectral radius, gain and delay margins.
+- :mod:`jaxarm.analysis.disk`: disk margins at the plant's input, per loop and for the coupled loop: the
+  gain and phase change, together, that the sampled loop survives.
 - :mod:`jaxarm.analysis.noise`: how much sensor noise reaches the torque: the stationary RMS of u and
   of its step per sample in the sampled loop, by a discrete Lyapunov equation.
 - :mod:`jaxarm.analysis.simulation`: a whole Simulation: the configurations of its motion, the
@@ -16,9 +18,10 @@ from jaxarm.analysis.continuous import (
     pd_transfer, pid_characteristic, pid_transfer, poles, routh_hurwitz_stable, routh_ki_bound, step_response,
     steady_state_error_bound,
 )
+from jaxarm.analysis.disk import broken_loop_margins, disk_range, frequency_grid, sensitivity
 from jaxarm.analysis.noise import NoiseGain, noise_gain, stationary_covariance
 from jaxarm.analysis.sampled import (
-    GAIN_GRID, MARGIN_KEYS, loop_matrix, noisy_loop_matrix, sampled_loop_matrix, sampled_margins, spectral_radius,
+    GAIN_GRID, MARGIN_KEYS, broken_loop_matrix, loop_matrix, noisy_loop_matrix, sampled_loop_matrix, sampled_margins, spectral_radius,
     zoh_arm, zoh_joint,
 )
 from jaxarm.analysis.simulation import (
@@ -28,7 +31,8 @@ from jaxarm.analysis.simulation import (
 from jaxarm.linalg import expm, host_radius, power_radius
 
 __all__ = [
-    "GAIN_GRID", "MARGIN_KEYS", "NoiseGain", "REFERENCE_NOISE", "SampledArm", "configurations",
+    "GAIN_GRID", "MARGIN_KEYS", "NoiseGain", "REFERENCE_NOISE", "SampledArm", "broken_loop_margins",
+    "broken_loop_matrix", "configurations", "disk_range", "frequency_grid", "sensitivity",
     "continuous_margins", "critical_gains", "expm",
     "feasibility", "frequency_response", "host_radius", "inertia_range", "loop_margins", "loop_matrix", "loop_noise",
     "loop_radius", "natural_frequency_damping", "noise_gain", "noisy_loop_matrix", "pd_characteristic", "pd_transfer", "pid_characteristic",

@@ -102,7 +102,20 @@ def noisy_loop_matrix(Ad, Bd, kp, kv, ki, T, *, delay=0, velocity="measured", ra
                  line=line, noise=True)
 
 
-def _loop(Ad, Bd, kp, kv, ki, T, *, delay, velocity, rate_pole, integral, line, noise=False):
+def broken_loop_matrix(Ad, Bd, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pole=0.0, integral=True,
+                       line=None):
+    """(A, B, C) of the loop of :func:`loop_matrix` broken at the plant's input: z_{k+1} = A z_k + B v_k,
+    u_k = C z_k, where v is what the plant receives and u what the law commands; closing it (v = u) gives
+    ``loop_matrix`` = A + B C.  The loop transfer at the plant input, in the negative-feedback convention
+    (sensitivity S = (I + L)^-1), is L(z) = -C (zI - A)^-1 B (:mod:`jaxarm.analysis.disk`)."""
+    A, C = _loop(Ad, Bd, kp, kv, ki, T, delay=delay, velocity=velocity, rate_pole=rate_pole, integral=integral,
+                 line=line, broken=True)
+    n = Bd.shape[-1]
+    B = jnp.zeros((A.shape[0], n), A.dtype).at[:2 * n].set(jnp.asarray(Bd, A.dtype))
+    return A, B, C
+
+
+def _loop(Ad, Bd, kp, kv, ki, T, *, delay, velocity, rate_pole, integral, line, noise=False, broken=False):
     if line is None:
         line = _check_loop(delay, velocity)
     elif velocity not in VELOCITY_SOURCES:
@@ -133,7 +146,7 @@ def _loop(Ad, Bd, kp, kv, ki, T, *, delay, velocity, rate_pole, integral, line, 
     if integral:
         u = u + ki * E(b_eps)
     x = jnp.concatenate([th, om])
-    rows = [Ad @ x + Bd @ u]
+    rows = [Ad @ x if broken else Ad @ x + Bd @ u]
     if integral:
         rows.append(E(b_eps) - T * m_th)
     for j in range(line):

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxarm.analysis.continuous import continuous_margins
-from jaxarm.analysis.sampled import MARGIN_KEYS, _margins, loop_matrix, zoh_arm
+from jaxarm.analysis.sampled import MARGIN_KEYS, _margins, broken_loop_matrix, loop_matrix, zoh_arm
 from jaxarm.linalg import power_radius
 
 
@@ -184,7 +184,8 @@ def loop_radius(sim, gains, *, gain_factor=1.0, extra_delay: int = 0, points: in
     return None if arm is None else sampled_radius(arm, gains, gain_factor=gain_factor, extra_delay=extra_delay)
 
 
-def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 10):
+def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 10, disk: bool = True,
+                 skew: float = 0.0):
     """Worst-case margins of ``sim``'s sampled loop with ``gains`` over the configurations of its motion.
 
     At each of ``points`` configurations along the desired trajectory (and x0)
@@ -205,7 +206,14 @@ def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 
     (min), lower_gain_margin (max), delay_margin (min, extra samples), and for
     comparison the continuous loop's phase_margin_deg and delay_margin_s (min,
     per joint's gains, over the modal inertias: the eigenvalues of b^-1 M(q));
-    J_low, J_high: :func:`inertia_range`.
+    J_low, J_high: :func:`inertia_range`.  With ``disk`` (default), the disk
+    margins at the plant's input (:mod:`jaxarm.analysis.disk`, of skew
+    ``skew``), worst over the configurations: disk_margin (min, the coupled
+    loop with every joint perturbed at once: a guaranteed lower bound),
+    disk_gain_margin (min), lower_disk_gain_margin (max),
+    disk_phase_margin_deg (min: a phase change alone; any mix of gain and
+    phase inside the disk holds too) and loop_disk_margin (per joint, min:
+    one loop at a time, the others closed).
     """
     lin = _linearised(sim, points, B)
     if lin is None:
@@ -230,6 +238,18 @@ def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 
         hi = np.max(np.diagonal(M, axis1=-2, axis2=-1), axis=0)
     else:
         lo, hi = np.ones(n), np.ones(n)
+    worst = {}
+    if disk:
+        from jaxarm.analysis.disk import broken_loop_margins
+
+        A, Bb, C = (np.asarray(x, np.float64) for x in _broken_loops(
+            lin.Ad, lin.Bd, kp, kv, ki, lin.T, jnp.asarray(float(np.asarray(sensor.rate_pole)), lin.Ad.dtype),
+            delay=int(np.asarray(sensor.delay)), velocity=sensor.velocity, integral=lin.integral))
+        dm = broken_loop_margins(A, Bb, C, float(lin.T), skew=float(skew))
+        worst = {"disk_margin": np.min(dm["disk_margin"]), "disk_gain_margin": np.min(dm["disk_gain_margin"]),
+                 "lower_disk_gain_margin": np.max(dm["lower_disk_gain_margin"]),
+                 "disk_phase_margin_deg": np.min(dm["disk_phase_margin_deg"]),
+                 "loop_disk_margin": np.min(dm["loop_disk_margin"], axis=0)}
     return {
         "J_low": lo, "J_high": hi,
         "spectral_radius": np.max(d["spectral_radius"]),
@@ -238,7 +258,15 @@ def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 
         "delay_margin": np.min(d["delay_margin"]),
         "phase_margin_deg": np.min(c["phase_margin_deg"], 0),
         "delay_margin_s": np.min(c["delay_margin_s"], 0),
+        **worst,
     }
+
+
+@functools.partial(jax.jit, static_argnames=("delay", "velocity", "integral"))
+def _broken_loops(Ad, Bd, kp, kv, ki, T, rate_pole, *, delay, velocity, integral):
+    """:func:`broken_loop_matrix` at every configuration of (Ad, Bd): one compiled program per loop structure."""
+    return jax.vmap(lambda A, B: broken_loop_matrix(A, B, kp, kv, ki, T, delay=delay, velocity=velocity,
+                                                    rate_pole=rate_pole, integral=integral))(Ad, Bd)
 
 
 REFERENCE_NOISE = {"quantum": 2 * np.pi / 4096, "noise_std": 1e-3}  # a 12-bit encoder and 1 mrad of noise
