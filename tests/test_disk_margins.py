@@ -143,3 +143,23 @@ def test_loop_margins_of_the_book_arm_carry_disk_margins_inside_the_gain_margins
         assert 0 < m["disk_phase_margin_deg"] < 90
     off = loop_margins(sim, ja.Gains(kp=[900.0, 900.0], kv=[55.0, 55.0], ki=[3000.0, 3000.0]), disk=False)
     assert "disk_margin" not in off
+
+
+def test_a_lightly_damped_modes_narrow_peak_is_found():
+    """PD at 100 rad/s with kv just above the kp T/2 the zero-order hold's half-sample lag takes away
+    (5.5 against 5): zeta = 0.0025, a peak of relative width 0.5 %, narrower than the grid's spacing. The
+    closed loop's own frequencies join the grid, so the refined margin equals python-control's on a grid
+    of 40000 points across the peak; the plain grid alone overestimates the margin five times."""
+    control = pytest.importorskip("control")
+    J, kp, kv, T = 1.0, 1.0e4, 5.5, 1e-3
+    loop = _siso(J, 0.0, kp, kv, 0.0, T, 0, "measured", 0.0)
+    got = broken_loop_margins(*loop, T)["disk_margin"][0]
+    Pq = control.c2d(control.tf([1], [J, 0, 0]), T, "zoh")
+    Pv = control.c2d(control.tf([1], [J, 0]), T, "zoh")
+    fine = np.concatenate([np.logspace(-1, np.log10(np.pi / T), 2000), np.linspace(99.0, 101.0, 40000)])
+    want, _, _ = control.disk_margins(kp * Pq + kv * Pv, np.sort(fine), skew=0.0)
+    np.testing.assert_allclose(got, want, rtol=1e-4)
+    from jaxarm.analysis import frequency_grid
+
+    plain = broken_loop_margins(*loop, T, omega=frequency_grid(T))["disk_margin"][0]
+    assert 0 < got < 0.01 and plain > 4 * got

@@ -32,13 +32,13 @@ import numpy as np
 
 from jaxarm.linalg import host_radius
 
-DISK_POINTS = 400  # log-spaced frequencies from 1e-4 to 1 times the Nyquist frequency
+DISK_POINTS = 400  # log-spaced frequencies from 1e-5 to 1 times the Nyquist frequency
 REFINEMENTS = 3  # local grids of 16 around each worst point
 DISK_KEYS = ("disk_margin", "disk_gain_margin", "lower_disk_gain_margin", "disk_phase_margin_deg",
              "disk_frequency", "loop_disk_margin")
 
 
-def frequency_grid(T, points: int = DISK_POINTS, decades: float = 4.0) -> np.ndarray:
+def frequency_grid(T, points: int = DISK_POINTS, decades: float = 5.0) -> np.ndarray:
     """``points`` log-spaced frequencies (rad/s) from 10^-decades to 1 times the Nyquist frequency pi/T."""
     nyquist = np.pi / float(T)
     return nyquist * np.logspace(-float(decades), 0.0, int(points))
@@ -90,7 +90,9 @@ def _worst(A, B, C, T, skew, grid, refinements):
     values = _measures(sensitivity(A, B, C, T, grid), skew)  # (F, 1 + n)
     worst = np.argmax(values, axis=0)
     peak, at = values[worst, np.arange(1 + n)], grid[worst]
-    span = np.full(1 + n, grid[1] / grid[0] if grid.size > 1 else 1.0)
+    i = np.clip(worst, 1, grid.size - 2) if grid.size > 2 else np.zeros_like(worst)
+    span = np.maximum(grid[np.minimum(i + 1, grid.size - 1)] / grid[i],
+                      grid[i] / grid[np.maximum(i - 1, 0)])  # the wider neighbour gap of each worst point
     for _ in range(refinements):
         local = np.minimum(at[:, None] * span[:, None] ** np.linspace(-1.0, 1.0, 16), grid[-1])  # (1 + n, 16)
         v = _measures(sensitivity(A, B, C, T, local), skew)  # (1 + n, 16, 1 + n): measure m on its own grid
@@ -131,12 +133,20 @@ def broken_loop_margins(A, B, C, T, *, skew: float = 0.0, omega=None, points: in
     loop_disk_margin        (n,) each joint's alpha with the other joints closed
 
     ``omega`` fixes the frequencies (rad/s; no refinement), else :func:`frequency_grid` of ``points``
-    frequencies, each worst point then refined ``refinements`` times on a local grid of 16."""
+    frequencies and the closed loop's own (the angles of its poles over T), each worst point then refined
+    ``refinements`` times on a local grid of 16."""
     A, B, C = (np.asarray(x, np.float64) for x in (A, B, C))
-    stable = host_radius(A + B @ C) < 1
-    grid = frequency_grid(T, points) if omega is None else np.asarray(omega, np.float64).reshape(-1)
+    closed = A + B @ C
+    stable = host_radius(closed) < 1
+    if omega is not None:
+        grids = [np.asarray(omega, np.float64).reshape(-1)] * A.shape[0]
+    else:  # the closed loop's own frequencies join the grid: a lightly damped mode's peak is never missed
+        nyquist = np.pi / float(T)
+        poles = np.abs(np.angle(np.linalg.eigvals(np.where(np.isfinite(closed), closed, 0.0)))) / float(T)
+        grids = [np.unique(np.concatenate([frequency_grid(T, points), p[(p > 1e-5 * nyquist) & (p < nyquist)]]))
+                 for p in poles]
     refine = int(refinements) if omega is None else 0
-    peak, at = np.array([_worst(a, b, c, T, skew, grid, refine) for a, b, c in zip(A, B, C)]).transpose(1, 0, 2)
+    peak, at = np.array([_worst(a, b, c, T, skew, g, refine) for a, b, c, g in zip(A, B, C, grids)]).transpose(1, 0, 2)
     with np.errstate(divide="ignore"):
         alpha = np.where(stable[:, None], 1.0 / peak, 0.0)
     lo, hi, pm = disk_range(alpha[:, 0], skew)
