@@ -255,6 +255,12 @@ def test_result_reports_deployability_margins_and_loop_checks(tmp_path):
     assert r["feasibility"]["feasible"] and len(r["feasibility"]["required"]) == 2
     assert max(x["chatter"]) > 0.5 and max(x["torque_variation"]) > 1e4
     assert x["margins"]["gain_margin"] < 1 and x["margins"]["delay_margin"] == -1
+    assert x["margins"]["disk_margin"] == 0 and x["margins"]["loop_disk_margin"] == [0.0, 0.0]  # unstable: no disk
+    assert all(v == [None, None] for v in x["responses"].values())  # nor a step response
+    t = r["tuned"]
+    assert 0 < t["margins"]["disk_margin"] <= min(t["margins"]["loop_disk_margin"])
+    assert t["margins"]["lower_disk_gain_margin"] < 1 < t["margins"]["disk_gain_margin"] <= t["margins"]["gain_margin"]
+    assert all(v is not None and v >= 0 for k in ("overshoot", "disturbance_peak") for v in t["responses"][k])
     assert x["checks"]["fine_dt"]["dt"] == 2.5e-4 and x["checks"]["fine_dt"]["control_period"] == 1e-3
     assert x["checks"]["period_x2"]["control_period"] == 2e-3
     assert x["checks"]["no_limit"]["diverged"] and not x["diverged"]
@@ -269,6 +275,7 @@ def test_result_reports_deployability_margins_and_loop_checks(tmp_path):
     text = format_report(r)
     assert "DIVERGED at t =" in text and "gain margin" in text and "T = 1 ms" in text and "dt = 1 ms" in text
     assert "noise to torque (linear loop, 12-bit encoder and 1 mrad position noise): torque step RMS [inf, inf]" in text
+    assert "disk margin at the plant input" in text and "unit steps per joint" in text and "overshoot [n/a, n/a]" in text
     json.dumps(r["initial"], allow_nan=False)  # margins, checks and the noise gain are strict JSON
 
 

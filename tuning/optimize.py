@@ -181,6 +181,13 @@ def format_report(r: dict) -> str:
                           + _fmt_list(m["loop_disk_margin"], lambda v: f"{v:.3f}") + ")")
         lines.append(f"disk margin at the plant input (all joints at once, worst over the motion): "
                      f"{disk(disks[0])} -> {disk(disks[1])}")
+    steps = [r[k].get("responses") or {} for k in ("initial", "tuned")]
+    if all("overshoot" in x for x in steps):
+        fmt = lambda v, f: "n/a" if v is None else f(v)  # noqa: E731
+        step = lambda x: (f"overshoot {_fmt_list(x['overshoot'], lambda v: fmt(v, pct))}, settling "  # noqa: E731
+                          + _fmt_list(x["settling_time"], lambda v: fmt(v, lambda s: f"{s:.3f}")) + " s, disturbance "
+                          + _fmt_list(x["disturbance_peak"], lambda v: fmt(v, lambda d: f"{d:.2e}")) + " rad/N m")
+        lines.append(f"unit steps per joint (linear loop, worst over the motion): {step(steps[0])} -> {step(steps[1])}")
     for key in ("initial", "tuned"):
         x = r[key]
         parts = []

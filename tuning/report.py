@@ -118,6 +118,21 @@ def noise_report(sim: ja.Simulation, gains: ja.Gains) -> Optional[dict]:
             "du_rms": finite(m["du_rms"]), "du_beyond_half_limit": finite(share)}
 
 
+def response_report(sim: ja.Simulation, gains: ja.Gains) -> Optional[dict]:
+    """Each joint's unit set-point step and unit step torque disturbance in the linear loop, worst over the
+    motion's configurations (jaxarm.analysis.loop_responses): overshoot (share of the step), settling_time
+    (s, 2 %; null: not within 3 s), disturbance_peak and disturbance_final (rad per N m).  None when the law
+    declares no linear-loop model."""
+    if STUCK:
+        return {"not_available": f"not computed: an earlier report ({STUCK[0]}) did not finish"}
+    done, m = within_deadline(analysis.loop_responses, sim, gains)
+    if not done:
+        return {"not_available": f"the step responses did not finish within the report deadline (${DEADLINE_ENV})"}
+    if m is None:
+        return None
+    return {k: [float(x) if np.isfinite(x) else None for x in np.asarray(v, float)] for k, v in m.items()}
+
+
 def scenarios_report(problem: Problem, gains: ja.Gains, judged=None) -> list:
     """Cost, torque metrics and margins of ``gains`` in every scenario of the set (hard-limit model).
 

@@ -115,6 +115,24 @@ def broken_loop_matrix(Ad, Bd, kp, kv, ki, T, *, delay=0, velocity="measured", r
     return A, B, C
 
 
+def _layout(line, velocity, integral, noise=False):
+    """The loop state's blocks of n: q 0, q' 1, the integral b_eps, line slot j (1..line) at b_line + 2(j-1)
+    (position) and + 1 (rate), the rate filter's last position and rate at b_filt, + 1, the noise at
+    b_noise, + 1; and the number of blocks."""
+    b_eps, b_line = 2, 2 + int(integral)
+    b_filt = b_line + 2 * line
+    b_noise = b_filt + (2 if velocity == "difference" else 0)
+    return b_eps, b_line, b_filt, b_noise, b_noise + (2 if noise else 0)
+
+
+def position_blocks(delay, velocity, integral):
+    """The blocks of :func:`loop_matrix`'s state that hold a position (the arm's, each delay-line slot's, the
+    rate filter's last one): an arm at rest at q = c has c in each of them."""
+    line = _check_loop(delay, velocity)
+    _, b_line, b_filt, _, blocks = _layout(line, velocity, integral)
+    return [0] + [b_line + 2 * j for j in range(line)] + ([b_filt] if velocity == "difference" else []), blocks
+
+
 def _loop(Ad, Bd, kp, kv, ki, T, *, delay, velocity, rate_pole, integral, line, noise=False, broken=False):
     if line is None:
         line = _check_loop(delay, velocity)
@@ -123,10 +141,7 @@ def _loop(Ad, Bd, kp, kv, ki, T, *, delay, velocity, rate_pole, integral, line, 
     Ad, Bd = jnp.asarray(Ad), jnp.asarray(Bd)
     n = Bd.shape[-1]
     dtype = Ad.dtype
-    b_eps, b_line = 2, 2 + int(integral)  # line slot j (1..line) is blocks b_line + 2(j-1), +1
-    b_filt = b_line + 2 * line
-    b_noise = b_filt + (2 if velocity == "difference" else 0)
-    blocks = b_noise + (2 if noise else 0)
+    b_eps, b_line, b_filt, b_noise, blocks = _layout(line, velocity, integral, noise)
     eye = jnp.eye(n, dtype=dtype)
     E = lambda b: jnp.kron(jax.nn.one_hot(b, blocks, dtype=dtype)[None, :], eye)  # (n, blocks n) selector
     th, om = E(0), E(1)

@@ -242,10 +242,7 @@ def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 
     if disk:
         from jaxarm.analysis.disk import broken_loop_margins
 
-        A, Bb, C = (np.asarray(x, np.float64) for x in _broken_loops(
-            lin.Ad, lin.Bd, kp, kv, ki, lin.T, jnp.asarray(float(np.asarray(sensor.rate_pole)), lin.Ad.dtype),
-            delay=int(np.asarray(sensor.delay)), velocity=sensor.velocity, integral=lin.integral))
-        dm = broken_loop_margins(A, Bb, C, float(lin.T), skew=float(skew))
+        dm = broken_loop_margins(*_broken(lin, sensor, kp, kv, ki), float(lin.T), skew=float(skew))
         worst = {"disk_margin": np.min(dm["disk_margin"]), "disk_gain_margin": np.min(dm["disk_gain_margin"]),
                  "lower_disk_gain_margin": np.max(dm["lower_disk_gain_margin"]),
                  "disk_phase_margin_deg": np.min(dm["disk_phase_margin_deg"]),
@@ -260,6 +257,33 @@ def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 
         "delay_margin_s": np.min(c["delay_margin_s"], 0),
         **worst,
     }
+
+
+def loop_responses(sim, gains, *, points: int = 32, B=0.0, horizon: float = 3.0):
+    """Set-point and disturbance step responses of ``sim``'s sampled loop with ``gains``, worst over the
+    configurations of its motion (:func:`jaxarm.analysis.response.response_figures` on the loops of
+    :func:`loop_margins`): per joint (n,), each of its own unit step: ``overshoot`` (share of the step, max),
+    ``settling_time`` (s to stay within 2 %, max; inf: not within ``horizon``), ``disturbance_peak`` and
+    ``disturbance_final`` (deviation per unit step of input torque, max).  Linear loop: no saturation,
+    gravity and Coriolis terms dropped.  ``None`` for a law outside the PD/PID family."""
+    from jaxarm.analysis.response import response_figures
+
+    lin = _linearised(sim, points, B)
+    if lin is None:
+        return None
+    kp, kv, ki = _gains(gains, sim.plant.n_joints, lin.integral, lin.Ad.dtype, sim.controller.loop_gains, lin.T)
+    sensor = sim.sensor
+    delay = int(np.asarray(sensor.delay))
+    r = response_figures(*_broken(lin, sensor, kp, kv, ki), float(lin.T), delay=delay, velocity=sensor.velocity, integral=lin.integral,
+                         horizon=horizon)
+    return {k: np.max(v, axis=0) for k, v in r.items()}
+
+
+def _broken(lin, sensor, kp, kv, ki):
+    """(A, B, C) of :func:`broken_loop_matrix` at every configuration of ``lin``, float64 numpy arrays."""
+    return tuple(np.asarray(x, np.float64) for x in _broken_loops(
+        lin.Ad, lin.Bd, kp, kv, ki, lin.T, jnp.asarray(float(np.asarray(sensor.rate_pole)), lin.Ad.dtype),
+        delay=int(np.asarray(sensor.delay)), velocity=sensor.velocity, integral=lin.integral))
 
 
 @functools.partial(jax.jit, static_argnames=("delay", "velocity", "integral"))
