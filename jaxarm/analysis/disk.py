@@ -34,8 +34,6 @@ from jaxarm.linalg import host_radius
 
 DISK_POINTS = 400  # log-spaced frequencies from 1e-5 to 1 times the Nyquist frequency
 REFINEMENTS = 3  # local grids of 16 around each worst point
-DISK_KEYS = ("disk_margin", "disk_gain_margin", "lower_disk_gain_margin", "disk_phase_margin_deg",
-             "disk_frequency", "loop_disk_margin")
 
 
 def frequency_grid(T, points: int = DISK_POINTS, decades: float = 5.0) -> np.ndarray:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from jaxarm.analysis.sampled import position_blocks
+from jaxarm.linalg import host_radius
 
 SETTLING = 0.02  # the settling band, a share of the step
 RESPONSE_KEYS = ("overshoot", "settling_time", "disturbance_peak", "disturbance_final")
@@ -57,8 +58,6 @@ def response_figures(A, B, C, T, *, delay=0, velocity="measured", integral=True,
     disturbance_final   the deviation left at the end of ``horizon`` (PD's kp^-1; PID's 0)
 
     A loop that is not stable gets inf in each."""
-    from jaxarm.linalg import host_radius
-
     stable = host_radius(np.asarray(A, np.float64) + np.asarray(B, np.float64) @ np.asarray(C, np.float64)) < 1
     q_step, q_dist = step_responses(A, B, C, T, delay=delay, velocity=velocity, integral=integral, horizon=horizon)
     outside = np.abs(q_step) > SETTLING

@@ -11,6 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxarm.analysis.continuous import continuous_margins
+from jaxarm.analysis.disk import broken_loop_margins
+from jaxarm.analysis.response import response_figures
 from jaxarm.analysis.sampled import MARGIN_KEYS, _margins, broken_loop_matrix, loop_matrix, zoh_arm
 from jaxarm.linalg import power_radius
 
@@ -240,8 +242,6 @@ def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 
         lo, hi = np.ones(n), np.ones(n)
     worst = {}
     if disk:
-        from jaxarm.analysis.disk import broken_loop_margins
-
         dm = broken_loop_margins(*_broken(lin, sensor, kp, kv, ki), float(lin.T), skew=float(skew))
         worst = {"disk_margin": np.min(dm["disk_margin"]), "disk_gain_margin": np.min(dm["disk_gain_margin"]),
                  "lower_disk_gain_margin": np.max(dm["lower_disk_gain_margin"]),
@@ -266,8 +266,6 @@ def loop_responses(sim, gains, *, points: int = 32, B=0.0, horizon: float = 3.0)
     ``settling_time`` (s to stay within 2 %, max; inf: not within ``horizon``), ``disturbance_peak`` and
     ``disturbance_final`` (deviation per unit step of input torque, max).  Linear loop: no saturation,
     gravity and Coriolis terms dropped.  ``None`` for a law outside the PD/PID family."""
-    from jaxarm.analysis.response import response_figures
-
     lin = _linearised(sim, points, B)
     if lin is None:
         return None
