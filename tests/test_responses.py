@@ -96,3 +96,44 @@ def test_loop_responses_of_the_book_arm_are_the_worst_over_its_motion():
     assert r["disturbance_peak"][0] > 0
     assert loop_responses(sim, ja.Gains(kp=[2500.0, 2500.0], kv=[100.0, 100.0], ki=[1000.0, 1000.0]),
                           horizon=0.01)["settling_time"][0] == np.inf
+
+
+@pytest.mark.parametrize("law,delay,velocity", [("classical_pid", 0, "measured"), ("classical_pid", 2, "measured"),
+                                                ("classical_pid", 1, "difference"), ("pd_gravity", 0, "measured"),
+                                                ("pid_computed_torque", 1, "measured")])
+def test_the_differentiable_overshoot_equals_the_host_responses(law, delay, velocity):
+    """analysis.sampled_overshoot (lax.scan, what the tuner's max_overshoot bounds) against response_figures
+    (numpy) on the same loops of the book arm over its motion, float64, with its gradient against central
+    differences; a set of gains that destabilises the loop gives a large or not-finite overshoot."""
+    import jax
+
+    from jaxarm import analysis
+
+    law_fn = getattr(ja, law)
+    sensor = ja.Sensor(delay=delay, velocity=velocity, rate_pole=0.3 if velocity == "difference" else 0.0)
+    sim = ja.Simulation(law_fn, plant=ja.TwoLinkArm(), trajectory=ja.Sinusoid(amplitude=(1.0, 1.0)), duration=2.0,
+                        dt=1e-3, control_period=1e-3, u_max=np.inf, sensor=sensor, dtype="float64")
+    ct = law == "pid_computed_torque"
+    gains = ja.Gains(kp=np.array([100.0, 60.0] if ct else [2500.0, 900.0]), kv=np.array([20.0, 14.0] if ct else [100.0, 45.0]),
+                     ki=np.array([0.0, 0.0]) if law == "pd_gravity" else np.array([200.0, 90.0] if ct else [1000.0, 3000.0]))
+    arm = analysis.sampled_arm(sim, points=12)
+    got = np.asarray(jax.jit(lambda g: analysis.sampled_overshoot(arm, g))(gains))
+    want = analysis.loop_responses(sim, gains, points=12)["overshoot"]
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+    assert np.all(got > 0.0) or law == "pd_gravity"
+    # the gradient a tuner follows: d overshoot_1 / d kp_2 by central differences
+    f = lambda s: analysis.sampled_overshoot(arm, ja.Gains(gains.kp * _scale(s), gains.kv, gains.ki))[0]  # noqa: E731
+    g = float(jax.grad(f)(0.0))
+    h = 1e-5
+    fd = (float(f(h)) - float(f(-h))) / (2 * h)
+    assert g == pytest.approx(fd, rel=1e-4, abs=1e-9)
+    wild = ja.Gains(gains.kp * (40.0 if ct else 8.0), gains.kv * 0.05, gains.ki)
+    bad = np.asarray(analysis.sampled_overshoot(arm, wild))
+    assert np.all(~np.isfinite(bad) | (bad > 10.0))
+
+
+def _scale(s):
+    """exp(s) on joint 2's entry only, 1 on joint 1's."""
+    import jax.numpy as jnp
+
+    return jnp.array([1.0, 0.0]) + jnp.array([0.0, 1.0]) * jnp.exp(s)

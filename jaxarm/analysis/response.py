@@ -21,9 +21,10 @@ from jaxarm.linalg import host_radius
 
 SETTLING = 0.02  # the settling band, a share of the step
 RESPONSE_KEYS = ("overshoot", "settling_time", "disturbance_peak", "disturbance_final")
+HORIZON = 3.0  # s: how long the responses are simulated
 
 
-def step_responses(A, B, C, T, *, delay=0, velocity="measured", integral=True, horizon: float = 3.0):
+def step_responses(A, B, C, T, *, delay=0, velocity="measured", integral=True, horizon: float = HORIZON):
     """Per loop of the batch (A, B, C: (P, k, k), (P, k, n), (P, n, k)): the set-point step responses
     (P, N + 1, n) of each joint to its own step (error coordinates: from -1 towards 0) and the deviations
     (P, N + 1, n) each joint's unit step torque causes in it, N = horizon / T samples (q only)."""
@@ -49,7 +50,7 @@ def step_responses(A, B, C, T, *, delay=0, velocity="measured", integral=True, h
     return np.stack(q_step, axis=1), np.stack(q_dist, axis=1)
 
 
-def response_figures(A, B, C, T, *, delay=0, velocity="measured", integral=True, horizon: float = 3.0) -> dict:
+def response_figures(A, B, C, T, *, delay=0, velocity="measured", integral=True, horizon: float = HORIZON) -> dict:
     """Per loop of the batch, per joint (P, n), from :func:`step_responses`:
 
     overshoot           the set-point step's largest excursion beyond the new set point, a share of the step

@@ -12,8 +12,8 @@ import numpy as np
 
 from jaxarm.analysis.continuous import continuous_margins
 from jaxarm.analysis.disk import broken_loop_margins
-from jaxarm.analysis.response import response_figures
-from jaxarm.analysis.sampled import MARGIN_KEYS, _margins, broken_loop_matrix, loop_matrix, zoh_arm
+from jaxarm.analysis.response import HORIZON as RESPONSE_HORIZON, response_figures
+from jaxarm.analysis.sampled import MARGIN_KEYS, _margins, broken_loop_matrix, loop_matrix, position_blocks, zoh_arm
 from jaxarm.linalg import power_radius
 
 
@@ -159,6 +159,38 @@ def sampled_noise_step(arm: SampledArm, gains, *, noise_std=0.0, rate_noise_std=
     return jnp.max(jax.vmap(one)(arm.Ad, arm.Bd, arm.torque_map), axis=0)
 
 
+def sampled_overshoot(arm: SampledArm, gains, *, horizon: float = RESPONSE_HORIZON):
+    """Largest overshoot (n,) over the configurations of each joint's unit set-point step in the linear sampled
+    loop, a share of the step, differentiable: the form of an overshoot bound a gradient can follow.
+
+    The step of :mod:`jaxarm.analysis.response` (the arm at rest one unit short of the new set point, in every
+    block that holds the joint's position), simulated over ``horizon`` seconds by ``lax.scan``: equal to
+    :func:`jaxarm.analysis.response_figures`' ``overshoot`` on the same loops.  Large or not finite where a
+    loop is unstable."""
+    n = arm.Bd.shape[-1]
+    kp, kv, ki = _gains(gains, n, arm.integral, arm.Ad.dtype, arm.loop_gains, arm.T)
+    held, blocks = position_blocks(arm.delay, arm.velocity, arm.integral)
+    steps = int(np.ceil(float(horizon) / float(arm.T)))
+    start = np.zeros((blocks * n, n))
+    for b in held:
+        start[b * n:(b + 1) * n] -= np.eye(n)
+
+    def one(Ad, Bd):
+        A = loop_matrix(Ad, Bd, kp, kv, ki, arm.T, delay=arm.delay, velocity=arm.velocity, rate_pole=arm.rate_pole,
+                        integral=arm.integral)
+
+        def step(carry, _):
+            z, peak = carry
+            z = A @ z
+            return (z, jnp.maximum(peak, jnp.diagonal(z[:n]))), None
+
+        z0 = jnp.asarray(start, A.dtype)
+        (_, peak), _ = jax.lax.scan(step, (z0, jnp.diagonal(z0[:n])), None, length=steps)
+        return jnp.maximum(peak, 0.0)
+
+    return jnp.max(jax.vmap(one)(arm.Ad, arm.Bd), axis=0)
+
+
 def sampled_radius(arm: SampledArm, gains, *, gain_factor=1.0, extra_delay: int = 0):
     """Largest spectral radius of the closed sampled loop over the configurations (:func:`power_radius`)."""
     kp, kv, ki = (gain_factor * k for k in _gains(gains, arm.Bd.shape[-1], arm.integral, arm.Ad.dtype,
@@ -259,7 +291,7 @@ def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 
     }
 
 
-def loop_responses(sim, gains, *, points: int = 32, B=0.0, horizon: float = 3.0):
+def loop_responses(sim, gains, *, points: int = 32, B=0.0, horizon: float = RESPONSE_HORIZON):
     """Set-point and disturbance step responses of ``sim``'s sampled loop with ``gains``, worst over the
     configurations of its motion (:func:`jaxarm.analysis.response.response_figures` on the loops of
     :func:`loop_margins`): per joint (n,), each of its own unit step: ``overshoot`` (share of the step, max),
@@ -340,6 +372,40 @@ def _noise_covariances(Ad, Bd, kp, kv, ki, T, rate_pole, noise_std, rate_noise_s
         return g.u_cov, g.du_cov
 
     return jax.vmap(one)(Ad, Bd)
+
+
+def noise_in_rollouts(sim, gains, *, noise_std=REFERENCE_NOISE["noise_std"], quantum=REFERENCE_NOISE["quantum"],
+                      seeds: int = 4):
+    """What sensor noise does to the applied torque, measured by simulation (the check of :func:`loop_noise`
+    on the nonlinear, saturating loop): ``sim`` with ``quantum`` and ``noise_std`` in its sensor (default a
+    12-bit encoder and 1 mrad, :data:`REFERENCE_NOISE`), one rollout per noise seed 0 .. seeds - 1.
+
+    Returns per joint, the mean over the seeds of ``torque_variation`` (the applied torque's total
+    variation per second, N m/s), ``jump_share`` (the share of control samples whose applied torque
+    changes by more than half the limit) and ``du_rms`` (the RMS change of the applied torque per
+    control sample, N m); ``trace``: seed 0's ``(t, u_applied)``."""
+    import dataclasses
+
+    from jaxarm.rollout import rollout
+
+    if seeds < 1:
+        raise ValueError(f"seeds must be an integer >= 1 (got {seeds!r})")
+    n = sim.plant.n_joints
+    noisy = dataclasses.replace(sim, sensor=dataclasses.replace(sim.sensor, noise_std=noise_std, quantum=quantum))
+    stride = int(round(float(sim.period) / float(sim.dt)))
+    half = np.broadcast_to(np.asarray(sim.u_max, float), (n,)) / 2
+    tv, jumps, du_rms, trace = [], [], [], None
+    for seed in range(seeds):
+        tr = rollout(dataclasses.replace(noisy, key=jax.random.PRNGKey(seed)), gains)
+        u = np.asarray(tr.u_applied, float)[::stride]  # the torque held over each control period
+        du = np.diff(u, axis=0)
+        tv.append(np.asarray(tr.summary.torque_variation, float))
+        jumps.append(np.mean(np.abs(du) > half, axis=0))
+        du_rms.append(np.sqrt(np.mean(du ** 2, axis=0)))
+        if trace is None:
+            trace = (np.asarray(tr.t), np.asarray(tr.u_applied))
+    return {"torque_variation": np.mean(tv, axis=0), "jump_share": np.mean(jumps, axis=0),
+            "du_rms": np.mean(du_rms, axis=0), "trace": trace}
 
 
 def required_torque(sim, points_per_second: int = 1000):
