@@ -131,7 +131,8 @@ def _v0_config():
 
 
 def test_config_and_checkpoint_of_the_former_version_are_read():
-    cfg = _v0_config().validate()
+    # the former version had no noise bound; max_noise_step "auto" is a default of a later one
+    cfg = dataclasses.replace(_v0_config(), max_noise_step=0.0).validate()
     assert (cfg.duration, cfg.noise_std, cfg.time_constant, cfg.tau_d, cfg.cost_window) == (
         0.2, 1e-5, 0.002, [0.5, 0.0], [0.05, 0.2])
     assert cfg.scenarios[1] == {"name": "noisy", "noise_std": 2e-5, "rate_noise_std": 1e-3, "noise_seed": 3}
@@ -143,13 +144,27 @@ def test_config_and_checkpoint_of_the_former_version_are_read():
     # an option added since is out of the key at its default, in it otherwise
     other = dataclasses.replace(cfg, law="ros2_pid", i_clamp=5.0)
     assert "i_clamp" in _resume_key(other) and "i_clamp" not in _resume_key(cfg)
+    # ... or at the value its absence meant, where its default has changed since
+    assert "max_noise_step" not in _resume_key(cfg) and "max_noise_step" in _resume_key(_v0_config())
+
+
+def test_a_run_started_under_a_former_default_is_told_how_to_resume(tmp_path):
+    from tuning.tuner import tune
+
+    cfg = dataclasses.replace(_v0_config(), out=str(tmp_path / "run"))
+    os.makedirs(cfg.out)
+    shutil.copy(os.path.join(V0, "checkpoint.npz"), cfg.out)
+    with pytest.raises(ValueError, match=r"former default \(max_noise_step 'off'\); add --max-noise-step off to "
+                                         r"resume it, or use --fresh"):
+        tune(cfg, log=lambda s: None)
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["checkpoint.npz"]  # nothing written
 
 
 @pytest.mark.slow
 def test_the_former_versions_run_resumes_with_its_gains(tmp_path):
     from tuning.tuner import tune
 
-    cfg = dataclasses.replace(_v0_config(), out=str(tmp_path / "run"))
+    cfg = dataclasses.replace(_v0_config(), out=str(tmp_path / "run"), max_noise_step=0.0)
     os.makedirs(cfg.out)
     shutil.copy(os.path.join(V0, "checkpoint.npz"), cfg.out)
     seen = []

@@ -312,7 +312,8 @@ def test_stalled_steps_leave_their_budget_to_the_polish(tmp_path, monkeypatch):
 def test_the_noise_step_bound_is_kept_and_is_the_linear_loop_s(tmp_path):
     """--max-noise-step: the tuned gains meet it, by the report's own loop_noise (32 configurations) as well as
     by the constraint's (8), and the constraint's ratio is that noise step over the bound; without a finite
-    limit, or for a law with no linear-loop model, it is refused naming the option."""
+    limit, or for a law with no linear-loop model, it is refused naming the option, and the default ("auto")
+    is off there and 0.19 of the limit elsewhere."""
     from jaxarm import analysis
     from tuning.problem import noise_ratios
 
@@ -332,3 +333,63 @@ def test_the_noise_step_bound_is_kept_and_is_the_linear_loop_s(tmp_path):
     for change, needle in ((dict(u_max=[math.inf]), "finite u_max"), (dict(law="digital_pid"), "no sampled-loop model")):
         with pytest.raises(ValueError, match=needle):
             build_problem(TuneConfig(max_noise_step=bound, **change))
+        # the default, "auto", bounds it where it can be bounded and is off there
+        assert build_problem(TuneConfig(duration=0.5, **change)).constraints.noise_step is None
+    np.testing.assert_array_equal(build_problem(TuneConfig(duration=0.5)).constraints.noise_step, [0.19 * 35.0] * 2)
+    assert build_problem(TuneConfig(duration=0.5, max_noise_step=0.0)).constraints.noise_step is None
+
+
+@pytest.mark.slow
+def test_the_default_run_meets_its_noise_goals(tmp_path):
+    """The default run's tuned gains, with a 12-bit encoder and 1 mrad of position noise in the nominal loop
+    (four seeds): at most 1 % of torque steps beyond half the limit on every joint, joint-1 torque variation at
+    most twice the book gains', and a nominal MSE of at most 1.5e-4 (the default goal set's noise goals)."""
+    from jaxarm import analysis
+    from tuning.build import build_simulation
+
+    r = tune(TuneConfig(out=str(tmp_path)), log=quiet)
+    assert r["constraints"]["max_noise_step_N_m"] == [0.19 * 35.0] * 2 and r["constraints"]["met"]
+    clean = build_simulation(TuneConfig(), "hard")
+    book = ja.Gains(np.full(2, 2500.0), np.full(2, 100.0), np.full(2, 1000.0))
+    tuned = ja.Gains(*(np.asarray(r["tuned"]["gains"][k], float) for k in ("kp", "kv", "ki")))
+    ref = analysis.noise_in_rollouts(clean, book)
+    got = analysis.noise_in_rollouts(clean, tuned)
+    assert np.max(got["jump_share"]) <= 0.01, got["jump_share"]
+    assert got["torque_variation"][0] <= 2 * ref["torque_variation"][0], (got["torque_variation"], ref["torque_variation"])
+    s = ja.evaluate(clean, tuned)
+    assert float(np.sum(np.asarray(s.ise)) / float(s.window_time)) <= 1.5e-4
+    # the rollouts' torque step is near the linear loop's prediction (its worst over the motion) where the
+    # limit does not cap it (joint 2; measured 3.94 against 4.04 N m)
+    lin = analysis.loop_noise(clean, tuned, **analysis.REFERENCE_NOISE)["du_rms"]
+    assert 0.85 * lin[1] <= got["du_rms"][1] <= 1.05 * lin[1], (got["du_rms"], lin)
+
+
+def test_the_overshoot_bound_is_kept(tmp_path):
+    """--max-overshoot: the tuned gains' set-point overshoot, by the report's own responses (32 configurations)
+    as well as by the constraint's (8), stays within the bound, which the book gains' 23 % on joint 1 breaks;
+    refused naming the option for a law with no linear-loop model; 'off' is the default and round-trips."""
+    from jaxarm import analysis
+    from tuning.problem import goal_ratios, overshoot_ratios
+
+    bound = 0.15
+    cfg = TuneConfig(out=str(tmp_path), duration=1.0, iterations=10, starts=2, explore=16, scenario_set="nominal",
+                     max_noise_step=0.0, max_overshoot=bound)  # 6 steps from 8 samples ended at 15.8 %
+    problem = build_problem(cfg)
+    book = ja.Gains(*(jnp.asarray(np.full(2, v), jnp.float32) for v in (2500.0, 100.0, 1000.0)))
+    assert float(np.max(overshoot_ratios(problem.constraints, book))) > 1.4  # 23 % / 15 %
+    r = tune(cfg, log=quiet)
+    assert r["constraints"]["max_overshoot"] == bound and r["constraints"]["met"]
+    assert max(r["tuned"]["responses"]["overshoot"]) <= bound * 1.02
+    assert max(r["initial"]["responses"]["overshoot"]) > bound
+    g = r["tuned"]["gains"]
+    gains = ja.Gains(*(jnp.asarray(g[k], jnp.float32) for k in ("kp", "kv", "ki")))
+    ratio = np.asarray(overshoot_ratios(problem.constraints, gains))
+    want = analysis.loop_responses(problem.final, gains, points=8)["overshoot"] / bound
+    np.testing.assert_allclose(ratio, want, rtol=1e-4)
+    assert np.all(ratio < 1) and np.asarray(goal_ratios(problem.constraints, gains)).shape == ratio.shape
+    with pytest.raises(ValueError, match="max_overshoot: law 'digital_pid' has no sampled-loop model"):
+        build_problem(TuneConfig(law="digital_pid", max_overshoot=bound))
+    with pytest.raises(ValueError, match=r"max_overshoot must be 'off' or in \(0, inf\]"):
+        TuneConfig(max_overshoot=0.0).validate()
+    assert TuneConfig().max_overshoot == math.inf and build_problem(TuneConfig(duration=0.5)).constraints.max_overshoot is None
+    assert 'max_overshoot = "off"' in to_toml(TuneConfig()) and 'max_overshoot = 0.15' in to_toml(cfg)

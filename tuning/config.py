@@ -25,8 +25,9 @@ from jaxarm.laws import LAWS
 from tuning.build import TARGET_LAWS
 from tuning.scenarios import validate_scenarios
 
-# the plain tracking problem: the configured loop only, no margin constraints, no torque-variation term
-PLAIN = dict(scenario_set="nominal", min_gain_margin=0.0, min_delay_margin=0, tv_weight=0.0, max_chatter=1.0)
+# the plain tracking problem: the configured loop only, no margin or noise constraints, no torque-variation term
+PLAIN = dict(scenario_set="nominal", min_gain_margin=0.0, min_delay_margin=0, max_noise_step=0.0, tv_weight=0.0,
+             max_chatter=1.0)
 MAX_STEPS = 10**7  # plant steps per rollout
 FLOAT32_MAX = 3.4028234663852886e38
 _FORMER = {new: old for old, new in RENAMED.items()}
@@ -178,8 +179,11 @@ class _Config:
 
     def legacy_dict(self) -> dict:
         """:meth:`to_dict` under the names before the renaming, without the options added since that are at
-        their defaults (the checkpoints' resume key is made of it, so earlier checkpoints resume)."""
-        later = {o.name for o in OPTIONS if o.since and getattr(self, o.name) == o.default}
+        the value that means what their absence meant (``Option.absent``, else the default): the checkpoints'
+        resume key is made of it, so earlier checkpoints resume, and a changed default does not resume a run
+        made under the former one."""
+        later = {o.name for o in OPTIONS
+                 if o.since and getattr(self, o.name) == (o.default if o.absent is None else o.absent)}
         d = {_FORMER.get(k, k): v for k, v in self.to_dict().items() if k not in later}
         d["scenarios"] = [{_FORMER.get(k, k): v for k, v in t.items()} for t in d["scenarios"]]
         return d

@@ -216,6 +216,8 @@ def format_report(r: dict) -> str:
     if c:
         noise = c.get("max_noise_step_N_m")
         bound = "" if not noise else f", noise torque step <= {_fmt_list(noise, lambda v: f'{v:.3g}')} N m RMS"
+        if c.get("max_overshoot") is not None:
+            bound += f", set-point overshoot <= {100 * c['max_overshoot']:g}%"
         lines.append(f"constraints (gain margin >= {c['min_gain_margin']:g}, delay margin >= {c['min_delay_margin']} "
                      f"samples{bound}, chatter <= {100 * c['max_chatter']:g}% in every scenario): "
                      + ("met by the tuned gains" if c["met"] else "NOT MET by the tuned gains: no start satisfied them")

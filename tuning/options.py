@@ -111,7 +111,8 @@ class Option:
     f32: bool = False  # must fit in float32 unless float64
     default_text: str = ""
     metavar: Optional[str] = None
-    since: int = 0  # the configuration version that added it (at its default it stays out of a resume key)
+    since: int = 0  # the configuration version that added it (at ``absent`` it stays out of a resume key)
+    absent: Any = None  # the value that means what a configuration without the option meant; None: the default
 
     @property
     def flag(self) -> str:
@@ -127,6 +128,10 @@ def _o(name, section, kind, default, help, **kw) -> Option:
 
 
 OFF = {"off": 0.0}
+AUTO = -1.0  # the value of the word "auto" where an option has it: resolved where the problem is built
+# max_noise_step "auto": erfc(0.5 / (sqrt(2) r)) = 1 % at r = 0.194, so a Gaussian torque step of RMS r times the
+# limit jumps by more than half the limit in 1 % of samples; rounded down
+AUTO_NOISE_STEP = 0.19
 OPTIONS = (
     # loop
     _o("law", "loop", "str", "classical_pid", "control law (Table 3.4-1 and the digital laws)", choices=lambda: LAWS),
@@ -224,10 +229,14 @@ OPTIONS = (
        "0 = stable only", check=Range(0, 10)),
     _o("margin_weight", "robustness", "float", 10.0, "weight of the margin penalty in training",
        check=NONNEGATIVE),
-    _o("max_noise_step", "robustness", "float", 0.0, "bound on the RMS torque step per control sample that a "
+    _o("max_noise_step", "robustness", "float", AUTO, "bound on the RMS torque step per control sample that a "
        "12-bit encoder and 1 mrad of position noise cause in every scenario's linear loop, as a share of the "
-       "torque limit (0.19: about 1 % of steps beyond half the limit); 'off' = none", check=Range(0, 10),
-       words=OFF, since=1),
+       f"torque limit; 'auto' = {AUTO_NOISE_STEP:g} (about 1 % of steps beyond half the limit) where every joint "
+       "has a finite limit and the law a sampled-loop model, else none; 'off' = none", check=Range(0, 10),
+       words={"off": 0.0, "auto": AUTO}, since=1, absent=0.0),
+    _o("max_overshoot", "robustness", "float", INF, "bound on each joint's overshoot of a unit set-point step in "
+       "every scenario's linear loop, worst over the motion, a share of the step (0.1: 10 %); 'off' = none",
+       check=Range(0, INF, True), words={"off": INF}, since=1),
     _o("max_chatter", "robustness", "float", 0.01, "share of chattering samples a result may have in any "
        "scenario", check=Range(0, 1), words={"off": 1.0}),
     # cost and goals

@@ -24,6 +24,7 @@ import jaxarm as ja
 from jaxarm import analysis
 from tuning import costs, scenarios
 from tuning.build import build_simulation
+from tuning.options import AUTO, AUTO_NOISE_STEP, INF
 from tuning.params import EXTRA_LEAVES, ParamSpace, from_params, gain_space, to_params
 
 if TYPE_CHECKING:
@@ -44,6 +45,7 @@ class Constraints(NamedTuple):
     delta: float = 2e-6  # radius that counts as stable: < 1 - delta (power_radius is within ~1e-6)
     cushion: float = 1e-4  # the penalty starts this much inside 1 - delta, so its minimiser meets the constraint
     noise_step: object = None  # (n,) bound on the RMS torque step the reference noise causes, N m; None: none
+    max_overshoot: object = None  # bound on every joint's set-point-step overshoot, a share of the step; None: none
 
 
 class Problem(NamedTuple):
@@ -90,15 +92,25 @@ def build_problem(cfg: TuneConfig) -> Problem:
         if arm is None or not any(_same_arm(arm, a) for a in arms):
             arms.append(arm)
     noise_step = None
-    if cfg.max_noise_step:
+    share = cfg.max_noise_step
+    u_max = np.broadcast_to(np.asarray(final.u_max, float), (cfg.n_joints,))
+    if share == AUTO:  # the default: bound the noise where it can be bounded
+        share = AUTO_NOISE_STEP if all(a is not None for a in arms) and np.all(np.isfinite(u_max)) else 0.0
+    if share:
         if any(a is None for a in arms):
-            raise ValueError(f"max_noise_step: law {cfg.law!r} has no sampled-loop model to bound the noise in")
-        u_max = np.broadcast_to(np.asarray(final.u_max, float), (cfg.n_joints,))
+            raise ValueError(f"max_noise_step: law {cfg.law!r} has no sampled-loop model to bound the noise in "
+                             "(use 'auto' or 'off')")
         if not np.all(np.isfinite(u_max)):
-            raise ValueError("max_noise_step is a share of the torque limit: give every joint a finite u_max")
-        noise_step = cfg.max_noise_step * u_max
+            raise ValueError("max_noise_step is a share of the torque limit: give every joint a finite u_max "
+                             "(or use 'auto' or 'off')")
+        noise_step = share * u_max
+    overshoot = None if cfg.max_overshoot == INF else float(cfg.max_overshoot)
+    if overshoot is not None and any(a is None for a in arms):
+        raise ValueError(f"max_overshoot: law {cfg.law!r} has no sampled-loop model to bound the overshoot in "
+                         "(use 'off')")
     constraints = Constraints(cfg.min_gain_margin, cfg.min_delay_margin, cfg.margin_weight, cfg.max_chatter,
-                              None if any(a is None for a in arms) else arms, noise_step=noise_step)
+                              None if any(a is None for a in arms) else arms, noise_step=noise_step,
+                              max_overshoot=overshoot)
     return Problem(train, final, space, spec, from_params(fixed, space), train_set, final_set, constraints)
 
 
@@ -135,9 +147,28 @@ def noise_ratios(c: Constraints, gains):
                       for arm in c.arms]).ravel()
 
 
+def overshoot_ratios(c: Constraints, gains):
+    """Every scenario loop's set-point-step overshoot per joint (:func:`jaxarm.analysis.sampled_overshoot`, over
+    the report's horizon, 3 s) over its bound (< 1: met); None where none is set."""
+    if c.max_overshoot is None or c.arms is None:
+        return None
+    return jnp.stack([analysis.sampled_overshoot(arm, gains) / c.max_overshoot
+                      for arm in c.arms]).ravel()
+
+
+def goal_ratios(c: Constraints, gains):
+    """The ratios of :func:`noise_ratios` and :func:`overshoot_ratios` in one vector (< 1: met), not-finite
+    ones (an unstable loop) as 10; None where no goal is set."""
+    parts = [r for r in (noise_ratios(c, gains), overshoot_ratios(c, gains)) if r is not None]
+    if not parts:
+        return None
+    r = jnp.concatenate([p.astype(parts[0].dtype) for p in parts])
+    return jnp.where(jnp.isfinite(r), r, 10.0)
+
+
 def penalty_residuals(c: Constraints, gains):
     """sqrt(weight) (rho - (1 - delta - cushion))_+ for every constraint radius, and sqrt(weight)
-    (ratio - (1 - cushion))_+ for every noise-step ratio; None if none apply.
+    (ratio - (1 - cushion))_+ for every goal ratio (:func:`goal_ratios`); None if none apply.
 
     A quadratic penalty's minimiser lies a little outside the region it guards (by the
     objective's slope over twice the weight: ~1e-5 in radius for the book problem); the
@@ -147,11 +178,10 @@ def penalty_residuals(c: Constraints, gains):
         return None
     r = jnp.where(jnp.isfinite(r), r, 10.0)
     out = jnp.sqrt(c.weight) * jnp.maximum(r - (1 - c.delta - c.cushion), 0.0)
-    ratios = noise_ratios(c, gains)
+    ratios = goal_ratios(c, gains)
     if ratios is None:
         return out
-    ratios = jnp.where(jnp.isfinite(ratios), ratios, 10.0).astype(out.dtype)
-    return jnp.concatenate([out, jnp.sqrt(c.weight) * jnp.maximum(ratios - (1 - c.cushion), 0.0)])
+    return jnp.concatenate([out, jnp.sqrt(c.weight) * jnp.maximum(ratios.astype(out.dtype) - (1 - c.cushion), 0.0)])
 
 
 def penalty(c: Constraints, gains):
@@ -191,7 +221,7 @@ def feasible(problem: Problem, gains, summaries) -> jnp.ndarray:
     ok = ~jnp.any(summaries.diverged) & (jnp.max(summaries.chatter) <= c.max_chatter)
     r = constraint_radii(c, gains)
     ok = ok if r is None else ok & jnp.all(r < 1 - c.delta)
-    ratios = noise_ratios(c, gains)
+    ratios = goal_ratios(c, gains)
     return ok if ratios is None else ok & jnp.all(ratios < 1)
 
 

@@ -14,6 +14,7 @@ configuration.  It runs on one process or, after
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from typing import Callable, Optional
@@ -30,6 +31,7 @@ from jaxarm.distributed import global_array, is_multiprocess, is_writer, to_host
 from jaxarm.parallel import batch_sharding
 from tuning import costs, io, lm
 from tuning.config import TuneConfig
+from tuning.options import OPTIONS, to_word
 from tuning.lm import restarts
 from tuning import state as state_io
 from tuning.state import Best, RunState
@@ -109,7 +111,18 @@ def _load_checkpoint(cfg: TuneConfig, opt_state_like) -> Optional[RunState]:
     path = os.path.join(cfg.out, CHECKPOINT)
     if not os.path.exists(path):
         return None
-    return state_io.load(path, _checkpoint_key(cfg), opt_state_like, what=f"out: {cfg.out!r}")
+    try:
+        return state_io.load(path, _checkpoint_key(cfg), opt_state_like, what=f"out: {cfg.out!r}")
+    except ValueError:
+        # a run started under a former default: say which option to set to resume it
+        changed = [o for o in OPTIONS if o.absent is not None and getattr(cfg, o.name) == o.default]
+        former = dataclasses.replace(cfg, **{o.name: o.absent for o in changed})
+        if changed and io.read_checkpoint(path)[0].get("config_hash") == _checkpoint_key(former):
+            flags = " ".join(f"{o.flag} {to_word(o, o.absent)}" for o in changed)
+            was = ", ".join(f"{o.name} {to_word(o, o.absent)!r}" for o in changed)
+            raise ValueError(f"out: {cfg.out!r} holds a checkpoint of a run started under a former default "
+                             f"({was}); add {flags} to resume it, or use --fresh to discard it") from None
+        raise
 
 
 def _clear_outputs(out: str) -> None:
@@ -399,6 +412,7 @@ class _Run:
             "scenario_feasibility": torque["scenarios"],
             "constraints": {"min_gain_margin": c.min_gain_margin, "min_delay_margin": c.min_delay_margin,
                             "max_noise_step_N_m": None if c.noise_step is None else [float(x) for x in c.noise_step],
+                            "max_overshoot": c.max_overshoot,
                             "max_chatter": c.max_chatter, "margins_enforced": c.arms is not None,
                             "met": after["constraints_met"]},
             "grad_mode_timings_s": state.timings,
