@@ -50,9 +50,10 @@ PROBLEMS = {
                                     u_max=[25.0, 8.0], kp=[400.0], kv=[40.0], ki=[400.0]),
     "quintic_move_pid_per_joint": dict(PLAIN, per_joint=True, trajectory="quintic", target=[0.6, -0.6],
                                        move_time=1.5, duration=2.5, x0=[]),
-    # the robust default: four scenarios, gain margin 2, delay margin 1, torque-variation term
-    "robust_default_per_joint": dict(per_joint=True),
-    "robust_default_shared": dict(per_joint=False),
+    # the robust default: four scenarios, gain margin 2, delay margin 1, torque-variation term; without the
+    # noise goal the default has had since (max_noise_step auto), as the table in the README was measured
+    "robust_default_per_joint": dict(per_joint=True, max_noise_step=0.0),
+    "robust_default_shared": dict(per_joint=False, max_noise_step=0.0),
 }
 
 

@@ -1,7 +1,7 @@
 """The tuner against CMA-ES and random search on the PUMA 560 (18 gains) at equal evaluations.
 
 Per-joint PID for the PUMA 560 with torque limits (50, 100, 50, 10, 10, 10) N m, a
-0.5 s horizon and the arm's default robust scenario set, every method on the
+0.5 s horizon and the arm's default robust scenario set without the noise goal, every method on the
 problem's whole objective on the hard-limit model (as experiments.tuning_baselines):
 the tuner with its defaults (seed 0), then CMA-ES and random search, seeds 0, 1, 2,
 each with the tuner's number of evaluations.  About 10 minutes on 2 cores, most of it
@@ -21,7 +21,9 @@ from tuning.config import TuneConfig
 from tuning.problem import build_problem
 from tuning.tuner import tune
 
-PROBLEM = dict(arm="puma560", u_max=[50.0, 100.0, 50.0, 10.0, 10.0, 10.0], duration=0.5, train_saturation="hard")
+# without the noise goal the default has had since (max_noise_step auto), as the table in the docs was measured
+PROBLEM = dict(arm="puma560", u_max=[50.0, 100.0, 50.0, 10.0, 10.0, 10.0], duration=0.5, train_saturation="hard",
+               max_noise_step=0.0)
 
 
 def main(argv=None) -> int:

@@ -166,5 +166,7 @@ def test_noise_to_torque(tmp_path):
     assert {"results.json", "table.md", "torque.png"} <= files
     sets = json.loads((tmp_path / "results.json").read_text())["sets"]
     assert len(sets) == 3 and sets["book"]["tv1_over_book"] == 1.0
-    bounded = sets["tuned, max_noise_step 0.19"]
+    bounded = sets[noise_to_torque.DEFAULT]  # the default run bounds the noise step at 0.19 of the limit
+    assert bounded["max_noise_step_N_m"] == [0.19 * 35.0] * 2 and sets[noise_to_torque.UNBOUNDED]["max_noise_step_N_m"] is None
     assert max(bounded["linear_du_rms"]) <= 0.19 * 35.0 * 1.01 and all(0 <= x <= 1 for x in bounded["jump_share"])
+    assert all(isinstance(r["meets_goals"], bool) for r in sets.values())
