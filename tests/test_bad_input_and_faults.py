@@ -255,3 +255,34 @@ def test_a_report_that_never_returns_is_given_up_and_the_results_are_written(tmp
     assert r["tuned"]["scenarios"][0]["gain_margin"] is None
     assert len(report.STUCK) == 1  # the later margins reports did not wait again
     assert "margins not reported" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("where", ["creating", "writing"])
+def test_a_ctrl_c_inside_an_atomic_write_leaves_no_temporary_file(tmp_path, monkeypatch, where):
+    """The interrupt is held until the file is in place (or gone), then raised: a Ctrl-C that landed just after
+    the temporary file was created once left it behind (.tmp-...checkpoint.npz)."""
+    import tempfile
+
+    from tuning import io
+
+    target = tmp_path / "checkpoint.npz"
+    real_mkstemp, real_fsync = tempfile.mkstemp, os.fsync
+
+    def mkstemp(*a, **k):  # the file exists, its name not yet returned
+        out = real_mkstemp(*a, **k)
+        os.kill(os.getpid(), signal.SIGINT)
+        return out
+
+    def fsync(fd):
+        os.kill(os.getpid(), signal.SIGINT)
+        return real_fsync(fd)
+
+    if where == "creating":
+        monkeypatch.setattr(io.tempfile, "mkstemp", mkstemp)
+    else:
+        monkeypatch.setattr(io.os, "fsync", fsync)
+    with pytest.raises(KeyboardInterrupt):
+        io.write_atomic(str(target), b"whole")
+    assert target.read_bytes() == b"whole"
+    assert os.listdir(tmp_path) == ["checkpoint.npz"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back

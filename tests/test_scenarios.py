@@ -42,7 +42,7 @@ def test_set_objective_equals_a_python_loop_over_the_scenarios(aggregate, alpha)
 
 
 def test_constraint_radii_agree_with_the_exact_margins_on_random_gains(rng):
-    prob = build_problem(TuneConfig(duration=0.5))
+    prob = build_problem(TuneConfig(duration=0.5, max_noise_step=0.0))  # the margins alone: no noise goal
     c = prob.constraints
     base = ja.book_simulation(ja.classical_pid, duration=0.5)
     conservative = 0

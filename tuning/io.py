@@ -11,13 +11,16 @@ folder cannot execute anything, and a damaged one is reported as such.
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import hashlib
 import io
 import json
 import math
 import os
+import signal
 import tempfile
+import threading
 
 import numpy as np
 
@@ -26,20 +29,41 @@ LOCK = ".lock"
 CHECKPOINT_FORMAT = 1
 
 
+@contextlib.contextmanager
+def ctrl_c_held():
+    """Hold a Ctrl-C (SIGINT) until the block ends, then raise it: an interrupt cannot land between creating a
+    temporary file and renaming or removing it.  Outside the main thread signals go elsewhere: nothing to hold."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is None:
+        yield  # (None: a handler not installed from Python, which cannot be put back)
+        return
+    seen = []
+    previous = signal.signal(signal.SIGINT, lambda *_: seen.append(True))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if seen:
+            if callable(previous):
+                previous(signal.SIGINT, None)  # Python's own handler raises KeyboardInterrupt
+            elif previous == signal.SIG_DFL:
+                raise KeyboardInterrupt
+
+
 def write_atomic(path: str, data: bytes) -> None:
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=TMP_PREFIX, suffix=os.path.basename(path))
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with ctrl_c_held():
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=TMP_PREFIX, suffix=os.path.basename(path))
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
 
 
 def strict(obj):
@@ -77,9 +101,10 @@ def prepare_folder(path: str) -> bool:
     created = not os.path.exists(path)
     try:
         os.makedirs(path, exist_ok=True)
-        fd, probe = tempfile.mkstemp(dir=path, prefix=TMP_PREFIX, suffix="probe")
-        os.close(fd)
-        os.unlink(probe)
+        with ctrl_c_held():  # the probe never outlives a Ctrl-C
+            fd, probe = tempfile.mkstemp(dir=path, prefix=TMP_PREFIX, suffix="probe")
+            os.close(fd)
+            os.unlink(probe)
     except OSError as exc:
         raise ValueError(f"out: cannot write to folder {path!r}: {exc.strerror or exc}") from None
     return created
