@@ -198,8 +198,11 @@ def test_written_config_records_the_mode_that_ran_and_no_folder(tmp_path):
 
 def _spawn(out, *extra):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    # Ctrl-C as a terminal delivers it, whatever this process inherited: a test run started in the background
+    # of a shell without job control ignores SIGINT, and its children would too
     return subprocess.Popen([sys.executable, "-m", "tuning.optimize", "--out", str(out), *extra], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def test_ctrl_c_at_start_up_exits_130_and_writes_nothing(tmp_path):
@@ -277,12 +280,16 @@ def test_a_ctrl_c_inside_an_atomic_write_leaves_no_temporary_file(tmp_path, monk
         os.kill(os.getpid(), signal.SIGINT)
         return real_fsync(fd)
 
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # Python's own, whatever was inherited
     if where == "creating":
         monkeypatch.setattr(io.tempfile, "mkstemp", mkstemp)
     else:
         monkeypatch.setattr(io.os, "fsync", fsync)
-    with pytest.raises(KeyboardInterrupt):
-        io.write_atomic(str(target), b"whole")
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            io.write_atomic(str(target), b"whole")
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert target.read_bytes() == b"whole"
     assert os.listdir(tmp_path) == ["checkpoint.npz"]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
