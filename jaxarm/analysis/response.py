@@ -24,21 +24,29 @@ RESPONSE_KEYS = ("overshoot", "settling_time", "disturbance_peak", "disturbance_
 HORIZON = 3.0  # s: how long the responses are simulated
 
 
+def setpoint_start(n, *, delay=0, velocity="measured", integral=True) -> np.ndarray:
+    """The loop state (k, n) whose column j is joint j's unit set-point step from rest: -1 in every block that
+    holds joint j's position (:func:`~jaxarm.analysis.sampled.position_blocks`), 0 elsewhere."""
+    held, blocks = position_blocks(delay, velocity, integral)
+    start = np.zeros((blocks * n, n))
+    for b in held:
+        start[b * n:(b + 1) * n] -= np.eye(n)
+    return start
+
+
 def step_responses(A, B, C, T, *, delay=0, velocity="measured", integral=True, horizon: float = HORIZON):
     """Per loop of the batch (A, B, C: (P, k, k), (P, k, n), (P, n, k)): the set-point step responses
     (P, N + 1, n) of each joint to its own step (error coordinates: from -1 towards 0) and the deviations
     (P, N + 1, n) each joint's unit step torque causes in it, N = horizon / T samples (q only)."""
     A, B, C = (np.asarray(x, np.float64) for x in (A, B, C))
     P, k, n = B.shape
-    held, blocks = position_blocks(delay, velocity, integral)
-    if blocks * n != k:
+    start = setpoint_start(n, delay=delay, velocity=velocity, integral=integral)
+    if start.shape[0] != k:
         raise ValueError(f"A: a state of {k} for {n} joints does not match delay={delay}, velocity={velocity!r}, "
-                         f"integral={integral} ({blocks * n} expected)")
+                         f"integral={integral} ({start.shape[0]} expected)")
     closed = A + B @ C
     steps = int(np.ceil(float(horizon) / float(T)))
-    z = np.zeros((P, k, n))  # column j: joint j's set-point step
-    for b in held:
-        z[:, b * n:(b + 1) * n, :] -= np.eye(n)
+    z = np.broadcast_to(start, (P, k, n)).copy()  # column j: joint j's set-point step
     w = np.zeros((P, k, n))  # column j: joint j's step torque, from rest
     q_step, q_dist = [z[:, :n, :].diagonal(axis1=1, axis2=2)], [w[:, :n, :].diagonal(axis1=1, axis2=2)]
     with np.errstate(over="ignore", invalid="ignore"):  # an unstable loop grows without bound: inf is its answer

@@ -12,8 +12,8 @@ import numpy as np
 
 from jaxarm.analysis.continuous import continuous_margins
 from jaxarm.analysis.disk import broken_loop_margins
-from jaxarm.analysis.response import HORIZON as RESPONSE_HORIZON, response_figures
-from jaxarm.analysis.sampled import MARGIN_KEYS, _margins, broken_loop_matrix, loop_matrix, position_blocks, zoh_arm
+from jaxarm.analysis.response import HORIZON as RESPONSE_HORIZON, response_figures, setpoint_start
+from jaxarm.analysis.sampled import MARGIN_KEYS, _margins, broken_loop_matrix, loop_matrix, zoh_arm
 from jaxarm.linalg import power_radius
 
 
@@ -169,11 +169,8 @@ def sampled_overshoot(arm: SampledArm, gains, *, horizon: float = RESPONSE_HORIZ
     loop is unstable."""
     n = arm.Bd.shape[-1]
     kp, kv, ki = _gains(gains, n, arm.integral, arm.Ad.dtype, arm.loop_gains, arm.T)
-    held, blocks = position_blocks(arm.delay, arm.velocity, arm.integral)
+    start = setpoint_start(n, delay=arm.delay, velocity=arm.velocity, integral=arm.integral)
     steps = int(np.ceil(float(horizon) / float(arm.T)))
-    start = np.zeros((blocks * n, n))
-    for b in held:
-        start[b * n:(b + 1) * n] -= np.eye(n)
 
     def one(Ad, Bd):
         A = loop_matrix(Ad, Bd, kp, kv, ki, arm.T, delay=arm.delay, velocity=arm.velocity, rate_pole=arm.rate_pole,
