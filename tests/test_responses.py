@@ -3,6 +3,8 @@ python-control's step responses and step_info on transfer functions built indepe
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -98,6 +100,25 @@ def test_loop_responses_of_the_book_arm_are_the_worst_over_its_motion():
                           horizon=0.01)["settling_time"][0] == np.inf
 
 
+def test_a_torque_step_reaches_a_computed_torque_loop_through_the_inverse_inertia():
+    """PD computed torque closes a unit-inertia loop, but a torque d on joint j accelerates the arm by
+    M(q)^-1 b d: its steady deviation is (b^-1 M(q))^-1_jj d / kp_j, largest where joint j looks lightest;
+    with PD-gravity on the same arm it is d / kp_j, whatever M(q)."""
+    from jaxarm import analysis
+
+    sim = ja.Simulation(ja.pd_computed_torque, plant=ja.TwoLinkArm(), trajectory=ja.Sinusoid(amplitude=(1.0, 1.0)),
+                        duration=2.0, dt=1e-3, control_period=1e-3, u_max=np.inf, dtype="float64")
+    gains = ja.Gains(kp=np.array([100.0, 60.0]), kv=np.array([20.0, 14.0]), ki=np.zeros(2))
+    r = loop_responses(sim, gains, points=12, horizon=6.0)
+    M = np.asarray(analysis.simulation._mass_matrices(sim.plant, analysis.configurations(sim, 12)), np.float64)
+    M = M / np.broadcast_to(np.asarray(sim.plant.input_gain(), float), (2,))[None, :, None]  # b^-1 M
+    want = np.linalg.inv(M).diagonal(axis1=1, axis2=2).max(axis=0) / gains.kp
+    np.testing.assert_allclose(r["disturbance_final"], want, rtol=1e-6)
+    pdg = loop_responses(dataclasses.replace(sim, controller=ja.pd_gravity), ja.Gains(kp=[2500.0, 900.0],
+                         kv=[100.0, 45.0], ki=[0.0, 0.0]), points=12, horizon=6.0)
+    np.testing.assert_allclose(pdg["disturbance_final"], 1.0 / np.array([2500.0, 900.0]), rtol=1e-6)
+
+
 @pytest.mark.parametrize("law,delay,velocity", [("classical_pid", 0, "measured"), ("classical_pid", 2, "measured"),
                                                 ("classical_pid", 1, "difference"), ("pd_gravity", 0, "measured"),
                                                 ("pid_computed_torque", 1, "measured")])
@@ -121,6 +142,23 @@ def test_the_differentiable_overshoot_equals_the_host_responses(law, delay, velo
     want = analysis.loop_responses(sim, gains, points=12)["overshoot"]
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
     assert np.all(got > 0.0) or law == "pd_gravity"
+    # the settling and disturbance forms against the host's responses: the late excursion equals the largest
+    # deviation from sample floor(Ts / T) on, below 2 % exactly where the host's settling time is within Ts
+    settle = 0.4
+    full = jax.jit(lambda g: analysis.sampled_responses(arm, g, settle_after=settle, disturbance=True))(gains)
+    np.testing.assert_allclose(np.asarray(full["overshoot"]), want, rtol=1e-9, atol=1e-12)
+    host = analysis.loop_responses(sim, gains, points=12)
+    np.testing.assert_allclose(np.asarray(full["disturbance_peak"]), host["disturbance_peak"], rtol=1e-9, atol=1e-15)
+    A, B, C = (np.asarray(x) for x in analysis.simulation._broken_loops(
+        arm.Ad, arm.Bd, *analysis.simulation._gains(gains, 2, arm.integral, arm.Ad.dtype, arm.loop_gains, arm.T),
+        arm.T, arm.rate_pole, delay=arm.delay, velocity=arm.velocity, integral=arm.integral))
+    q_step, _ = analysis.step_responses(A, B, C, arm.T, delay=arm.delay, velocity=arm.velocity, integral=arm.integral)
+    late = np.abs(q_step[:, int(round(settle / arm.T)):]).max(axis=(0, 1))
+    np.testing.assert_allclose(np.asarray(full["settle_excursion"]), late, rtol=1e-9, atol=1e-15)
+    for j in range(2):
+        ts = analysis.response_figures(A, B, C, arm.T, delay=arm.delay, velocity=arm.velocity,
+                                       integral=arm.integral)["settling_time"][:, j].max()
+        assert (late[j] <= analysis.SETTLING) == (ts <= settle + 1e-9), (j, late[j], ts)
     # the gradient a tuner follows: d overshoot_1 / d kp_2 by central differences
     f = lambda s: analysis.sampled_overshoot(arm, ja.Gains(gains.kp * _scale(s), gains.kv, gains.ki))[0]  # noqa: E731
     g = float(jax.grad(f)(0.0))

@@ -3,6 +3,7 @@
 import json
 import math
 import os
+import tomllib
 
 import jax
 import jax.numpy as jnp
@@ -364,32 +365,76 @@ def test_the_default_run_meets_its_noise_goals(tmp_path):
     assert 0.85 * lin[1] <= got["du_rms"][1] <= 1.05 * lin[1], (got["du_rms"], lin)
 
 
-def test_the_overshoot_bound_is_kept(tmp_path):
-    """--max-overshoot: the tuned gains' set-point overshoot, by the report's own responses (32 configurations)
-    as well as by the constraint's (8), stays within the bound, which the book gains' 23 % on joint 1 breaks;
-    refused naming the option for a law with no linear-loop model; 'off' is the default and round-trips."""
+def test_the_overshoot_and_disturbance_bounds_are_kept(tmp_path):
+    """--max-overshoot and --max-disturbance-peak: the tuned gains' set-point overshoot and a unit step torque's
+    peak deviation, by the report's own responses (32 configurations) as well as by the constraint's (8), stay
+    within the bounds, which the book gains (23 % on joint 1, 4.7e-4 rad/N m) break; refused naming the option
+    for a law with no linear-loop model; 'off' is the default and round-trips."""
     from jaxarm import analysis
-    from tuning.problem import goal_ratios, overshoot_ratios
+    from tuning.problem import goal_ratios, response_ratios
 
-    bound = 0.15
+    bound, peak = 0.15, 3.5e-4
     cfg = TuneConfig(out=str(tmp_path), duration=1.0, iterations=10, starts=2, explore=16, scenario_set="nominal",
-                     max_noise_step=0.0, max_overshoot=bound)  # 6 steps from 8 samples ended at 15.8 %
+                     max_noise_step=0.0, max_overshoot=bound,  # 6 steps from 8 samples ended at 15.8 %
+                     max_disturbance_peak=[peak])
     problem = build_problem(cfg)
     book = ja.Gains(*(jnp.asarray(np.full(2, v), jnp.float32) for v in (2500.0, 100.0, 1000.0)))
-    assert float(np.max(overshoot_ratios(problem.constraints, book))) > 1.4  # 23 % / 15 %
+    before = np.asarray(response_ratios(problem.constraints, book))  # overshoot (2), then disturbance (2)
+    assert before[0] > 1.4 and before[2] > 1.3, before  # 23 % / 15 %, 4.7e-4 / 3.5e-4
     r = tune(cfg, log=quiet)
-    assert r["constraints"]["max_overshoot"] == bound and r["constraints"]["met"]
+    c = r["constraints"]
+    assert c["max_overshoot"] == bound and c["max_disturbance_peak"] == [peak, peak] and c["met"]
+    assert c["max_settling_time_s"] is None
     assert max(r["tuned"]["responses"]["overshoot"]) <= bound * 1.02
+    assert max(r["tuned"]["responses"]["disturbance_peak"]) <= peak * 1.02
     assert max(r["initial"]["responses"]["overshoot"]) > bound
+    assert max(r["initial"]["responses"]["disturbance_peak"]) > peak
     g = r["tuned"]["gains"]
     gains = ja.Gains(*(jnp.asarray(g[k], jnp.float32) for k in ("kp", "kv", "ki")))
-    ratio = np.asarray(overshoot_ratios(problem.constraints, gains))
-    want = analysis.loop_responses(problem.final, gains, points=8)["overshoot"] / bound
-    np.testing.assert_allclose(ratio, want, rtol=1e-4)
+    ratio = np.asarray(response_ratios(problem.constraints, gains))
+    host = analysis.loop_responses(problem.final, gains, points=8)
+    np.testing.assert_allclose(ratio, np.concatenate([host["overshoot"] / bound, host["disturbance_peak"] / peak]),
+                               rtol=1e-4)
     assert np.all(ratio < 1) and np.asarray(goal_ratios(problem.constraints, gains)).shape == ratio.shape
-    with pytest.raises(ValueError, match="max_overshoot: law 'digital_pid' has no sampled-loop model"):
-        build_problem(TuneConfig(law="digital_pid", max_overshoot=bound))
+    for name, value in (("max_overshoot", bound), ("max_disturbance_peak", [peak])):
+        with pytest.raises(ValueError, match=f"{name}: law 'digital_pid' has no sampled-loop model"):
+            build_problem(TuneConfig(law="digital_pid", **{name: value}))
     with pytest.raises(ValueError, match=r"max_overshoot must be 'off' or in \(0, inf\]"):
         TuneConfig(max_overshoot=0.0).validate()
-    assert TuneConfig().max_overshoot == math.inf and build_problem(TuneConfig(duration=0.5)).constraints.max_overshoot is None
+    with pytest.raises(ValueError, match=r"max_disturbance_peak must be 'off' or a list of numbers in \(0, inf\)"):
+        TuneConfig(max_disturbance_peak=[-1.0]).validate()
+    built = build_problem(TuneConfig(duration=0.5)).constraints
+    assert TuneConfig().max_overshoot == math.inf and built.max_overshoot is None and built.max_disturbance_peak is None
     assert 'max_overshoot = "off"' in to_toml(TuneConfig()) and 'max_overshoot = 0.15' in to_toml(cfg)
+    assert 'max_disturbance_peak = "off"' in to_toml(TuneConfig())
+    assert TuneConfig.from_dict(tomllib.loads(to_toml(cfg))).max_disturbance_peak == [peak]
+
+
+def test_the_settling_bound_is_kept(tmp_path):
+    """--max-settling-time: the tuned gains' 2 % settling time of a unit set-point step, by the report's own
+    responses and the constraint's, is within the bound that the book gains (0.56 s on joint 1) break; the
+    constraint's ratio is the step's deviation after the bound over the 2 % band; bounds shorter than a control
+    period or beyond the responses' 3 s are refused with the accepted range."""
+    from jaxarm import analysis
+    from tuning.problem import response_ratios
+
+    bound = 0.5
+    cfg = TuneConfig(out=str(tmp_path), duration=1.0, iterations=10, starts=2, explore=16, scenario_set="nominal",
+                     max_noise_step=0.0, max_settling_time=bound)
+    problem = build_problem(cfg)
+    book = ja.Gains(*(jnp.asarray(np.full(2, v), jnp.float32) for v in (2500.0, 100.0, 1000.0)))
+    assert float(np.asarray(response_ratios(problem.constraints, book))[0]) > 1.2  # 0.559 s: 2.7 % at 0.5 s
+    r = tune(cfg, log=quiet)
+    assert r["constraints"]["max_settling_time_s"] == bound and r["constraints"]["met"]
+    assert max(r["tuned"]["responses"]["settling_time"]) <= bound
+    assert max(r["initial"]["responses"]["settling_time"]) > bound
+    g = r["tuned"]["gains"]
+    gains = ja.Gains(*(jnp.asarray(g[k], jnp.float32) for k in ("kp", "kv", "ki")))
+    ratio = np.asarray(response_ratios(problem.constraints, gains))
+    assert np.all(ratio < 1)
+    assert np.all(analysis.loop_responses(problem.final, gains, points=8)["settling_time"] <= bound)
+    with pytest.raises(ValueError, match=r"max_settling_time: 0.0005 s is shorter than a control period \(0.001 s\)"):
+        build_problem(TuneConfig(duration=0.5, max_settling_time=5e-4))
+    with pytest.raises(ValueError, match=r"max_settling_time must be 'off' or in \(0, 3\]"):
+        TuneConfig(max_settling_time=4.0).validate()
+    assert 'max_settling_time = 0.5' in to_toml(cfg) and 'max_settling_time = "off"' in to_toml(TuneConfig())

@@ -218,6 +218,10 @@ def format_report(r: dict) -> str:
         bound = "" if not noise else f", noise torque step <= {_fmt_list(noise, lambda v: f'{v:.3g}')} N m RMS"
         if c.get("max_overshoot") is not None:
             bound += f", set-point overshoot <= {100 * c['max_overshoot']:g}%"
+        if c.get("max_settling_time_s") is not None:
+            bound += f", 2% settling <= {c['max_settling_time_s']:g} s"
+        if c.get("max_disturbance_peak") is not None:
+            bound += f", disturbance peak <= {_fmt_list(c['max_disturbance_peak'], lambda v: f'{v:.3g}')} rad/N m"
         lines.append(f"constraints (gain margin >= {c['min_gain_margin']:g}, delay margin >= {c['min_delay_margin']} "
                      f"samples{bound}, chatter <= {100 * c['max_chatter']:g}% in every scenario): "
                      + ("met by the tuned gains" if c["met"] else "NOT MET by the tuned gains: no start satisfied them")

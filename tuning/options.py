@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Optional, Union
 
 from jaxarm.actuator import SATURATIONS
+from jaxarm.analysis.response import HORIZON as RESPONSE_HORIZON
 from jaxarm.antiwindup import SCHEMES
 from jaxarm.laws import LAWS
 from jaxarm.sensors import VELOCITY_SOURCES
@@ -237,6 +238,14 @@ OPTIONS = (
     _o("max_overshoot", "robustness", "float", INF, "bound on each joint's overshoot of a unit set-point step in "
        "every scenario's linear loop, worst over the motion, a share of the step (0.1: 10 %); 'off' = none",
        check=Range(0, INF, True), words={"off": INF}, since=1),
+    _o("max_settling_time", "robustness", "float", INF, "bound on each joint's 2 % settling time of a unit "
+       f"set-point step in every scenario's linear loop, worst over the motion, s, within the responses' "
+       f"{RESPONSE_HORIZON:g} s; 'off' = none", check=Range(0, RESPONSE_HORIZON, True), words={"off": INF},
+       since=1),
+    _o("max_disturbance_peak", "robustness", "vector", [], "bound on the largest deviation a unit step torque on "
+       "a joint causes in it in every scenario's linear loop, worst over the motion, rad per N m (per unit of "
+       "the plant's input), one value or one per joint; 'off' = none", check=POSITIVE, length="empty_or_joints",
+       words={"off": []}, since=1),
     _o("max_chatter", "robustness", "float", 0.01, "share of chattering samples a result may have in any "
        "scenario", check=Range(0, 1), words={"off": 1.0}),
     # cost and goals

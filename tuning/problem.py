@@ -46,6 +46,8 @@ class Constraints(NamedTuple):
     cushion: float = 1e-4  # the penalty starts this much inside 1 - delta, so its minimiser meets the constraint
     noise_step: object = None  # (n,) bound on the RMS torque step the reference noise causes, N m; None: none
     max_overshoot: object = None  # bound on every joint's set-point-step overshoot, a share of the step; None: none
+    max_settling_time: object = None  # bound on every joint's 2 % set-point settling time, s; None: none
+    max_disturbance_peak: object = None  # (n,) bound on the deviation per unit step torque, rad per N m; None: none
 
 
 class Problem(NamedTuple):
@@ -105,12 +107,22 @@ def build_problem(cfg: TuneConfig) -> Problem:
                              "(or use 'auto' or 'off')")
         noise_step = share * u_max
     overshoot = None if cfg.max_overshoot == INF else float(cfg.max_overshoot)
-    if overshoot is not None and any(a is None for a in arms):
-        raise ValueError(f"max_overshoot: law {cfg.law!r} has no sampled-loop model to bound the overshoot in "
-                         "(use 'off')")
+    settling = None if cfg.max_settling_time == INF else float(cfg.max_settling_time)
+    peak = None if not cfg.max_disturbance_peak else np.broadcast_to(
+        np.asarray(cfg.max_disturbance_peak, float), (cfg.n_joints,)).copy()
+    for name, bound in (("max_overshoot", overshoot), ("max_settling_time", settling),
+                        ("max_disturbance_peak", peak)):
+        if bound is not None and any(a is None for a in arms):
+            raise ValueError(f"{name}: law {cfg.law!r} has no sampled-loop model to bound the step responses in "
+                             "(use 'off')")
+    if settling is not None:
+        period = max(float(a.T) for a in arms)
+        if settling < period:
+            raise ValueError(f"max_settling_time: {settling:g} s is shorter than a control period ({period:g} s); "
+                             f"accepted: [{period:g}, {analysis.response.HORIZON:g}] s or 'off'")
     constraints = Constraints(cfg.min_gain_margin, cfg.min_delay_margin, cfg.margin_weight, cfg.max_chatter,
                               None if any(a is None for a in arms) else arms, noise_step=noise_step,
-                              max_overshoot=overshoot)
+                              max_overshoot=overshoot, max_settling_time=settling, max_disturbance_peak=peak)
     return Problem(train, final, space, spec, from_params(fixed, space), train_set, final_set, constraints)
 
 
@@ -147,19 +159,31 @@ def noise_ratios(c: Constraints, gains):
                       for arm in c.arms]).ravel()
 
 
-def overshoot_ratios(c: Constraints, gains):
-    """Every scenario loop's set-point-step overshoot per joint (:func:`jaxarm.analysis.sampled_overshoot`, over
-    the report's horizon, 3 s) over its bound (< 1: met); None where none is set."""
-    if c.max_overshoot is None or c.arms is None:
+def response_ratios(c: Constraints, gains):
+    """Every scenario loop's step-response figures per joint over their bounds (< 1: met), from one simulation
+    of each loop (:func:`jaxarm.analysis.sampled_responses`, over the report's horizon, 3 s): the set-point
+    step's overshoot over ``max_overshoot``, its deviation after ``max_settling_time`` over the 2 % band (below
+    it exactly when the step settles in time), a unit step torque's peak deviation over
+    ``max_disturbance_peak``; None where none is set."""
+    if c.arms is None or (c.max_overshoot is None and c.max_settling_time is None and c.max_disturbance_peak is None):
         return None
-    return jnp.stack([analysis.sampled_overshoot(arm, gains) / c.max_overshoot
-                      for arm in c.arms]).ravel()
+    parts = []
+    for arm in c.arms:
+        r = analysis.sampled_responses(arm, gains, settle_after=c.max_settling_time,
+                                       disturbance=c.max_disturbance_peak is not None)
+        if c.max_overshoot is not None:
+            parts.append(r["overshoot"] / c.max_overshoot)
+        if c.max_settling_time is not None:
+            parts.append(r["settle_excursion"] / analysis.SETTLING)
+        if c.max_disturbance_peak is not None:
+            parts.append(r["disturbance_peak"] / jnp.asarray(c.max_disturbance_peak, arm.Ad.dtype))
+    return jnp.concatenate(parts)
 
 
 def goal_ratios(c: Constraints, gains):
-    """The ratios of :func:`noise_ratios` and :func:`overshoot_ratios` in one vector (< 1: met), not-finite
+    """The ratios of :func:`noise_ratios` and :func:`response_ratios` in one vector (< 1: met), not-finite
     ones (an unstable loop) as 10; None where no goal is set."""
-    parts = [r for r in (noise_ratios(c, gains), overshoot_ratios(c, gains)) if r is not None]
+    parts = [r for r in (noise_ratios(c, gains), response_ratios(c, gains)) if r is not None]
     if not parts:
         return None
     r = jnp.concatenate([p.astype(parts[0].dtype) for p in parts])

@@ -413,6 +413,9 @@ class _Run:
             "constraints": {"min_gain_margin": c.min_gain_margin, "min_delay_margin": c.min_delay_margin,
                             "max_noise_step_N_m": None if c.noise_step is None else [float(x) for x in c.noise_step],
                             "max_overshoot": c.max_overshoot,
+                            "max_settling_time_s": c.max_settling_time,
+                            "max_disturbance_peak": None if c.max_disturbance_peak is None
+                            else [float(x) for x in c.max_disturbance_peak],
                             "max_chatter": c.max_chatter, "margins_enforced": c.arms is not None,
                             "met": after["constraints_met"]},
             "grad_mode_timings_s": state.timings,

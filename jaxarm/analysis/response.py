@@ -8,7 +8,8 @@ error coordinates the arm at rest one unit short of the new one: -1 in every blo
 position (the arm's, each delay-line slot's, the rate filter's last position), everything else 0.  The
 rate is that of the measurement, so a differenced rate gets no kick from the step (as in a rollout that
 starts off its set point).  A step torque d on joint j enters with the law's own torque: z_{k+1} =
-(A + B C) z_k + B d e_j from rest.  Other joints move too on a coupled arm; each joint's figures are of its
+(A + B C) z_k + D d e_j from rest, D = B where the law commands the torque itself; a computed-torque law's
+loop is closed at the unit-inertia outer loop, where the torque arrives as an acceleration: D = B (b^-1 M(q))^-1.  Other joints move too on a coupled arm; each joint's figures are of its
 own step.  Simulated on the host with numpy over ``horizon`` seconds; not differentiable.
 """
 
@@ -34,11 +35,13 @@ def setpoint_start(n, *, delay=0, velocity="measured", integral=True) -> np.ndar
     return start
 
 
-def step_responses(A, B, C, T, *, delay=0, velocity="measured", integral=True, horizon: float = HORIZON):
+def step_responses(A, B, C, T, *, delay=0, velocity="measured", integral=True, horizon: float = HORIZON, D=None):
     """Per loop of the batch (A, B, C: (P, k, k), (P, k, n), (P, n, k)): the set-point step responses
     (P, N + 1, n) of each joint to its own step (error coordinates: from -1 towards 0) and the deviations
-    (P, N + 1, n) each joint's unit step torque causes in it, N = horizon / T samples (q only)."""
+    (P, N + 1, n) each joint's unit step torque causes in it, N = horizon / T samples (q only).  ``D``
+    (P, k, n): where the torque enters the loop (default ``B``)."""
     A, B, C = (np.asarray(x, np.float64) for x in (A, B, C))
+    D = B if D is None else np.broadcast_to(np.asarray(D, np.float64), B.shape)
     P, k, n = B.shape
     start = setpoint_start(n, delay=delay, velocity=velocity, integral=integral)
     if start.shape[0] != k:
@@ -52,13 +55,14 @@ def step_responses(A, B, C, T, *, delay=0, velocity="measured", integral=True, h
     with np.errstate(over="ignore", invalid="ignore"):  # an unstable loop grows without bound: inf is its answer
         for _ in range(steps):
             z = closed @ z
-            w = closed @ w + B
+            w = closed @ w + D
             q_step.append(z[:, :n, :].diagonal(axis1=1, axis2=2))
             q_dist.append(w[:, :n, :].diagonal(axis1=1, axis2=2))
     return np.stack(q_step, axis=1), np.stack(q_dist, axis=1)
 
 
-def response_figures(A, B, C, T, *, delay=0, velocity="measured", integral=True, horizon: float = HORIZON) -> dict:
+def response_figures(A, B, C, T, *, delay=0, velocity="measured", integral=True, horizon: float = HORIZON,
+                     D=None) -> dict:
     """Per loop of the batch, per joint (P, n), from :func:`step_responses`:
 
     overshoot           the set-point step's largest excursion beyond the new set point, a share of the step
@@ -68,7 +72,8 @@ def response_figures(A, B, C, T, *, delay=0, velocity="measured", integral=True,
 
     A loop that is not stable gets inf in each."""
     stable = host_radius(np.asarray(A, np.float64) + np.asarray(B, np.float64) @ np.asarray(C, np.float64)) < 1
-    q_step, q_dist = step_responses(A, B, C, T, delay=delay, velocity=velocity, integral=integral, horizon=horizon)
+    q_step, q_dist = step_responses(A, B, C, T, delay=delay, velocity=velocity, integral=integral, horizon=horizon,
+                                    D=D)
     outside = np.abs(q_step) > SETTLING
     last = q_step.shape[1] - 1 - np.argmax(outside[:, ::-1, :], axis=1)  # last sample outside the band
     settled = ~outside[:, -1, :]

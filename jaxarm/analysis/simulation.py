@@ -14,7 +14,7 @@ from jaxarm.analysis.continuous import continuous_margins
 from jaxarm.analysis.disk import broken_loop_margins
 from jaxarm.analysis.response import HORIZON as RESPONSE_HORIZON, response_figures, setpoint_start
 from jaxarm.analysis.sampled import MARGIN_KEYS, _margins, broken_loop_matrix, loop_matrix, zoh_arm
-from jaxarm.linalg import power_radius
+from jaxarm.linalg import lu_solve, power_radius
 
 
 @functools.partial(jax.jit, static_argnames="points")
@@ -159,33 +159,72 @@ def sampled_noise_step(arm: SampledArm, gains, *, noise_std=0.0, rate_noise_std=
     return jnp.max(jax.vmap(one)(arm.Ad, arm.Bd, arm.torque_map), axis=0)
 
 
-def sampled_overshoot(arm: SampledArm, gains, *, horizon: float = RESPONSE_HORIZON):
-    """Largest overshoot (n,) over the configurations of each joint's unit set-point step in the linear sampled
-    loop, a share of the step, differentiable: the form of an overshoot bound a gradient can follow.
+def sampled_responses(arm: SampledArm, gains, *, settle_after=None, disturbance: bool = False,
+                      horizon: float = RESPONSE_HORIZON) -> dict:
+    """The step figures of :mod:`jaxarm.analysis.response` in the linear sampled loop, per joint (n,), worst
+    over the configurations, differentiable: the forms of the set-point and disturbance bounds a gradient
+    can follow.  Simulated over ``horizon`` seconds by ``lax.scan``.
 
-    The step of :mod:`jaxarm.analysis.response` (the arm at rest one unit short of the new set point, in every
-    block that holds the joint's position), simulated over ``horizon`` seconds by ``lax.scan``: equal to
-    :func:`jaxarm.analysis.response_figures`' ``overshoot`` on the same loops.  Large or not finite where a
-    loop is unstable."""
+    overshoot           each joint's unit set-point step's largest excursion beyond the new set point, a share
+                        of the step (the arm at rest one unit short of it, in every block that holds the
+                        joint's position); :func:`jaxarm.analysis.response_figures`' ``overshoot``
+    settle_excursion    with ``settle_after`` (s): that step's largest deviation from the new set point from
+                        sample floor(settle_after / T) on, a share of the step.  Below the 2 % band
+                        (:data:`~jaxarm.analysis.response.SETTLING`) exactly when ``response_figures``'
+                        ``settling_time`` is at most ``settle_after`` (both over ``horizon``)
+    disturbance_peak    with ``disturbance``: the largest deviation a unit step of input torque on the joint
+                        causes, rad (or m) per unit of the plant's input; ``response_figures``'
+
+    Large or not finite where a loop is unstable."""
     n = arm.Bd.shape[-1]
     kp, kv, ki = _gains(gains, n, arm.integral, arm.Ad.dtype, arm.loop_gains, arm.T)
     start = setpoint_start(n, delay=arm.delay, velocity=arm.velocity, integral=arm.integral)
     steps = int(np.ceil(float(horizon) / float(arm.T)))
+    first = None if settle_after is None else int(np.floor(float(settle_after) / float(arm.T) + 1e-9))
+    if first is not None and not 0 < first <= steps:
+        raise ValueError(f"settle_after: {settle_after!r} s must be at least one control period ({arm.T:g} s) and "
+                         f"at most the horizon ({horizon:g} s)")
+    maps = arm.torque_map if arm.torque_map is not None else jnp.zeros((arm.Ad.shape[0], 0, 0), arm.Ad.dtype)
 
-    def one(Ad, Bd):
-        A = loop_matrix(Ad, Bd, kp, kv, ki, arm.T, delay=arm.delay, velocity=arm.velocity, rate_pole=arm.rate_pole,
-                        integral=arm.integral)
+    def one(Ad, Bd, Mq):
+        A, B, C = broken_loop_matrix(Ad, Bd, kp, kv, ki, arm.T, delay=arm.delay, velocity=arm.velocity,
+                                     rate_pole=arm.rate_pole, integral=arm.integral)
+        closed = A + B @ C
+        # a computed-torque law's loop is the unit-inertia outer loop: a torque arrives there as (b^-1 M)^-1 d
+        D = B if arm.torque_map is None else B @ lu_solve(Mq, jnp.eye(n, dtype=B.dtype))
+        z0 = jnp.asarray(start, closed.dtype)
+        none = jnp.zeros(n, closed.dtype)
 
-        def step(carry, _):
-            z, peak = carry
-            z = A @ z
-            return (z, jnp.maximum(peak, jnp.diagonal(z[:n]))), None
+        def step(carry, k):
+            z, w, peak, late, worst = carry
+            z = closed @ z
+            y = jnp.diagonal(z[:n])
+            peak = jnp.maximum(peak, y)
+            if first is not None:
+                late = jnp.maximum(late, jnp.where(k >= first, jnp.abs(y), 0.0))
+            if disturbance:
+                w = closed @ w + D
+                worst = jnp.maximum(worst, jnp.abs(jnp.diagonal(w[:n])))
+            return (z, w, peak, late, worst), None
 
-        z0 = jnp.asarray(start, A.dtype)
-        (_, peak), _ = jax.lax.scan(step, (z0, jnp.diagonal(z0[:n])), None, length=steps)
-        return jnp.maximum(peak, 0.0)
+        w0 = jnp.zeros_like(z0) if disturbance else none
+        carry = (z0, w0, jnp.diagonal(z0[:n]), none, none)
+        (_, _, peak, late, worst), _ = jax.lax.scan(step, carry, jnp.arange(1, steps + 1))
+        return jnp.maximum(peak, 0.0), late, worst
 
-    return jnp.max(jax.vmap(one)(arm.Ad, arm.Bd), axis=0)
+    peak, late, worst = (jnp.max(x, axis=0) for x in jax.vmap(one)(arm.Ad, arm.Bd, maps))
+    out = {"overshoot": peak}
+    if first is not None:
+        out["settle_excursion"] = late
+    if disturbance:
+        out["disturbance_peak"] = worst
+    return out
+
+
+def sampled_overshoot(arm: SampledArm, gains, *, horizon: float = RESPONSE_HORIZON):
+    """:func:`sampled_responses`' ``overshoot`` (n,): each joint's set-point-step overshoot, worst over the
+    configurations, a share of the step."""
+    return sampled_responses(arm, gains, horizon=horizon)["overshoot"]
 
 
 def sampled_radius(arm: SampledArm, gains, *, gain_factor=1.0, extra_delay: int = 0):
@@ -301,8 +340,11 @@ def loop_responses(sim, gains, *, points: int = 32, B=0.0, horizon: float = RESP
     kp, kv, ki = _gains(gains, sim.plant.n_joints, lin.integral, lin.Ad.dtype, sim.controller.loop_gains, lin.T)
     sensor = sim.sensor
     delay = int(np.asarray(sensor.delay))
-    r = response_figures(*_broken(lin, sensor, kp, kv, ki), float(lin.T), delay=delay, velocity=sensor.velocity, integral=lin.integral,
-                         horizon=horizon)
+    A, Bb, C = _broken(lin, sensor, kp, kv, ki)
+    Mq = _torque_map(sim, lin)  # computed torque: the torque reaches the outer loop as (b^-1 M)^-1 d
+    D = None if Mq is None else Bb @ np.linalg.inv(np.asarray(Mq, np.float64))
+    r = response_figures(A, Bb, C, float(lin.T), delay=delay, velocity=sensor.velocity, integral=lin.integral,
+                         horizon=horizon, D=D)
     return {k: np.max(v, axis=0) for k, v in r.items()}
 
 
