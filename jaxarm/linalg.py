@@ -85,6 +85,44 @@ def lu_solve(A, b):
     return jnp.stack(x)
 
 
+def pivoted_solve(A, b):
+    """x = A^-1 b for a small (k, k) ``A``, real or complex, by Gaussian elimination with partial pivoting.
+
+    For matrices without the structure :func:`lu_solve` needs: z I - A of a loop with integrators has a
+    leading entry z - 1, near 0 at low frequencies.  Elimination and back substitution are each one
+    ``fori_loop`` of k whole-array steps (the pivot row found by ``argmax`` and swapped in by one-hot rows,
+    no scatter), so the compiled program does not grow with k and it vectorises over a batch.  The pivot
+    choice is piecewise constant: the derivative is that of the solve.  ``b`` is (k,) or (k, m)."""
+    k = A.shape[-1]
+    vector = b.ndim == 1
+    dtype = jnp.result_type(A, b)
+    M = jnp.concatenate([jnp.asarray(A, dtype), jnp.asarray(b, dtype).reshape(k, -1)], axis=1)
+    rows = jnp.arange(k)
+
+    def eliminate(j, M):
+        size = jax.lax.stop_gradient(jnp.abs(M[:, j]))
+        p = jnp.argmax(jnp.where(rows >= j, size, -1.0))
+        ej, ep = (rows == j).astype(dtype), (rows == p).astype(dtype)
+        rj, rp = ej @ M, ep @ M
+        M = M + jnp.outer(ej - ep, rp - rj)  # rows j and p swapped
+        pivot = rp[j]
+        f = jnp.where(rows > j, M[:, j] / pivot, 0.0)
+        return M - jnp.outer(f, rp)
+
+    M = jax.lax.fori_loop(0, k, eliminate, tied_to(M, M))
+    U, y = M[:, :k], M[:, k:]
+
+    def substitute(step, x):
+        i = k - 1 - step
+        ei = (rows == i).astype(dtype)
+        row = jnp.where(rows > i, ei @ U, 0.0)  # U[i, i+1:], the rest of the row already eliminated
+        xi = (ei @ y - row @ x) / (ei @ U @ ei)
+        return x + jnp.outer(ei, xi)
+
+    x = jax.lax.fori_loop(0, k, substitute, tied_to(jnp.zeros_like(y), M))
+    return x[:, 0] if vector else x
+
+
 def host_radius(A) -> np.ndarray:
     """max |eig| of each matrix of the stack ``A`` (..., k, k), computed on the host by numpy.
 

@@ -163,3 +163,83 @@ def test_a_lightly_damped_modes_narrow_peak_is_found():
 
     plain = broken_loop_margins(*loop, T, omega=frequency_grid(T))["disk_margin"][0]
     assert 0 < got < 0.01 and plain > 4 * got
+
+
+def _jax_peak(loop, T, **kw):
+    import jax.numpy as jnp
+
+    from jaxarm.analysis import disk_peak
+
+    return np.asarray(disk_peak(*(jnp.asarray(x[0]) for x in loop), T, **kw))
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_the_differentiable_disk_peak_equals_the_host_and_python_control(case):
+    """analysis.disk_peak (JAX, pivoted solves, the trace-power bound of sigma_max: what --min-disk-margin
+    bounds) on python-control's grid equals the host's margins and python-control's disk_margins; on its own
+    grid, refined, it is within 1 % of the host's (which adds the closed loop's pole angles) and never below."""
+    control = pytest.importorskip("control")
+    J, B, kp, kv, ki, T, d, velocity, p = CASES[case]
+    loop = _siso(J, B, kp, kv, ki, T, d, velocity, p)
+    omega = np.logspace(-2, np.log10(np.pi / T), 600)
+    host = broken_loop_margins(*loop, T, omega=omega)
+    got = _jax_peak(loop, T, omega=omega)
+    np.testing.assert_allclose(1 / got[0], host["disk_margin"][0], rtol=1e-9)
+    np.testing.assert_allclose(1 / got[1], host["loop_disk_margin"][0, 0], rtol=1e-9)
+    z = control.tf([1, 0], [1], T)
+    Pq = control.c2d(control.tf([1], [J, B, 0]), T, "zoh")
+    rate = control.c2d(control.tf([1], [J, B]), T, "zoh") if velocity == "measured" else \
+        (1 - p) / T * (1 - z ** -1) / (1 - p * z ** -1) * Pq
+    L = ((kp + ki * T / (z - 1)) * Pq + kv * rate) * z ** (-d)
+    dm, _, _ = control.disk_margins(L, omega, skew=0.0)
+    np.testing.assert_allclose(1 / got[0], dm, rtol=1e-7)
+    refined, full = 1 / _jax_peak(loop, T)[0], broken_loop_margins(*loop, T)["disk_margin"][0]
+    assert full * (1 - 1e-9) <= refined <= full * 1.01, (refined, full)
+
+
+def test_the_differentiable_coupled_disk_margin_equals_the_hosts_with_its_gradient():
+    """The coupled loop of the transfer-matrix test: the JAX balancing and trace-power bound equal the host's
+    Osborne balancing and SVD on the same grid (1e-9); refined, within 0.1 % of the host's default; the
+    gradient of the coupled margin against kp_2 equals central differences; the trace-power bound of
+    sigma_max lies above numpy's SVD by at most n^(2^-20)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxarm.analysis import disk_peak
+    from jaxarm.analysis.disk import SINGULAR_SQUARINGS, _top_singular
+
+    _, _, loop = _coupled()
+    omega = np.logspace(-1, np.log10(np.pi / T2), 400)
+    host = broken_loop_margins(*loop, T2, omega=omega)
+    got = _jax_peak(loop, T2, omega=omega)
+    np.testing.assert_allclose(1 / got[0], host["disk_margin"][0], rtol=1e-9)
+    np.testing.assert_allclose(1 / got[1:], host["loop_disk_margin"][0], rtol=1e-9)
+    refined, full = 1 / _jax_peak(loop, T2)[0], broken_loop_margins(*loop, T2)["disk_margin"][0]
+    assert full * (1 - 1e-9) <= refined <= full * 1.001, (refined, full)
+    Ad, Bd = zoh_arm(M2, np.zeros((2, 2)), T2)
+
+    def alpha(s):
+        kp = jnp.asarray(K2["kp"]) * jnp.array([1.0, jnp.exp(s)])
+        A, B, C = broken_loop_matrix(Ad, Bd, kp, K2["kv"], K2["ki"], T2, delay=D2)
+        return 1.0 / disk_peak(A, B, C, T2)[0]
+
+    g, h = float(jax.grad(alpha)(0.0)), 1e-6
+    fd = (float(alpha(h)) - float(alpha(-h))) / (2 * h)
+    assert g == pytest.approx(fd, rel=1e-4, abs=1e-8) and abs(g) > 1e-3
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 7):
+        Mx = rng.normal(size=(n, n)) + 1j * rng.normal(size=(n, n))
+        top, want = float(_top_singular(jnp.asarray(Mx))), np.linalg.svd(Mx, compute_uv=False)[0]
+        assert want * (1 - 1e-12) <= top <= want * n ** (2.0 ** -(SINGULAR_SQUARINGS + 1)) * (1 + 1e-12)
+
+
+def test_the_disk_goal_finds_a_narrow_peak_by_refinement():
+    """The lightly damped loop above (zeta 0.0025, a peak 0.5 % wide, narrower than the grid's spacing): the
+    goal's grid has no pole angles, but its refinement around the coarse worst point finds the peak, within
+    1 % of the host's margin (measured 0.28 %, and 0.6 % at zeta 0.001) and never below it; the grid
+    alone is more than ten times too high."""
+    for kv in (5.5, 5.2):
+        loop = _siso(1.0, 0.0, 1.0e4, kv, 0.0, 1e-3, 0, "measured", 0.0)
+        host = broken_loop_margins(*loop, 1e-3)["disk_margin"][0]
+        goal, plain = 1 / _jax_peak(loop, 1e-3)[0], 1 / _jax_peak(loop, 1e-3, refinements=0)[0]
+        assert host * (1 - 1e-9) <= goal <= host * 1.01 and plain > 10 * host, (kv, host, goal, plain)

@@ -78,3 +78,30 @@ def test_margins_programs_make_no_lapack_call(tmp_path):
     with_lapack = {p.name for p in dumps if "lapack" in p.read_text(errors="ignore")}
     assert any("control_eigvals" in name for name in with_lapack), sorted(p.name for p in dumps)[:20]
     assert all("control_eigvals" in name for name in with_lapack), sorted(with_lapack)
+
+
+@pytest.mark.parametrize("k", [1, 2, 6, 11])
+def test_pivoted_solve_against_numpy_where_the_unpivoted_one_fails(k):
+    """Complex systems with a zero leading entry (no LU without pivoting exists), and z I - A of a loop with
+    integrators near z = 1 (leading entry ~1e-5), as the disk goal solves them; its derivative against
+    central differences."""
+    import jax
+
+    rng = np.random.default_rng(k)
+    A = rng.normal(size=(k, k)) + 1j * rng.normal(size=(k, k))
+    if k > 1:
+        A[0, 0] = 0.0
+    rhs = rng.normal(size=(k, 3)) + 1j * rng.normal(size=(k, 3))
+    ref = np.linalg.solve(A, rhs)
+    got = np.asarray(linalg.pivoted_solve(jnp.asarray(A), jnp.asarray(rhs)))
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.linalg.cond(A) * np.abs(ref).max())
+    z = np.exp(1j * 1e-5)
+    loop = np.eye(k) + 1e-3 * rng.normal(size=(k, k))
+    zA = z * np.eye(k) - loop
+    ref = np.linalg.solve(zA, rhs)
+    got = np.asarray(linalg.pivoted_solve(jnp.asarray(zA), jnp.asarray(rhs[:, 0])))
+    np.testing.assert_allclose(got, ref[:, 0], rtol=0, atol=1e-13 * np.linalg.cond(zA) * np.abs(ref).max())
+    E = rng.normal(size=(k, k))
+    f = lambda s: jnp.real(linalg.pivoted_solve(jnp.asarray(A) + s * E, jnp.asarray(rhs))).sum()  # noqa: E731
+    h = 1e-6
+    assert float(jax.grad(f)(0.0)) == pytest.approx((float(f(h)) - float(f(-h))) / (2 * h), rel=1e-6, abs=1e-9)

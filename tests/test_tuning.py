@@ -365,25 +365,30 @@ def test_the_default_run_meets_its_noise_goals(tmp_path):
     assert 0.85 * lin[1] <= got["du_rms"][1] <= 1.05 * lin[1], (got["du_rms"], lin)
 
 
-def test_the_overshoot_and_disturbance_bounds_are_kept(tmp_path):
-    """--max-overshoot and --max-disturbance-peak: the tuned gains' set-point overshoot and a unit step torque's
-    peak deviation, by the report's own responses (32 configurations) as well as by the constraint's (8), stay
-    within the bounds, which the book gains (23 % on joint 1, 4.7e-4 rad/N m) break; refused naming the option
-    for a law with no linear-loop model; 'off' is the default and round-trips."""
+def test_the_disk_overshoot_and_disturbance_bounds_are_kept(tmp_path):
+    """--min-disk-margin, --max-overshoot and --max-disturbance-peak: the tuned gains' coupled disk margin,
+    set-point overshoot and a unit step torque's peak deviation, by the report's own margins and responses
+    (32 configurations, computed on the host) as well as by the constraint's (8), keep the bounds, which the
+    book gains (disk margin 0.74, 23 % on joint 1, 4.7e-4 rad/N m) break; refused naming the option for a
+    law with no linear-loop model; 'off' is the default and round-trips."""
     from jaxarm import analysis
-    from tuning.problem import goal_ratios, response_ratios
+    from tuning.problem import disk_ratios, goal_ratios, response_ratios
 
-    bound, peak = 0.15, 3.5e-4
+    disk, bound, peak = 0.8, 0.15, 3.5e-4
     cfg = TuneConfig(out=str(tmp_path), duration=1.0, iterations=10, starts=2, explore=16, scenario_set="nominal",
-                     max_noise_step=0.0, max_overshoot=bound,  # 6 steps from 8 samples ended at 15.8 %
+                     max_noise_step=0.0, min_disk_margin=disk,
+                     max_overshoot=bound,  # 6 steps from 8 samples ended at 15.8 % (overshoot alone)
                      max_disturbance_peak=[peak])
     problem = build_problem(cfg)
     book = ja.Gains(*(jnp.asarray(np.full(2, v), jnp.float32) for v in (2500.0, 100.0, 1000.0)))
     before = np.asarray(response_ratios(problem.constraints, book))  # overshoot (2), then disturbance (2)
     assert before[0] > 1.4 and before[2] > 1.3, before  # 23 % / 15 %, 4.7e-4 / 3.5e-4
+    assert float(disk_ratios(problem.constraints, book)[0]) > 1.05  # 0.8 / 0.74
     r = tune(cfg, log=quiet)
     c = r["constraints"]
     assert c["max_overshoot"] == bound and c["max_disturbance_peak"] == [peak, peak] and c["met"]
+    assert c["min_disk_margin"] == disk and r["initial"]["margins"]["disk_margin"] < disk
+    assert r["tuned"]["margins"]["disk_margin"] >= disk * 0.995  # the host's grid adds the poles' frequencies
     assert c["max_settling_time_s"] is None
     assert max(r["tuned"]["responses"]["overshoot"]) <= bound * 1.02
     assert max(r["tuned"]["responses"]["disturbance_peak"]) <= peak * 1.02
@@ -395,8 +400,12 @@ def test_the_overshoot_and_disturbance_bounds_are_kept(tmp_path):
     host = analysis.loop_responses(problem.final, gains, points=8)
     np.testing.assert_allclose(ratio, np.concatenate([host["overshoot"] / bound, host["disturbance_peak"] / peak]),
                                rtol=1e-4)
-    assert np.all(ratio < 1) and np.asarray(goal_ratios(problem.constraints, gains)).shape == ratio.shape
-    for name, value in (("max_overshoot", bound), ("max_disturbance_peak", [peak])):
+    on = np.asarray(disk_ratios(problem.constraints, gains))
+    np.testing.assert_allclose(on, disk / analysis.loop_margins(problem.final, gains, points=8)["disk_margin"],
+                               rtol=2e-3)
+    assert np.all(ratio < 1) and np.all(on < 1)
+    assert np.asarray(goal_ratios(problem.constraints, gains)).shape == (on.size + ratio.size,)
+    for name, value in (("max_overshoot", bound), ("max_disturbance_peak", [peak]), ("min_disk_margin", disk)):
         with pytest.raises(ValueError, match=f"{name}: law 'digital_pid' has no sampled-loop model"):
             build_problem(TuneConfig(law="digital_pid", **{name: value}))
     with pytest.raises(ValueError, match=r"max_overshoot must be 'off' or in \(0, inf\]"):
@@ -406,7 +415,10 @@ def test_the_overshoot_and_disturbance_bounds_are_kept(tmp_path):
     built = build_problem(TuneConfig(duration=0.5)).constraints
     assert TuneConfig().max_overshoot == math.inf and built.max_overshoot is None and built.max_disturbance_peak is None
     assert 'max_overshoot = "off"' in to_toml(TuneConfig()) and 'max_overshoot = 0.15' in to_toml(cfg)
-    assert 'max_disturbance_peak = "off"' in to_toml(TuneConfig())
+    assert 'max_disturbance_peak = "off"' in to_toml(TuneConfig()) and 'min_disk_margin = "off"' in to_toml(TuneConfig())
+    assert built.min_disk_margin == 0.0 and 'min_disk_margin = 0.8' in to_toml(cfg)
+    with pytest.raises(ValueError, match=r"min_disk_margin must be 'off' or in \(0, 2\)"):
+        TuneConfig(min_disk_margin=2.5).validate()
     assert TuneConfig.from_dict(tomllib.loads(to_toml(cfg))).max_disturbance_peak == [peak]
 
 

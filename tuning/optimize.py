@@ -216,6 +216,8 @@ def format_report(r: dict) -> str:
     if c:
         noise = c.get("max_noise_step_N_m")
         bound = "" if not noise else f", noise torque step <= {_fmt_list(noise, lambda v: f'{v:.3g}')} N m RMS"
+        if c.get("min_disk_margin"):
+            bound += f", disk margin >= {c['min_disk_margin']:g}"
         if c.get("max_overshoot") is not None:
             bound += f", set-point overshoot <= {100 * c['max_overshoot']:g}%"
         if c.get("max_settling_time_s") is not None:

@@ -238,6 +238,10 @@ OPTIONS = (
     _o("max_overshoot", "robustness", "float", INF, "bound on each joint's overshoot of a unit set-point step in "
        "every scenario's linear loop, worst over the motion, a share of the step (0.1: 10 %); 'off' = none",
        check=Range(0, INF, True), words={"off": INF}, since=1),
+    _o("min_disk_margin", "robustness", "float", 0.0, "disk margin (skew 0) at the plant input every scenario's "
+       "linear loop must keep, all joints perturbed at once, worst over the motion (0.5: gain x0.6..x1.67 or "
+       "+-28 deg; 0.75: x0.45..x2.2 or +-41 deg); 'off' = none", check=Range(0, 2, True, True), words=OFF,
+       since=1),
     _o("max_settling_time", "robustness", "float", INF, "bound on each joint's 2 % settling time of a unit "
        f"set-point step in every scenario's linear loop, worst over the motion, s, within the responses' "
        f"{RESPONSE_HORIZON:g} s; 'off' = none", check=Range(0, RESPONSE_HORIZON, True), words={"off": INF},

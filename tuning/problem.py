@@ -45,6 +45,7 @@ class Constraints(NamedTuple):
     delta: float = 2e-6  # radius that counts as stable: < 1 - delta (power_radius is within ~1e-6)
     cushion: float = 1e-4  # the penalty starts this much inside 1 - delta, so its minimiser meets the constraint
     noise_step: object = None  # (n,) bound on the RMS torque step the reference noise causes, N m; None: none
+    min_disk_margin: float = 0.0  # the coupled disk margin every loop must keep (skew 0); 0: none
     max_overshoot: object = None  # bound on every joint's set-point-step overshoot, a share of the step; None: none
     max_settling_time: object = None  # bound on every joint's 2 % set-point settling time, s; None: none
     max_disturbance_peak: object = None  # (n,) bound on the deviation per unit step torque, rad per N m; None: none
@@ -111,10 +112,10 @@ def build_problem(cfg: TuneConfig) -> Problem:
     peak = None if not cfg.max_disturbance_peak else np.broadcast_to(
         np.asarray(cfg.max_disturbance_peak, float), (cfg.n_joints,)).copy()
     for name, bound in (("max_overshoot", overshoot), ("max_settling_time", settling),
-                        ("max_disturbance_peak", peak)):
+                        ("max_disturbance_peak", peak), ("min_disk_margin", cfg.min_disk_margin or None)):
         if bound is not None and any(a is None for a in arms):
-            raise ValueError(f"{name}: law {cfg.law!r} has no sampled-loop model to bound the step responses in "
-                             "(use 'off')")
+            raise ValueError(f"{name}: law {cfg.law!r} has no sampled-loop model to bound {name[4:].replace('_', ' ')} "
+                             "in (use 'off')")
     if settling is not None:
         period = max(float(a.T) for a in arms)
         if settling < period:
@@ -122,7 +123,8 @@ def build_problem(cfg: TuneConfig) -> Problem:
                              f"accepted: [{period:g}, {analysis.response.HORIZON:g}] s or 'off'")
     constraints = Constraints(cfg.min_gain_margin, cfg.min_delay_margin, cfg.margin_weight, cfg.max_chatter,
                               None if any(a is None for a in arms) else arms, noise_step=noise_step,
-                              max_overshoot=overshoot, max_settling_time=settling, max_disturbance_peak=peak)
+                              min_disk_margin=float(cfg.min_disk_margin), max_overshoot=overshoot,
+                              max_settling_time=settling, max_disturbance_peak=peak)
     return Problem(train, final, space, spec, from_params(fixed, space), train_set, final_set, constraints)
 
 
@@ -180,10 +182,19 @@ def response_ratios(c: Constraints, gains):
     return jnp.concatenate(parts)
 
 
+def disk_ratios(c: Constraints, gains):
+    """Every scenario loop's min_disk_margin over its coupled disk margin (:func:`jaxarm.analysis.
+    sampled_disk_margin`, all joints perturbed at once, which bounds each joint's too) (< 1: met); None where
+    none is set."""
+    if not c.min_disk_margin or c.arms is None:
+        return None
+    return jnp.stack([c.min_disk_margin / analysis.sampled_disk_margin(arm, gains)["disk_margin"] for arm in c.arms])
+
+
 def goal_ratios(c: Constraints, gains):
-    """The ratios of :func:`noise_ratios` and :func:`response_ratios` in one vector (< 1: met), not-finite
-    ones (an unstable loop) as 10; None where no goal is set."""
-    parts = [r for r in (noise_ratios(c, gains), response_ratios(c, gains)) if r is not None]
+    """The ratios of :func:`noise_ratios`, :func:`disk_ratios` and :func:`response_ratios` in one vector (< 1:
+    met), not-finite ones (an unstable loop) as 10; None where no goal is set."""
+    parts = [r for r in (noise_ratios(c, gains), disk_ratios(c, gains), response_ratios(c, gains)) if r is not None]
     if not parts:
         return None
     r = jnp.concatenate([p.astype(parts[0].dtype) for p in parts])

@@ -412,6 +412,7 @@ class _Run:
             "scenario_feasibility": torque["scenarios"],
             "constraints": {"min_gain_margin": c.min_gain_margin, "min_delay_margin": c.min_delay_margin,
                             "max_noise_step_N_m": None if c.noise_step is None else [float(x) for x in c.noise_step],
+                            "min_disk_margin": c.min_disk_margin or None,
                             "max_overshoot": c.max_overshoot,
                             "max_settling_time_s": c.max_settling_time,
                             "max_disturbance_peak": None if c.max_disturbance_peak is None

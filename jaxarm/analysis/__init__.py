@@ -20,7 +20,7 @@ from jaxarm.analysis.continuous import (
     pd_transfer, pid_characteristic, pid_transfer, poles, routh_hurwitz_stable, routh_ki_bound, step_response,
     steady_state_error_bound,
 )
-from jaxarm.analysis.disk import broken_loop_margins, disk_range, frequency_grid, sensitivity
+from jaxarm.analysis.disk import broken_loop_margins, disk_peak, disk_range, frequency_grid, sensitivity
 from jaxarm.analysis.response import RESPONSE_KEYS, SETTLING, response_figures, step_responses
 from jaxarm.analysis.noise import NoiseGain, noise_gain, stationary_covariance
 from jaxarm.analysis.sampled import (
@@ -30,7 +30,7 @@ from jaxarm.analysis.sampled import (
 from jaxarm.analysis.simulation import (
     REFERENCE_NOISE, SampledArm, configurations, feasibility, inertia_range, loop_margins, loop_noise, loop_radius, loop_responses,
     noise_in_rollouts, required_torque, sampled_arm, sampled_noise_step, sampled_overshoot, sampled_radius,
-    sampled_responses,
+    sampled_disk_margin, sampled_responses,
 )
 from jaxarm.linalg import expm, host_radius, power_radius
 
@@ -42,6 +42,6 @@ __all__ = [
     "loop_radius", "noise_in_rollouts", "loop_responses", "RESPONSE_KEYS", "SETTLING", "response_figures", "step_responses",
     "natural_frequency_damping", "noise_gain", "noisy_loop_matrix", "pd_characteristic", "pd_transfer", "pid_characteristic",
     "pid_transfer", "poles", "power_radius", "required_torque", "routh_hurwitz_stable", "routh_ki_bound",
-    "sampled_arm", "sampled_loop_matrix", "sampled_noise_step", "sampled_overshoot", "sampled_margins", "sampled_radius", "sampled_responses", "spectral_radius",
+    "sampled_arm", "sampled_loop_matrix", "sampled_noise_step", "sampled_overshoot", "sampled_margins", "sampled_radius", "sampled_responses", "sampled_disk_margin", "disk_peak", "spectral_radius",
     "stationary_covariance", "step_response", "steady_state_error_bound", "zoh_arm", "zoh_joint",
 ]

@@ -21,16 +21,21 @@ disk margin reported is a guaranteed lower bound (exact for one joint).  From al
 [gamma_min, gamma_max] on the real axis (a gain change alone) and its phase margin on the unit circle (a
 phase change alone); every factor inside the disk, a mix of both, keeps the loop stable too.
 
-Evaluated on the host with numpy (complex solves on a frequency grid up to the Nyquist frequency, the
-worst points refined), never inside a compiled program: not differentiable; :func:`loop_matrix`'s radius
-is the form a gradient follows.
+:func:`broken_loop_margins` is evaluated on the host with numpy (complex solves on a frequency grid up to
+the Nyquist frequency and the closed loop's pole angles, the worst points refined): what the reports give.
+:func:`disk_peak` is the same measure in JAX, differentiable, free of LAPACK calls (the pivoted solves of
+:func:`jaxarm.linalg.pivoted_solve`, the largest singular value by a trace-power bound): the form of a
+disk-margin bound a gradient can follow, on a fixed grid and its refinements around the worst point.
 """
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from jaxarm.linalg import host_radius
+from jaxarm._pytree import tied_to
+from jaxarm.linalg import host_radius, pivoted_solve
 
 DISK_POINTS = 400  # log-spaced frequencies from 1e-5 to 1 times the Nyquist frequency
 REFINEMENTS = 3  # local grids of 16 around each worst point
@@ -151,3 +156,102 @@ def broken_loop_margins(A, B, C, T, *, skew: float = 0.0, omega=None, points: in
     return {"disk_margin": alpha[:, 0], "disk_gain_margin": np.where(stable, hi, 1.0),
             "lower_disk_gain_margin": np.where(stable, lo, 1.0), "disk_phase_margin_deg": np.where(stable, pm, 0.0),
             "disk_frequency": at[:, 0], "loop_disk_margin": alpha[:, 1:]}
+
+
+# --- the same measure in JAX (differentiable, no LAPACK) -------------------------------------------------
+
+GOAL_POINTS = 160  # the disk goal's grid: log-spaced over the 5 decades below Nyquist, 32 a decade
+GOAL_REFINEMENTS = 2  # local grids of 16 around the worst point, as the host does
+SINGULAR_SQUARINGS = 20  # trace-power bound of sigma_max^2: at most n^(2^-20) - 1 (2e-6 for n = 7) above it
+
+
+def _top_singular(M, squarings: int = SINGULAR_SQUARINGS):
+    """sigma_max of a complex (n, n) ``M`` from H = M^H M: log lambda_max ~ sum_k 2^-k log tr(H_k) with
+    H_{k+1} = (H_k / tr H_k)^2, an upper bound within a factor n^(2^-squarings) of lambda_max, smooth."""
+    H = jnp.conj(M).T @ M
+    real = jnp.real(H).dtype
+
+    def square(k, carry):
+        H, log_l = carry
+        t = jnp.maximum(jnp.real(jnp.trace(H)), jnp.finfo(real).tiny)
+        H = H / t
+        return H @ H, log_l + jnp.log(t) * 2.0 ** (-k.astype(real))
+
+    _, log_l = jax.lax.fori_loop(0, squarings + 1, square, tied_to((H, jnp.zeros((), real)), M))
+    return jnp.exp(0.5 * log_l)
+
+
+def _osborne_jax(M, sweeps: int = 8):
+    """:func:`_osborne` in JAX: D M D^-1 with D from balancing |M|^2's off-diagonal rows and columns."""
+    n = M.shape[-1]
+    if n == 1:
+        return M
+    P = jax.lax.stop_gradient(jnp.abs(M) ** 2)  # D is a choice of bound: any D gives one
+    off = 1.0 - jnp.eye(n, dtype=P.dtype)
+    rows = jnp.arange(n)
+
+    def balance(step, d):
+        i = step % n
+        W = P * (d[:, None] / d[None, :]) ** 2 * off
+        ei = (rows == i).astype(P.dtype)
+        r, c = ei @ W.sum(axis=1), ei @ W.sum(axis=0)
+        ok = (r > 0) & (c > 0)
+        return d * jnp.where(rows == i, jnp.where(ok, (c / jnp.where(ok, r, 1.0)) ** 0.25, 1.0), 1.0)
+
+    d = jax.lax.fori_loop(0, sweeps * n, balance, tied_to(jnp.ones(n, P.dtype), P))
+    return M * (d[:, None] / d[None, :]).astype(M.dtype)
+
+
+def _goal_measures(A, B, C, T, omega, skew):
+    """One loop (A, B, C), frequencies ``omega`` (F,): the coupled mu bound and each loop's |M_ii| (F, 1 + n),
+    M = S + (skew - 1)/2 I, S = I + C (zI - A - BC)^-1 B (= (I + L)^-1, the Woodbury form)."""
+    n, k = B.shape[-1], A.shape[-1]
+    cdtype = jnp.result_type(A.dtype, jnp.complex64)
+    closed = (A + B @ C).astype(cdtype)
+    Bc, Cc = B.astype(cdtype), C.astype(cdtype)
+    eye_k, eye_n = jnp.eye(k, dtype=cdtype), jnp.eye(n, dtype=cdtype)
+
+    def at(w):
+        z = jnp.exp(1j * (w * T).astype(cdtype))
+        S = eye_n + Cc @ pivoted_solve(z * eye_k - closed, Bc)
+        M = S + 0.5 * (skew - 1.0) * eye_n
+        return jnp.concatenate([_top_singular(_osborne_jax(M))[None], jnp.abs(jnp.diagonal(M))])
+
+    return jax.vmap(at)(omega)
+
+
+def disk_peak(A, B, C, T, *, skew: float = 0.0, points: int = GOAL_POINTS, refinements: int = GOAL_REFINEMENTS,
+              omega=None):
+    """The peaks over frequency of :func:`broken_loop_margins`' measures for one loop (A, B, C), in JAX:
+    (1 + n,) the coupled mu bound (1 / disk_margin) and each joint's (1 / loop_disk_margin), differentiable.
+
+    On :func:`frequency_grid` of ``points`` (or the given ``omega``, then unrefined) with the coupled
+    measure's worst point refined ``refinements`` times on local grids of 16, as the host refines it, but
+    without the closed loop's pole angles in the grid (they need an eigensolver).  A lightly damped mode's
+    peak narrower than the grid's spacing (7.5 % at 160 points) is found by the refinement when the coarse
+    grid's worst point lies on its flank (tested at zeta 0.0025: within 0.3 % of the host, the grid alone
+    eleven times too high); a second narrow peak away from the worst point is not refined.  Equal to the
+    host's on the same fixed grid.  Meaningful where the closed loop is stable (the
+    radius constraint's concern)."""
+    dtype = A.dtype
+    fixed = omega is not None
+    grid = jnp.asarray(np.asarray(omega, np.float64).reshape(-1) if fixed else frequency_grid(float(T), points), dtype)
+    values = _goal_measures(A, B, C, T, grid, skew)  # (F, 1 + n)
+    peak = jnp.max(values, axis=0)
+    if fixed or refinements <= 0 or grid.shape[0] < 3:
+        return peak
+    i = jnp.clip(jnp.argmax(jax.lax.stop_gradient(values[:, 0])), 1, grid.shape[0] - 2)
+    span = jnp.maximum(grid[i + 1] / grid[i], grid[i] / grid[i - 1])
+    top = grid[-1]
+    steps = jnp.linspace(-1.0, 1.0, 16, dtype=dtype)
+
+    def refine(_, carry):
+        peak, at, span = carry
+        local = jnp.minimum(at * span ** steps, top)
+        v = _goal_measures(A, B, C, T, local, skew)
+        j = jnp.argmax(jax.lax.stop_gradient(v[:, 0]))
+        at = jnp.where(v[j, 0] > peak[0], local[j], at)  # the host's rule: move only where it improves
+        return jnp.maximum(peak, jnp.max(v, axis=0)), at, span ** (2.0 / 15.0)
+
+    peak, _, _ = jax.lax.fori_loop(0, int(refinements), refine, (peak, grid[i], span))
+    return peak

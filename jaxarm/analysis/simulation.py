@@ -11,7 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxarm.analysis.continuous import continuous_margins
-from jaxarm.analysis.disk import broken_loop_margins
+from jaxarm.analysis.disk import GOAL_POINTS as DISK_GOAL_POINTS, GOAL_REFINEMENTS as DISK_GOAL_REFINEMENTS, \
+    broken_loop_margins, disk_peak
 from jaxarm.analysis.response import HORIZON as RESPONSE_HORIZON, response_figures, setpoint_start
 from jaxarm.analysis.sampled import MARGIN_KEYS, _margins, broken_loop_matrix, loop_matrix, zoh_arm
 from jaxarm.linalg import lu_solve, power_radius
@@ -225,6 +226,26 @@ def sampled_overshoot(arm: SampledArm, gains, *, horizon: float = RESPONSE_HORIZ
     """:func:`sampled_responses`' ``overshoot`` (n,): each joint's set-point-step overshoot, worst over the
     configurations, a share of the step."""
     return sampled_responses(arm, gains, horizon=horizon)["overshoot"]
+
+
+def sampled_disk_margin(arm: SampledArm, gains, *, skew: float = 0.0, points: int = DISK_GOAL_POINTS,
+                        refinements: int = DISK_GOAL_REFINEMENTS) -> dict:
+    """Disk margins at the plant input of the linear sampled loop, worst over the configurations, in JAX and
+    differentiable (:func:`jaxarm.analysis.disk.disk_peak` on each configuration's broken loop): the form of
+    a disk-margin bound a gradient can follow.  ``disk_margin`` (scalar): the coupled loop's alpha, every
+    joint perturbed at once (a lower bound, as the host's); ``loop_disk_margin`` (n,): each joint's with
+    the others closed.  The host's :func:`loop_margins` gives the same on its grid, which adds the closed
+    loop's pole angles."""
+    n = arm.Bd.shape[-1]
+    kp, kv, ki = _gains(gains, n, arm.integral, arm.Ad.dtype, arm.loop_gains, arm.T)
+
+    def one(Ad, Bd):
+        A, B, C = broken_loop_matrix(Ad, Bd, kp, kv, ki, arm.T, delay=arm.delay, velocity=arm.velocity,
+                                     rate_pole=arm.rate_pole, integral=arm.integral)
+        return disk_peak(A, B, C, arm.T, skew=skew, points=points, refinements=refinements)
+
+    peak = jnp.max(jax.vmap(one)(arm.Ad, arm.Bd), axis=0)
+    return {"disk_margin": 1.0 / peak[0], "loop_disk_margin": 1.0 / peak[1:]}
 
 
 def sampled_radius(arm: SampledArm, gains, *, gain_factor=1.0, extra_delay: int = 0):
