@@ -148,6 +148,22 @@ def test_config_and_checkpoint_of_the_former_version_are_read():
     assert "max_noise_step" not in _resume_key(cfg) and "max_noise_step" in _resume_key(_v0_config())
 
 
+def test_auto_is_a_word_no_number_stands_for():
+    """max_noise_step 'auto' is held as the word: -1 (the number it was held as) is refused, by the command
+    line and a config, naming the option and its range; 'auto' round-trips through TOML; the resume key
+    still holds it as before, so runs started under it resume."""
+    from tuning.tuner import _resume_key
+
+    cfg = TuneConfig()
+    assert cfg.max_noise_step == "auto" and TuneConfig(max_noise_step="auto").validate() is not None
+    assert TuneConfig.from_dict(tomllib.loads(to_toml(cfg))).max_noise_step == "auto"
+    assert _resume_key(cfg)["max_noise_step"] == -1.0
+    with pytest.raises(ValueError, match=r"max_noise_step must be 'off' or 'auto' or in \[0, 10\] \(got -1.0\)"):
+        TuneConfig(max_noise_step=-1.0).validate()
+    with pytest.raises(ValueError, match=r"max_noise_step must be 'off' or 'auto' or in \[0, 10\]"):
+        TuneConfig.from_dict({"robustness": {"max_noise_step": -1}}).validate()
+
+
 def test_a_run_started_under_a_former_default_is_told_how_to_resume(tmp_path):
     from tuning.tuner import tune
 

@@ -185,6 +185,8 @@ class _Config:
         later = {o.name for o in OPTIONS
                  if o.since and getattr(self, o.name) == (o.default if o.absent is None else o.absent)}
         d = {_FORMER.get(k, k): v for k, v in self.to_dict().items() if k not in later}
+        if d.get("max_noise_step") == "auto":
+            d["max_noise_step"] = -1.0  # how "auto" was held when it became the default: its runs still resume
         d["scenarios"] = [{_FORMER.get(k, k): v for k, v in t.items()} for t in d["scenarios"]]
         return d
 

@@ -129,7 +129,7 @@ def _o(name, section, kind, default, help, **kw) -> Option:
 
 
 OFF = {"off": 0.0}
-AUTO = -1.0  # the value of the word "auto" where an option has it: resolved where the problem is built
+AUTO = "auto"  # the value of the word "auto" where an option has it (no number means it): resolved where the problem is built
 # max_noise_step "auto": erfc(0.5 / (sqrt(2) r)) = 1 % at r = 0.194, so a Gaussian torque step of RMS r times the
 # limit jumps by more than half the limit in 1 % of samples; rounded down
 AUTO_NOISE_STEP = 0.19
@@ -343,7 +343,10 @@ def _is_number(x) -> bool:
 
 
 def means(v, w) -> bool:
-    """Whether value ``v`` is the value ``w`` of a word (a number for a number, a list for a list)."""
+    """Whether value ``v`` is the value ``w`` of a word (a number for a number, a list for a list, the word
+    itself for a word that no number stands for)."""
+    if isinstance(w, str):
+        return v == w
     if isinstance(w, list):
         return isinstance(v, list) and len(v) == len(w) and all(_is_number(x) and x == y for x, y in zip(v, w))
     return _is_number(v) and v == w
@@ -384,6 +387,8 @@ def check_value(o: Option, v) -> None:
 
     special = any(means(v, w) for w in o.words.values())
     if o.kind == "float":
+        if special:
+            return
         if not number(v):
             fail()
         if not special and o.check is not None and not o.check(v):
