@@ -4,6 +4,7 @@ import json
 import math
 import os
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -153,3 +154,36 @@ def test_arms_are_found_through_one_registry():
         del arms.ARMS["planar_model"], arms.ARMS["heavy_book"]
     with pytest.raises(ValueError, match="arm must be one of"):
         TuneConfig(arm="planar_model").validate()
+
+
+def test_the_pandas_initial_gains_come_from_its_inertia_and_its_loop_starts_stable():
+    """The book's gains on the Panda make its sampled loop unstable from the first sample (radius 4.7 to 42):
+    no gradient leads out and the tuner stood still.  Its defaults are each joint's critically damped loop at
+    25 rad/s on M_ii(home): stable with the margins the constraints ask, every goal finite, the penalty's
+    Jacobian finite; the book's arm and the PUMA keep the book's gains; shared gains take the lightest
+    joint's."""
+    from tuning import params
+    from tuning.problem import constraint_radii, goal_ratios, penalty_residuals
+
+    book = dict(kp=[2500.0], kv=[100.0], ki=[1000.0])
+    for arm in ("two_link", "puma560"):
+        cfg = TuneConfig(arm=arm)
+        assert dict(kp=cfg.kp, kv=cfg.kv, ki=cfg.ki) == book
+    cfg = TuneConfig(arm="panda", duration=0.2, scenario_set="nominal")
+    M = np.asarray(arms.load("panda").mass_matrix(np.asarray(arms.HOME["panda"])), float)
+    J = np.diag(M)
+    np.testing.assert_allclose(cfg.kp, J * 625.0, rtol=5e-3)  # 3 significant digits
+    np.testing.assert_allclose(cfg.kv, J * 50.0, rtol=5e-3)
+    np.testing.assert_allclose(cfg.ki, J * 25.0 ** 3 / 5, rtol=5e-3)
+    problem = build_problem(cfg)
+    c = problem.constraints
+    gains = params.to_params(jnp.asarray(problem.theta0), problem.space)
+    assert np.all(np.asarray(constraint_radii(c, gains)) < 1 - c.delta)
+    assert np.all(np.asarray(goal_ratios(c, gains)) < 1)
+    J_pen = jax.jacfwd(lambda th: penalty_residuals(c, params.to_params(th, problem.space)))(jnp.asarray(problem.theta0))
+    assert np.all(np.isfinite(np.asarray(J_pen)))
+    before = build_problem(TuneConfig(arm="panda", duration=0.2, scenario_set="nominal", **book))
+    g = params.to_params(jnp.asarray(before.theta0), before.space)
+    assert np.max(np.asarray(constraint_radii(before.constraints, g))) > 4
+    shared = TuneConfig(arm="panda", per_joint=False)
+    assert shared.kp == [min(cfg.kp)] and shared.kv == [min(cfg.kv)] and shared.ki == [min(cfg.ki)]

@@ -43,7 +43,11 @@ POSITION = {"panda": ((-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.
 SPEED = {"panda": (2.1750, 2.1750, 2.1750, 2.1750, 2.6100, 2.6100, 2.6100)}
 
 # keys whose defaults depend on the arm
-ARM_KEYS = ("amplitude", "phase", "offset", "target", "x0", "u_max", "tau_d", "fv")
+ARM_KEYS = ("amplitude", "phase", "offset", "target", "x0", "u_max", "tau_d", "fv", "kp", "kv", "ki")
+BOOK_GAINS = {"kp": [2500.0], "kv": [100.0], "ki": [1000.0]}  # the book's gains (Section 3.4)
+# initial gains from the inertia: each joint a critically damped loop at INITIAL_OMEGA rad/s on its inertia
+# M_ii(home) (armature included), the integral's zero a fifth of that: kp = J w^2, kv = 2 J w, ki = kp w / 5
+INITIAL_OMEGA = 25.0
 
 BOOK_DEFAULTS = {
     "amplitude": [0.1, 0.1],  # the book's sinusoid, rad
@@ -54,6 +58,7 @@ BOOK_DEFAULTS = {
     "u_max": [35.0, 35.0],
     "tau_d": [0.0, 0.0],
     "fv": [0.0, 0.0],
+    **BOOK_GAINS,
 }
 
 
@@ -67,6 +72,8 @@ class Arm(NamedTuple):
     effort: Optional[tuple] = None  # published joint torque limits, N m
     configured: Optional[Callable[[Any], Any]] = None
     n_joints: Optional[int] = None
+    # initial kp, kv, ki: "inertia" = from the arm's inertia at home (:func:`inertia_gains`); None = the book's
+    gains: Optional[str] = None
 
 
 def _bundled(name):
@@ -93,7 +100,7 @@ def _book(cfg):
 ARMS = {
     BOOK: Arm(configured=_book, n_joints=2),
     "puma560": Arm(_bundled("puma560"), HOME["puma560"]),
-    "panda": Arm(_bundled("panda"), HOME["panda"], EFFORT["panda"]),
+    "panda": Arm(_bundled("panda"), HOME["panda"], EFFORT["panda"], gains="inertia"),
 }
 
 
@@ -186,7 +193,22 @@ def defaults(arm: str, tip: str = "") -> dict:
         "u_max": list(effort) if effort else [math.inf],
         "tau_d": [0.0],
         "fv": [],  # the model's own friction
+        **(inertia_gains(load(arm, tip), home) if is_urdf(arm) or entry.gains == "inertia" else BOOK_GAINS),
     }
+
+
+def inertia_gains(model, home) -> dict:
+    """Initial kp, kv, ki for ``model`` (a SerialArm) from its inertia at ``home``: each joint a critically
+    damped loop at :data:`INITIAL_OMEGA` on J = M_ii(home) (armature included), ki = kp w / 5.  The book's
+    gains suit the book's arm; on an arm whose wrist weighs a hundredth of it they make the sampled loop
+    unstable from the first sample, where no gradient leads out.  Rounded to 3 significant digits."""
+    import numpy as np
+
+    M = np.asarray(model.mass_matrix(np.asarray(home, float)), float)
+    J = np.diag(M)
+    w = INITIAL_OMEGA
+    r = lambda v: [float(f"{x:.3g}") for x in v]  # noqa: E731
+    return {"kp": r(J * w * w), "kv": r(2 * J * w), "ki": r(J * w ** 3 / 5)}
 
 
 def joint_limits(arm: str, tip: str = "") -> dict:

@@ -45,6 +45,8 @@ class _Config:
                 base = arms.defaults(arms.BOOK)
             for k in missing:
                 setattr(self, k, list(base[k]))
+                if k in ("kp", "kv", "ki") and self.per_joint is False and len(base[k]) > 1:
+                    setattr(self, k, [min(base[k])])  # one set for all joints: the lightest joint's
         if isinstance(self.scenarios, list):  # former names in scenario tables
             self.scenarios = [{canonical(k, f"scenarios[{i}]"): v for k, v in t.items()} if isinstance(t, dict)
                               else t for i, t in enumerate(self.scenarios)]

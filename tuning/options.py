@@ -262,11 +262,13 @@ OPTIONS = (
     _o("tv_weight", "cost", "float", 1e-8, "weight of the applied torque's variation, per N m/s",
        check=NONNEGATIVE, words=OFF),
     # gains
-    _o("kp", "gains", "vector", [2500.0], "initial kp, one value or one per joint", check=NONNEGATIVE,
-       length="joints", f32=True),
-    _o("kv", "gains", "vector", [100.0], "initial kv", check=NONNEGATIVE, length="joints", f32=True),
-    _o("ki", "gains", "vector", [1000.0], "initial ki, ignored by PD laws", check=NONNEGATIVE, length="joints",
-       f32=True),
+    _o("kp", "gains", "vector", None, "initial kp, one value or one per joint", check=NONNEGATIVE,
+       length="joints", f32=True, default_text="2500 (the book's) for two_link and puma560; for the panda and a "
+       "URDF arm J w^2 on each joint's inertia J at home, w = 25 rad/s"),
+    _o("kv", "gains", "vector", None, "initial kv", check=NONNEGATIVE, length="joints", f32=True,
+       default_text="100 (the book's); 2 J w for the panda and a URDF arm"),
+    _o("ki", "gains", "vector", None, "initial ki, ignored by PD laws", check=NONNEGATIVE, length="joints",
+       f32=True, default_text="1000 (the book's); J w^3 / 5 for the panda and a URDF arm"),
     _o("per_joint", "gains", "bool", True, "each joint its own kp, kv, ki; --no-per-joint: one set for all"),
     _o("routh", "gains", "bool", False, "keep ki below the Routh bound (3.4-62) of each joint"),
     _o("also_tune", "gains", "names", [], "law parameters tuned with the gains: tracking_time (back_calculation, "
