@@ -160,13 +160,13 @@ def test_the_pandas_initial_gains_come_from_its_inertia_and_its_loop_starts_stab
     """The book's gains on the Panda make its sampled loop unstable from the first sample (radius 4.7 to 42):
     no gradient leads out and the tuner stood still.  Its defaults are each joint's critically damped loop at
     25 rad/s on M_ii(home): stable with the margins the constraints ask, every goal finite, the penalty's
-    Jacobian finite; the book's arm and the PUMA keep the book's gains; shared gains take the lightest
-    joint's."""
+    Jacobian finite; the book's arm, its URDF and the PUMA, whose loops keep the margins with the book's
+    gains, keep them; shared gains take the lightest joint's."""
     from tuning import params
     from tuning.problem import constraint_radii, goal_ratios, penalty_residuals
 
     book = dict(kp=[2500.0], kv=[100.0], ki=[1000.0])
-    for arm in ("two_link", "puma560"):
+    for arm in ("two_link", "puma560", PLANAR_URDF):
         cfg = TuneConfig(arm=arm)
         assert dict(kp=cfg.kp, kv=cfg.kv, ki=cfg.ki) == book
     cfg = TuneConfig(arm="panda", duration=0.2, scenario_set="nominal")

@@ -72,8 +72,6 @@ class Arm(NamedTuple):
     effort: Optional[tuple] = None  # published joint torque limits, N m
     configured: Optional[Callable[[Any], Any]] = None
     n_joints: Optional[int] = None
-    # initial kp, kv, ki: "inertia" = from the arm's inertia at home (:func:`inertia_gains`); None = the book's
-    gains: Optional[str] = None
 
 
 def _bundled(name):
@@ -100,7 +98,7 @@ def _book(cfg):
 ARMS = {
     BOOK: Arm(configured=_book, n_joints=2),
     "puma560": Arm(_bundled("puma560"), HOME["puma560"]),
-    "panda": Arm(_bundled("panda"), HOME["panda"], EFFORT["panda"], gains="inertia"),
+    "panda": Arm(_bundled("panda"), HOME["panda"], EFFORT["panda"]),
 }
 
 
@@ -193,19 +191,34 @@ def defaults(arm: str, tip: str = "") -> dict:
         "u_max": list(effort) if effort else [math.inf],
         "tau_d": [0.0],
         "fv": [],  # the model's own friction
-        **(inertia_gains(load(arm, tip), home) if is_urdf(arm) or entry.gains == "inertia" else BOOK_GAINS),
+        **initial_gains(load(arm, tip), home),
     }
 
 
-def inertia_gains(model, home) -> dict:
-    """Initial kp, kv, ki for ``model`` (a SerialArm) from its inertia at ``home``: each joint a critically
-    damped loop at :data:`INITIAL_OMEGA` on J = M_ii(home) (armature included), ki = kp w / 5.  The book's
-    gains suit the book's arm; on an arm whose wrist weighs a hundredth of it they make the sampled loop
-    unstable from the first sample, where no gradient leads out.  Rounded to 3 significant digits."""
+def initial_gains(model, home) -> dict:
+    """The initial kp, kv, ki of ``model`` (a SerialArm): the book's where each joint's sampled loop with them
+    at 1 ms, on its inertia J = M_ii(home) (armature included), keeps the default margins (stable with the
+    gains doubled and with one more sample of delay); else, on every joint, a critically damped loop at
+    :data:`INITIAL_OMEGA` on J: kp = J w^2, kv = 2 J w, ki = kp w / 5, three significant digits.  The book's
+    gains suit the book's arm and the PUMA 560; on the Panda, whose wrist weighs a hundredth of the book's
+    arm, they made the loop unstable from the first sample, where no gradient leads out."""
     import numpy as np
+
+    from jaxarm.analysis.sampled import loop_matrix, zoh_joint
+    from jaxarm.linalg import host_radius
 
     M = np.asarray(model.mass_matrix(np.asarray(home, float)), float)
     J = np.diag(M)
+    book = {k: float(v[0]) for k, v in BOOK_GAINS.items()}
+
+    def holds(j):
+        Ad, Bd = zoh_joint(j, 0.0, 1e-3)
+        loops = [loop_matrix(Ad, Bd[:, None], g * book["kp"], g * book["kv"], g * book["ki"], 1e-3, delay=d)
+                 for g, d in ((1.0, 0), (2.0, 0), (1.0, 1))]
+        return all(float(host_radius(np.asarray(x, np.float64))) < 1 for x in loops)
+
+    if all(holds(j) for j in J):
+        return {k: list(v) for k, v in BOOK_GAINS.items()}
     w = INITIAL_OMEGA
     r = lambda v: [float(f"{x:.3g}") for x in v]  # noqa: E731
     return {"kp": r(J * w * w), "kv": r(2 * J * w), "ki": r(J * w ** 3 / 5)}

@@ -263,12 +263,13 @@ OPTIONS = (
        check=NONNEGATIVE, words=OFF),
     # gains
     _o("kp", "gains", "vector", None, "initial kp, one value or one per joint", check=NONNEGATIVE,
-       length="joints", f32=True, default_text="2500 (the book's) for two_link and puma560; for the panda and a "
-       "URDF arm J w^2 on each joint's inertia J at home, w = 25 rad/s"),
+       length="joints", f32=True, default_text="2500, the book's, where every joint's loop keeps the default margins "
+       "with the book's gains (two_link, puma560); else J w^2 on each joint's inertia J at home, w = 25 rad/s "
+       "(panda)"),
     _o("kv", "gains", "vector", None, "initial kv", check=NONNEGATIVE, length="joints", f32=True,
-       default_text="100 (the book's); 2 J w for the panda and a URDF arm"),
+       default_text="100, the book's; else 2 J w"),
     _o("ki", "gains", "vector", None, "initial ki, ignored by PD laws", check=NONNEGATIVE, length="joints",
-       f32=True, default_text="1000 (the book's); J w^3 / 5 for the panda and a URDF arm"),
+       f32=True, default_text="1000, the book's; else J w^3 / 5"),
     _o("per_joint", "gains", "bool", True, "each joint its own kp, kv, ki; --no-per-joint: one set for all"),
     _o("routh", "gains", "bool", False, "keep ki below the Routh bound (3.4-62) of each joint"),
     _o("also_tune", "gains", "names", [], "law parameters tuned with the gains: tracking_time (back_calculation, "
