@@ -113,6 +113,7 @@ def register_arm(name: str, arm: Arm, *, replace: bool = False) -> None:
         raise ValueError(f"arm {name!r} is registered already (pass replace=True to replace it)")
     ARMS[name] = arm
     _load.cache_clear()
+    _initial_gains.cache_clear()
 
 
 def is_urdf(arm: str) -> bool:
@@ -191,8 +192,15 @@ def defaults(arm: str, tip: str = "") -> dict:
         "u_max": list(effort) if effort else [math.inf],
         "tau_d": [0.0],
         "fv": [],  # the model's own friction
-        **initial_gains(load(arm, tip), home),
+        **_initial_gains(arm, tip, os.stat(arm).st_mtime_ns if is_urdf(arm) else None, tuple(home)),
     }
+
+
+@functools.lru_cache(maxsize=16)
+def _initial_gains(arm: str, tip: str, stamp, home: tuple) -> dict:
+    """:func:`initial_gains` of a registered arm or URDF (cached, as :func:`_load`: every configuration of an
+    arm asks for its defaults, and the inertia takes a mass matrix and a loop analysis)."""
+    return initial_gains(load(arm, tip), home)
 
 
 def initial_gains(model, home) -> dict:
@@ -204,20 +212,16 @@ def initial_gains(model, home) -> dict:
     arm, they made the loop unstable from the first sample, where no gradient leads out."""
     import numpy as np
 
-    from jaxarm.analysis.sampled import loop_matrix, zoh_joint
+    from jaxarm.analysis.sampled import loop_matrix, zoh_arm
     from jaxarm.linalg import host_radius
 
     M = np.asarray(model.mass_matrix(np.asarray(home, float)), float)
     J = np.diag(M)
     book = {k: float(v[0]) for k, v in BOOK_GAINS.items()}
-
-    def holds(j):
-        Ad, Bd = zoh_joint(j, 0.0, 1e-3)
-        loops = [loop_matrix(Ad, Bd[:, None], g * book["kp"], g * book["kv"], g * book["ki"], 1e-3, delay=d)
-                 for g, d in ((1.0, 0), (2.0, 0), (1.0, 1))]
-        return all(float(host_radius(np.asarray(x, np.float64))) < 1 for x in loops)
-
-    if all(holds(j) for j in J):
+    Ad, Bd = zoh_arm(np.diag(J), np.zeros((J.size, J.size)), 1e-3)  # the joints side by side, uncoupled
+    loops = [loop_matrix(Ad, Bd, g * book["kp"], g * book["kv"], g * book["ki"], 1e-3, delay=d)
+             for g, d in ((1.0, 0), (2.0, 0), (1.0, 1))]
+    if all(float(host_radius(np.asarray(x, np.float64))) < 1 for x in loops):
         return {k: list(v) for k, v in BOOK_GAINS.items()}
     w = INITIAL_OMEGA
     r = lambda v: [float(f"{x:.3g}") for x in v]  # noqa: E731

@@ -160,6 +160,12 @@ def sampled_noise_step(arm: SampledArm, gains, *, noise_std=0.0, rate_noise_std=
     return jnp.max(jax.vmap(one)(arm.Ad, arm.Bd, arm.torque_map), axis=0)
 
 
+def _broken_arm(arm: SampledArm, Ad, Bd, kp, kv, ki):
+    """(A, B, C) of :func:`broken_loop_matrix` for one configuration (Ad, Bd) of ``arm``, with its sensor."""
+    return broken_loop_matrix(Ad, Bd, kp, kv, ki, arm.T, delay=arm.delay, velocity=arm.velocity,
+                              rate_pole=arm.rate_pole, integral=arm.integral)
+
+
 def sampled_responses(arm: SampledArm, gains, *, settle_after=None, disturbance: bool = False,
                       horizon: float = RESPONSE_HORIZON) -> dict:
     """The step figures of :mod:`jaxarm.analysis.response` in the linear sampled loop, per joint (n,), worst
@@ -188,8 +194,7 @@ def sampled_responses(arm: SampledArm, gains, *, settle_after=None, disturbance:
     maps = arm.torque_map if arm.torque_map is not None else jnp.zeros((arm.Ad.shape[0], 0, 0), arm.Ad.dtype)
 
     def one(Ad, Bd, Mq):
-        A, B, C = broken_loop_matrix(Ad, Bd, kp, kv, ki, arm.T, delay=arm.delay, velocity=arm.velocity,
-                                     rate_pole=arm.rate_pole, integral=arm.integral)
+        A, B, C = _broken_arm(arm, Ad, Bd, kp, kv, ki)
         closed = A + B @ C
         # a computed-torque law's loop is the unit-inertia outer loop: a torque arrives there as (b^-1 M)^-1 d
         D = B if arm.torque_map is None else B @ lu_solve(Mq, jnp.eye(n, dtype=B.dtype))
@@ -240,8 +245,7 @@ def sampled_disk_margin(arm: SampledArm, gains, *, skew: float = 0.0, points: in
     kp, kv, ki = _gains(gains, n, arm.integral, arm.Ad.dtype, arm.loop_gains, arm.T)
 
     def one(Ad, Bd):
-        A, B, C = broken_loop_matrix(Ad, Bd, kp, kv, ki, arm.T, delay=arm.delay, velocity=arm.velocity,
-                                     rate_pole=arm.rate_pole, integral=arm.integral)
+        A, B, C = _broken_arm(arm, Ad, Bd, kp, kv, ki)
         return disk_peak(A, B, C, arm.T, skew=skew, points=points, refinements=refinements)
 
     peak = jnp.max(jax.vmap(one)(arm.Ad, arm.Bd), axis=0)
