@@ -110,3 +110,42 @@ class CompileCounter:
     def __exit__(self, *exc):
         CompileCounter._open.remove(self)
         return False
+
+
+# XLA keeps every compiled CPU program mapped in memory, a few memory maps each, for as long
+# as a jit cache holds it.  A process that compiles thousands of programs (a test session, a
+# long experiment) reaches the kernel's limit on maps per process (vm.max_map_count, 65530
+# by default), and XLA then dies with SIGSEGV or SIGABRT on its next allocation, typically
+# inside the persistent cache's ``executable.serialize()``.
+MAP_LIMIT_FILE = "/proc/sys/vm/max_map_count"
+
+
+def memory_maps() -> Optional[tuple]:
+    """(maps this process holds, the kernel's limit), or None where ``/proc`` does not say."""
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            held = sum(1 for _ in f)
+        with open(MAP_LIMIT_FILE) as f:
+            limit = int(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+    return held, limit
+
+
+def release_if_crowded(share: float = 0.5, maps: Optional[tuple] = None) -> bool:
+    """Drop JAX's in-memory program caches (``jax.clear_caches``) once this process holds more
+    than ``share`` of its memory-map limit; True when it did.
+
+    Programs compiled later are compiled again, or loaded from the persistent cache.  ``maps``:
+    a (held, limit) pair to judge instead of this process's own (:func:`memory_maps`).
+    """
+    if not 0.0 < share < 1.0:
+        raise ValueError(f"share must be in (0, 1), got {share!r}")
+    maps = memory_maps() if maps is None else maps
+    if maps is None or maps[0] <= share * maps[1]:
+        return False
+    import gc
+
+    jax.clear_caches()
+    gc.collect()
+    return True

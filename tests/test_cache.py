@@ -72,3 +72,19 @@ def test_a_second_cli_run_loads_its_programs(tmp_path):
     assert second["compilations"]["compiled"] <= 2, second["compilations"]
     assert second["compilations"]["loaded_from_cache"] >= first["compilations"]["compiled"] - 2
     assert second["tuned"]["gains"] == first["tuned"]["gains"] and second["tuned"]["cost"] == first["tuned"]["cost"]
+
+
+def test_a_crowded_process_drops_its_compiled_programs():
+    held = cache.memory_maps()
+    if held is not None:  # Linux: both counts read from /proc
+        assert 0 < held[0] < held[1]
+    f = jax.jit(lambda x: x * 5.0 - 2.0)
+    f(jax.numpy.ones(3)).block_until_ready()
+    assert f._cache_size() == 1
+    assert not cache.release_if_crowded(0.5, maps=(100, 1000))  # under half the limit: kept
+    assert f._cache_size() == 1
+    assert cache.release_if_crowded(0.5, maps=(600, 1000))
+    assert f._cache_size() == 0
+    assert float(f(jax.numpy.ones(3))[0]) == 3.0  # compiled again on the next call
+    with pytest.raises(ValueError, match="share must be in"):
+        cache.release_if_crowded(1.5)
