@@ -26,7 +26,7 @@ import optax
 
 import jaxarm as ja
 from jaxarm import analysis
-from jaxarm.cache import CompileCounter
+from jaxarm.cache import CompileCounter, release_if_crowded
 from jaxarm.distributed import global_array, is_multiprocess, is_writer, to_host
 from jaxarm.parallel import batch_sharding
 from tuning import costs, io, lm
@@ -161,6 +161,9 @@ def tune(
     filesystem all of them read.
     """
     cfg.validate()
+    # a process that tunes again and again (an experiment, a notebook) would otherwise keep every
+    # earlier run's programs mapped until XLA crashes at the kernel's limit (jaxarm.cache)
+    release_if_crowded()
     with CompileCounter() as programs:
         if not is_writer():
             result = _tune(cfg, fresh=fresh, log=log, notice=notice or log, stop_after=stop_after)
