@@ -20,11 +20,14 @@ from jaxarm.controllers import (
     classical_pd,
     classical_pid,
     gains_of,
+    modal_pd,
+    modal_pid,
     pd_computed_torque,
     pd_gravity,
     pid_computed_torque,
     resolve_params,
 )
+from jaxarm.schedule import FourierBasis, Schedule, scheduled
 from jaxarm.digital import DigitalPID, digital_pid, position_only
 from jaxarm.laws import LAWS, get_law, register as register_law
 from jaxarm.targets import gazebo_pid, mujoco_position, ros2_pid
@@ -74,6 +77,11 @@ __all__ = [
     "pd_computed_torque",
     "pd_gravity",
     "pid_computed_torque",
+    "modal_pd",
+    "modal_pid",
+    "FourierBasis",
+    "Schedule",
+    "scheduled",
     "DigitalPID",
     "digital_pid",
     "gazebo_pid",

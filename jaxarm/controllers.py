@@ -48,6 +48,8 @@ __all__ = [
     "pd_computed_torque",
     "pd_gravity",
     "pid_computed_torque",
+    "modal_pd",
+    "modal_pid",
     "gains_of",
     "resolve_params",
 ]
@@ -70,6 +72,10 @@ class Controller(NamedTuple):
     # (params, T) -> the Gains of the classical PID (3.4-59) its linear loop equals, where they differ
     # from the law's own (a law that integrates before its output: kp + ki T); None: gains_of(params)
     loop_gains: Optional[Callable] = None
+    # a gain schedule's (jaxarm.schedule.scheduled): (params, qs (..., n)) -> the Gains (..., n) at those
+    # configurations, which the analysis closes each frozen loop with; None: the gains do not vary
+    gains_at: Optional[Callable] = None
+    basis: Any = None  # a gain schedule's basis (jaxarm.schedule.FourierBasis)
 
 
 def _same_structure(a, b) -> bool:
@@ -193,6 +199,22 @@ def _pid_ct_step(gains, state, plant, obs, ref, dt):
     return _computed_torque(_exact_M, _exact_N, plant, obs, ref, outer), PIDState(eps=state.eps + dt * e)
 
 
+def _modal_step(gains, state, plant, obs, ref, dt):
+    e, edot = _errors(obs, ref)
+    # modal PD(-gravity): Kp(q) = M(q) diag(wn^2), Kv(q) = M(q) diag(2 zeta wn), here kp = wn^2 and
+    # kv = 2 zeta wn per joint: tau = M(q) (Kv e' + Kp e) + G(q).  Linearised (gravity compensated,
+    # Coriolis dropped) M q'' = M (kv e' + kp e): each joint the unit-inertia loop of (3.4-39)
+    tau = plant.mass_matrix(obs.q) @ (gains.kv * edot + gains.kp * e) + plant.gravity(obs.q)
+    return tau / plant.input_gain(), state
+
+
+def _modal_pid_step(gains, state, plant, obs, ref, dt):
+    e, edot = _errors(obs, ref)
+    outer = gains.kv * edot + gains.kp * e + gains.ki * state.eps  # (3.4-59) on the unit-inertia loop
+    tau = plant.mass_matrix(obs.q) @ outer + plant.gravity(obs.q)
+    return tau / plant.input_gain(), PIDState(eps=state.eps + dt * e)
+
+
 classical_pd = Controller(_no_state, _pd_step, "classical_pd", params=Gains(), loop_model="independent")
 classical_pid = Controller(_pid_state, _pid_step, "classical_pid", integrating=True, params=Gains(),
                            loop_model="independent")
@@ -203,6 +225,11 @@ pd_computed_torque = Controller(_no_state, _ct_step, "pd_computed_torque", param
                                 loop_model="computed_torque")
 pid_computed_torque = Controller(_pid_state, _pid_ct_step, "pid_computed_torque", integrating=True, params=Gains(),
                                  loop_model="computed_torque")
+# the modal (inertia-scaled) form: a full-matrix gain M(q) diag(.), whose linear loop is the unit-inertia
+# loop of computed torque (its torque reaches the arm through M(q): SampledArm.torque_map)
+modal_pd = Controller(_no_state, _modal_step, "modal_pd", params=Gains(), loop_model="computed_torque")
+modal_pid = Controller(_pid_state, _modal_pid_step, "modal_pid", integrating=True, params=Gains(),
+                       loop_model="computed_torque")
 
 
 def identity_mass(plant, q):

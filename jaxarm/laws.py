@@ -11,8 +11,8 @@ from __future__ import annotations
 from typing import Callable, Union
 
 from jaxarm.controllers import (
-    Controller, acceleration_feedforward, classical_pd, classical_pid, pd_computed_torque, pd_gravity,
-    pid_computed_torque,
+    Controller, acceleration_feedforward, classical_pd, classical_pid, modal_pd, modal_pid, pd_computed_torque,
+    pd_gravity, pid_computed_torque,
 )
 from jaxarm.digital import digital_pid
 from jaxarm.targets import gazebo_pid, mujoco_position, ros2_pid
@@ -26,6 +26,8 @@ LAWS = {
         acceleration_feedforward,
         pd_computed_torque,
         pid_computed_torque,
+        modal_pd,
+        modal_pid,
         digital_pid(),
         ros2_pid(),  # the exported controllers' own laws (jaxarm.targets)
         mujoco_position(),

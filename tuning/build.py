@@ -24,13 +24,27 @@ TARGET_LAWS = ("ros2_pid", "mujoco_position", "gazebo_pid")  # other controllers
 
 def build_controller(cfg: TuneConfig) -> ja.Controller:
     if cfg.law == "ros2_pid":
-        return ja.ros2_pid(cfg.control_toolbox, cfg.ros2_antiwindup, cfg.i_clamp, cfg.tracking_time)
+        return _scheduled(cfg, ja.ros2_pid(cfg.control_toolbox, cfg.ros2_antiwindup, cfg.i_clamp, cfg.tracking_time))
     if cfg.law == "gazebo_pid":
-        return ja.gazebo_pid(cfg.i_clamp)
+        return _scheduled(cfg, ja.gazebo_pid(cfg.i_clamp))
     law = ja.get_law(cfg.law)
     if cfg.antiwindup != "none" and not law.integrating:
         raise ValueError(f"antiwindup {cfg.antiwindup!r} needs an integrating law; {cfg.law!r} has no integrator")
-    return ja.with_antiwindup(law, cfg.antiwindup, tracking_time=cfg.tracking_time, alpha=cfg.alpha)
+    law = ja.with_antiwindup(law, cfg.antiwindup, tracking_time=cfg.tracking_time, alpha=cfg.alpha)
+    return _scheduled(cfg, law)
+
+
+def _scheduled(cfg: TuneConfig, law: ja.Controller) -> ja.Controller:
+    """``law`` with its gains scheduled on ``cfg.gain_schedule`` harmonics (the law itself at 0)."""
+    if not cfg.gain_schedule:
+        return law
+    if law.loop_model is None:
+        raise ValueError(f"gain_schedule: law {law.name!r} has no linear-loop model to check a schedule's margins "
+                         "with (use 'off')")
+    if cfg.n_joints < 2:
+        raise ValueError("gain_schedule: a one-joint arm's inertia does not vary; the schedule has nothing to follow "
+                         "(use 'off')")
+    return ja.scheduled(law, ja.FourierBasis(cfg.gain_schedule), cfg.n_joints)
 
 
 def _joints(cfg: TuneConfig, v):

@@ -119,6 +119,9 @@ class _Config:
         for name, laws in target.items():
             if getattr(self, name) != BY_NAME[name].default and self.law not in laws:
                 raise ValueError(f"{name} applies to law {' or '.join(laws)} only (got law {self.law!r})")
+        if self.gain_schedule and self.routh:
+            raise ValueError("routh keeps the base ki below the decoupled joint's bound; a gain_schedule moves ki "
+                             "over the workspace, where the margin constraints guard it: use one of them")
         if self.law in TARGET_LAWS and self.antiwindup != "none":
             raise ValueError(f"antiwindup applies to jaxarm's own laws; {self.law!r} is another controller's law "
                              + ("with its own (ros2_antiwindup)" if self.law == "ros2_pid" else "as it runs there"))

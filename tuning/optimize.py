@@ -139,9 +139,18 @@ def _margin(m, key, fmt):
 
 
 def format_report(r: dict) -> str:
+    import numpy as np
+
+    def value(k, v):
+        if not isinstance(v, list):
+            return f"{k}={v:.5g}"
+        a = np.asarray(v, float)
+        if a.ndim > 1:  # a gain schedule's weight matrix: its shape and size, the numbers are in the JSON
+            return f"{k}=({'x'.join(map(str, a.shape))}, max |w| {np.max(np.abs(a)) if a.size else 0.0:.3g})"
+        return f"{k}={[round(x, 4) for x in a.tolist()]}"
+
     def gains(g):
-        return "  ".join(f"{k}={v:.5g}" if not isinstance(v, list) else f"{k}={[round(x, 4) for x in v]}"
-                         for k, v in g.items())
+        return "  ".join(value(k, v) for k, v in g.items())
 
     c = r["config"]
     pct = lambda x: f"{100 * x:.1f}%"
@@ -238,6 +247,15 @@ def format_report(r: dict) -> str:
     where = ("found by the polish" if r["tuned"]["iteration"] == "polish"
              else f"start {r['tuned']['start']}, iteration {r['tuned']['iteration']}")
     lines.append(f"tuned gains:   {gains(r['tuned']['gains'])}{extra(r['tuned'])}  ({where})")
+    sch = r["tuned"].get("schedule")
+    if sch and "not_available" not in sch:
+        span = "  ".join(f"{k} {_fmt_list(v['min'], lambda x: f'{x:.4g}')}..{_fmt_list(v['max'], lambda x: f'{x:.4g}')}"
+                         for k, v in sch["gain_range_over_motion"].items())
+        lines.append(f"gain schedule over the motion: {span}; frozen loops at {sch['configurations']['motion']} "
+                     f"configurations of the motion and {sch['configurations']['workspace']} of the workspace: "
+                     f"gain margin {_margin(sch['motion'], 'gain_margin', lambda v: f'{v:.3g}')} over the motion, "
+                     f"{_margin(sch['workspace'], 'gain_margin', lambda v: f'{v:.3g}')} on the workspace; variation bound eta = {'n/a' if sch['eta'] is None else format(sch['eta'], '.3g')} "
+                     f"(< 1: stable as it varies): {'stable' if sch['stable'] else 'NOT SHOWN STABLE'}")
     ratio = r["initial"]["cost"] / r["tuned"]["cost"] if r["tuned"]["cost"] > 0 else math.inf
     t = r["time_s"]
     polished = f", polish {t['polish']:.1f} s" if r["history"].get("polish") else ""

@@ -272,6 +272,9 @@ OPTIONS = (
        f32=True, default_text="1000, the book's; else J w^3 / 5"),
     _o("per_joint", "gains", "bool", True, "each joint its own kp, kv, ki; --no-per-joint: one set for all"),
     _o("routh", "gains", "bool", False, "keep ki below the Routh bound (3.4-62) of each joint"),
+    _o("gain_schedule", "gains", "int", 0, "harmonics K of a gain schedule: each joint's log-gains plus weights on "
+       "cos and sin of k q_i, k = 1..K, of every joint i but the first (jaxarm.schedule); 'off' = 0, the per-joint "
+       "gains", check=Range(0, 8), words={"off": 0}, since=1),
     _o("also_tune", "gains", "names", [], "law parameters tuned with the gains: tracking_time (back_calculation, "
        "log scale), alpha (observer_polynomial, in (0, 1)), N (digital_pid's derivative filter, in (1, 100))",
        choices=tuple(ALSO_TUNE), default_text="none"),

@@ -10,7 +10,9 @@ leaves that are tuned, each with its transform:
 - ``logistic``: a bounded one is lo + (hi - lo) s(theta), s the logistic
   function (an observer pole alpha in [0, 1], a derivative filter N in [1, 100]);
 - ``routh``: ki = s(theta) (B + kv) kp / J, so the Routh condition (3.4-62) of
-  the decoupled joint model holds by construction.
+  the decoupled joint model holds by construction;
+- ``linear``: the parameter is theta itself, reshaped to the template's shape (a gain
+  schedule's weight matrices on log-gains, :class:`jaxarm.Schedule`).
 
 Gains are shared by all joints (one theta entry each) or per joint (n entries).
 Leaves are named by their last key (``kp``, ``tracking_time``, ``alpha``, ...).
@@ -28,7 +30,7 @@ from jaxarm import Gains, gains_of
 from jaxarm.analysis import routh_ki_bound
 
 NAMES = ("kp", "kv", "ki")
-TRANSFORMS = ("log", "logistic", "routh")
+TRANSFORMS = ("log", "logistic", "routh", "linear")
 
 
 class Leaf(NamedTuple):
@@ -51,7 +53,9 @@ class ParamSpace(NamedTuple):
         return tuple(leaf.name for leaf in self.leaves)
 
     def width(self, name: str) -> int:
-        return self.n_joints if self.per_joint and name in NAMES else 1
+        if name in NAMES:
+            return self.n_joints if self.per_joint else 1
+        return int(np.size(_value(self.template, name)))
 
     @property
     def size(self) -> int:
@@ -63,6 +67,10 @@ EXTRA_LEAVES = {
     "tracking_time": Leaf("tracking_time", "log"),  # back-calculation T_t, s
     "alpha": Leaf("alpha", "logistic", 0.0, 1.0),  # observer-polynomial pole
     "N": Leaf("N", "logistic", 1.0, 100.0),  # digital PID derivative filter
+    # a gain schedule's weights on the log-gains (jaxarm.Schedule), (n, m) each
+    "kp_weights": Leaf("kp_weights", "linear"),
+    "kv_weights": Leaf("kv_weights", "linear"),
+    "ki_weights": Leaf("ki_weights", "linear"),
 }
 
 
@@ -82,7 +90,10 @@ def _value(params, name):
     if name in NAMES:
         g = gains_of(params)
         return None if g is None else getattr(g, name)
-    return getattr(params, name, None)
+    if hasattr(params, name):
+        return getattr(params, name)
+    inner = getattr(params, "gains", None)  # a wrapper's parameters hold the wrapped law's as .gains
+    return None if inner is None or inner is params else _value(inner, name)
 
 
 def _ki_bound(space, kp, kv):
@@ -104,12 +115,16 @@ def to_params(theta, space: ParamSpace):
             vals[leaf.name] = jnp.exp(x)
         elif leaf.transform == "logistic":
             vals[leaf.name] = leaf.lo + (leaf.hi - leaf.lo) * jax.nn.sigmoid(x)
+        elif leaf.transform == "linear":
+            vals[leaf.name] = x.reshape(np.shape(_value(space.template, leaf.name)))
     for leaf in space.leaves:
         if leaf.transform == "routh":
             kp = vals.get("kp", jnp.asarray(_value(space.template, "kp")))
             kv = vals.get("kv", jnp.asarray(_value(space.template, "kv")))
             vals[leaf.name] = jax.nn.sigmoid(parts[leaf.name]) * _ki_bound(space, kp, kv)
-    vals = {k: (v[0] if v.ndim == 1 and v.shape[0] == 1 and space.width(k) == 1 else v) for k, v in vals.items()}
+    linear = {leaf.name for leaf in space.leaves if leaf.transform == "linear"}
+    vals = {k: (v[0] if k not in linear and v.ndim == 1 and v.shape[0] == 1 and space.width(k) == 1 else v)
+            for k, v in vals.items()}
 
     def put(path, old):
         name = _name(path)
@@ -128,6 +143,11 @@ def from_params(params, space: ParamSpace) -> np.ndarray:
         w = space.width(leaf.name)
         v = np.broadcast_to(np.asarray(v, float), (space.n_joints,) if leaf.name in NAMES else np.shape(v))
         v = np.ravel(v[:w] if leaf.name in NAMES else v)
+        if leaf.transform == "linear":
+            if not np.all(np.isfinite(v)) or v.size != w:
+                raise ValueError(f"{leaf.name} must be {w} finite numbers to be tuned (got {v.tolist()})")
+            out.append(v)
+            continue
         if leaf.transform == "logistic":
             frac = (v - leaf.lo) / (leaf.hi - leaf.lo)
             if not np.all((frac > 0) & (frac < 1)):

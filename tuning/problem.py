@@ -82,7 +82,7 @@ def build_problem(cfg: TuneConfig) -> Problem:
     fixed = ja.resolve_params(controller, ja.Gains(*vals))  # the law's parameters: a wrapper adds its own
     space = gain_space(fixed, tuned, cfg.n_joints, cfg.per_joint, routh=cfg.routh,
                        J=np.asarray(joint.J, float).tolist(), B=np.asarray(joint.B, float).tolist(),
-                       extra=tuple(EXTRA_LEAVES[k] for k in cfg.also_tune))
+                       extra=tuple(EXTRA_LEAVES[k] for k in cfg.also_tune) + _schedule_leaves(cfg, controller))
     spec = costs.validate(costs.CostSpec(cfg.cost, cfg.effort_weight, cfg.torque_weight, cfg.tv_weight))
     train_set = scenarios.build(cfg, cfg.train_saturation)
     final_set = scenarios.build(cfg, "hard")
@@ -126,6 +126,14 @@ def build_problem(cfg: TuneConfig) -> Problem:
                               min_disk_margin=float(cfg.min_disk_margin), max_overshoot=overshoot,
                               max_settling_time=settling, max_disturbance_peak=peak)
     return Problem(train, final, space, spec, from_params(fixed, space), train_set, final_set, constraints)
+
+
+def _schedule_leaves(cfg: TuneConfig, controller) -> tuple:
+    """A gain schedule's weights, tuned with the gains: those of kp and kv, and of ki for an integrating law."""
+    if not cfg.gain_schedule:
+        return ()
+    names = ("kp_weights", "kv_weights") + (("ki_weights",) if controller.integrating else ())
+    return tuple(EXTRA_LEAVES[k] for k in names)
 
 
 def _same_arm(a, b) -> bool:

@@ -95,6 +95,43 @@ def margins_report(sim: ja.Simulation, gains: ja.Gains, disk: bool = True) -> Op
     return out
 
 
+def _jsonable(m: dict) -> dict:
+    finite = lambda x: float(x) if np.isfinite(x) else None  # an infinite margin is null  # noqa: E731
+    out = {}
+    for k, v in m.items():
+        v = np.asarray(v, float)
+        out[k] = finite(v) if v.ndim == 0 else [finite(x) for x in v]
+    return out
+
+
+def schedule_report(sim: ja.Simulation, gains) -> Optional[dict]:
+    """A gain schedule's check (:func:`jaxarm.analysis.schedule_check`): the frozen loop's margins at 64
+    configurations of the motion and on a workspace grid, the gains' range over the motion and their rate,
+    the bound on what the variation adds (eta < 1) and the linear time-varying loop's transition norms.
+    None for a law whose gains do not vary."""
+    if getattr(sim.controller, "gains_at", None) is None:
+        return None
+    if STUCK:
+        return {"not_available": f"not computed: an earlier report ({STUCK[0]}) did not finish"}
+    done, c = within_deadline(analysis.schedule_check, sim, gains)
+    if not done:
+        return {"not_available": f"the schedule check did not finish within the report deadline (${DEADLINE_ENV})"}
+    from jaxarm.schedule import schedule_of
+
+    qs = np.asarray(analysis.configurations(sim, 64))
+    k = sim.controller.gains_at(schedule_of(gains), qs)
+    keys = ("kp", "kv", "ki") if sim.controller.integrating else ("kp", "kv")
+    span = {name: {"min": np.min(np.asarray(getattr(k, name), float), 0).tolist(),
+                   "max": np.max(np.asarray(getattr(k, name), float), 0).tolist()} for name in keys}
+    keep = ("spectral_radius", "gain_margin", "lower_gain_margin", "delay_margin", "disk_margin")
+    return {"motion": _jsonable({x: c["motion"][x] for x in keep if x in c["motion"]}),
+            "workspace": _jsonable({x: c["workspace"][x] for x in keep if x in c["workspace"]}),
+            "configurations": c["configurations"], "gain_range_over_motion": span,
+            "log_gain_rate_per_s": {x: c["log_gain_rate"][x] for x in keys},
+            "eta": c["eta"] if np.isfinite(c["eta"]) else None, "transition_peak": c["transition_peak"],
+            "transition_final": c["transition_final"], "stable": c["stable"]}
+
+
 def noise_report(sim: ja.Simulation, gains: ja.Gains) -> Optional[dict]:
     """How much encoder noise reaches the torque (jaxarm.analysis.loop_noise): at a reference sensor, a 12-bit
     encoder and 1 mrad of position noise (the rate measured exactly, or differenced as the configured sensor

@@ -37,6 +37,7 @@ from tuning import state as state_io
 from tuning.state import Best, RunState
 from tuning.params import as_dict, law_params, to_params
 from tuning.report import (checks_report, margins_report, noise_report, response_report, scenarios_report,
+                           schedule_report,
                            trace_report)
 from tuning.problem import (
     Problem, batched_judge, batched_value_and_grad, build_problem, choose_grad_mode, objective,
@@ -392,6 +393,9 @@ class _Run:
             self.notice(f"margins not reported: {report['margins']['not_available']}")
         report["noise"] = noise_report(problem.final, gains)
         report["responses"] = response_report(problem.final, gains)
+        schedule = schedule_report(problem.final, gains)
+        if schedule is not None:
+            report["schedule"] = schedule
         report["checks"] = checks_report(problem, gains)
         report["scenarios"] = scenarios_report(problem, gains, (pc[0], jax.tree.map(lambda a: a[0], ps)))
         report["nominal_cost"] = costs.reported_cost(trace.summary, problem.spec, cfg.duration)

@@ -13,6 +13,8 @@
   of its step per sample in the sampled loop, by a discrete Lyapunov equation.
 - :mod:`jaxarm.analysis.simulation`: a whole Simulation: the configurations of its motion, the
   inertia range, the coupled loop's margins over the motion, torque feasibility.
+- :mod:`jaxarm.analysis.schedule`: a loop whose gains (a gain schedule) and inertia vary along the motion:
+  margins at many configurations and on a workspace grid, and a bound on what the variation adds.
 """
 
 from jaxarm.analysis.continuous import (
@@ -32,6 +34,7 @@ from jaxarm.analysis.simulation import (
     noise_in_rollouts, required_torque, sampled_arm, sampled_noise_step, sampled_overshoot, sampled_radius,
     sampled_disk_margin, sampled_responses,
 )
+from jaxarm.analysis.schedule import schedule_check, workspace_grid
 from jaxarm.linalg import expm, host_radius, power_radius
 
 __all__ = [
@@ -43,5 +46,5 @@ __all__ = [
     "natural_frequency_damping", "noise_gain", "noisy_loop_matrix", "pd_characteristic", "pd_transfer", "pid_characteristic",
     "pid_transfer", "poles", "power_radius", "required_torque", "routh_hurwitz_stable", "routh_ki_bound",
     "sampled_arm", "sampled_loop_matrix", "sampled_noise_step", "sampled_overshoot", "sampled_margins", "sampled_radius", "sampled_responses", "sampled_disk_margin", "disk_peak", "spectral_radius",
-    "stationary_covariance", "step_response", "steady_state_error_bound", "zoh_arm", "zoh_joint",
+    "schedule_check", "workspace_grid", "stationary_covariance", "step_response", "steady_state_error_bound", "zoh_arm", "zoh_joint",
 ]

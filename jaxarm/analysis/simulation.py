@@ -67,22 +67,49 @@ class _Linear(NamedTuple):
     integral: bool
 
 
-def _gains(gains, n, integral, dtype, loop_gains=None, T=None):
+def _gains(gains, n, integral, dtype, loop_gains=None, T=None, gains_at=None, qs=None):
+    """(kp, kv, ki) of the law's parameters ``gains``: (n,) each, or with a gain schedule (``gains_at``, the
+    law's ``Controller.gains_at``) and configurations ``qs`` (P, n), (P, n) each: the gains at each one."""
     from jaxarm.controllers import gains_of
+    from jaxarm.schedule import schedule_of
 
-    found = gains_of(gains)
+    schedule = schedule_of(gains) if gains_at is not None else None
+    if schedule is not None:
+        if qs is None:
+            raise ValueError("gains: a gain schedule's loop needs the configurations to evaluate it at")
+        found = gains_at(schedule, jnp.asarray(qs, dtype))
+        shape = (qs.shape[0], n)
+    else:
+        found = gains_of(gains)
+        shape = (n,)
     if found is not None and loop_gains is not None:  # the law's equivalent classical PID (Controller.loop_gains)
         found = loop_gains(found, T)
     if found is None:
         raise TypeError(f"gains: the sampled-loop analysis needs the law's Gains (kp, kv, ki) in its parameters "
                         f"(got {type(gains).__name__})")
     gains = found
-    vec = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (n,))  # noqa: E731
-    return vec(gains.kp), vec(gains.kv), (vec(gains.ki) if integral else jnp.zeros(n, dtype))
+    vec = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), shape)  # noqa: E731
+    return vec(gains.kp), vec(gains.kv), (vec(gains.ki) if integral else jnp.zeros(shape, dtype))
 
 
-def _linearised(sim, points, B) -> Optional[_Linear]:
-    """The ZOH-discretised linearised arm of ``sim`` at ``points`` configurations of its motion."""
+def _arm_gains(arm, gains):
+    """(kp, kv, ki), (P, n) each: the gains of the loop at each configuration of the SampledArm ``arm``."""
+    P, n = arm.Ad.shape[0], arm.Bd.shape[-1]
+    k = _gains(gains, n, arm.integral, arm.Ad.dtype, arm.loop_gains, arm.T, arm.gains_at, arm.qs)
+    return tuple(jnp.broadcast_to(x, (P, n)) for x in k)
+
+
+def _lin_gains(sim, lin, gains):
+    """(kp, kv, ki), (P, n) each, of ``sim``'s law at each configuration of the linearised arm ``lin``."""
+    P, n = lin.qs.shape[0], sim.plant.n_joints
+    c = sim.controller
+    k = _gains(gains, n, lin.integral, lin.Ad.dtype, c.loop_gains, lin.T, getattr(c, "gains_at", None), lin.qs)
+    return tuple(jnp.broadcast_to(x, (P, n)) for x in k)
+
+
+def _linearised(sim, points, B, at=None) -> Optional[_Linear]:
+    """The ZOH-discretised linearised arm of ``sim`` at ``points`` configurations of its motion (or at the
+    configurations ``at``, (P, n))."""
     kind = _law_kind(sim.controller)
     if kind is None:
         return None
@@ -90,7 +117,7 @@ def _linearised(sim, points, B) -> Optional[_Linear]:
     dtype = jnp.result_type(float)
     vec = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (n,))  # noqa: E731
     integral = bool(sim.controller.integrating)
-    qs = configurations(sim, points)
+    qs = configurations(sim, points) if at is None else _configurations_given(at, n)
     b = vec(sim.plant.input_gain())
     if kind == "independent":
         M = _mass_matrices(sim.plant, qs.astype(dtype)) / b[:, None]  # b^-1 M: input units
@@ -100,6 +127,13 @@ def _linearised(sim, points, B) -> Optional[_Linear]:
     T = jnp.asarray(sim.period, dtype)
     Ad, Bd = _zoh_arms(M, Bm, T)
     return _Linear(Ad, Bd, T, M, qs, vec(B) / b, kind, integral)
+
+
+def _configurations_given(at, n):
+    qs = np.asarray(at, float)
+    if qs.ndim != 2 or qs.shape[1] != n or qs.shape[0] < 1 or not np.all(np.isfinite(qs)):
+        raise ValueError(f"at: configurations must be a finite (P, {n}) array with P >= 1 (got shape {qs.shape})")
+    return jnp.asarray(qs, jnp.result_type(float))
 
 
 _zoh_arms = jax.jit(jax.vmap(zoh_arm, in_axes=(0, 0, None)))  # one compiled program per shape, not eager ops
@@ -118,16 +152,20 @@ class SampledArm(NamedTuple):
     integral: bool
     loop_gains: Any = None  # the law's Controller.loop_gains
     torque_map: Any = None  # (P, n, n) b^-1 M(q) where the law commands M(q) times its loop's output (computed torque)
+    qs: Any = None  # (P, n) the configurations: where a gain schedule is evaluated
+    gains_at: Any = None  # the law's Controller.gains_at (a gain schedule's), None: the gains do not vary
 
 
-def sampled_arm(sim, *, points: int = 16, B=0.0) -> Optional[SampledArm]:
-    """:class:`SampledArm` of ``sim`` (``None`` for a law outside the PD/PID family)."""
-    lin = _linearised(sim, points, B)
+def sampled_arm(sim, *, points: int = 16, B=0.0, at=None) -> Optional[SampledArm]:
+    """:class:`SampledArm` of ``sim`` at ``points`` configurations of its motion, or at the configurations
+    ``at`` (P, n) (``None`` for a law outside the PD/PID family)."""
+    lin = _linearised(sim, points, B, at)
     if lin is None:
         return None
     s = sim.sensor
     return SampledArm(lin.Ad, lin.Bd, float(sim.period), int(np.asarray(s.delay)), s.velocity,
-                      float(np.asarray(s.rate_pole)), lin.integral, sim.controller.loop_gains, _torque_map(sim, lin))
+                      float(np.asarray(s.rate_pole)), lin.integral, sim.controller.loop_gains, _torque_map(sim, lin),
+                      lin.qs, getattr(sim.controller, "gains_at", None))
 
 
 def _torque_map(sim, lin):
@@ -145,10 +183,10 @@ def sampled_noise_step(arm: SampledArm, gains, *, noise_std=0.0, rate_noise_std=
     noise-to-torque bound a gradient can follow.  inf where a loop is unstable."""
     from jaxarm.analysis.noise import noise_gain
 
-    kp, kv, ki = _gains(gains, arm.Bd.shape[-1], arm.integral, arm.Ad.dtype, arm.loop_gains, arm.T)
+    ks = _arm_gains(arm, gains)
     rate = rate_noise_std if arm.velocity == "measured" else 0.0
 
-    def one(Ad, Bd, Mq):
+    def one(Ad, Bd, Mq, kp, kv, ki):
         du = noise_gain(Ad, Bd, kp, kv, ki, arm.T, noise_std=noise_std, rate_noise_std=rate, quantum=quantum,
                         delay=arm.delay, velocity=arm.velocity, rate_pole=arm.rate_pole,
                         integral=arm.integral).du_cov
@@ -156,8 +194,8 @@ def sampled_noise_step(arm: SampledArm, gains, *, noise_std=0.0, rate_noise_std=
         return jnp.sqrt(jnp.maximum(jnp.diagonal(du), 0.0))
 
     if arm.torque_map is None:
-        return jnp.max(jax.vmap(lambda A, Bm: one(A, Bm, None))(arm.Ad, arm.Bd), axis=0)
-    return jnp.max(jax.vmap(one)(arm.Ad, arm.Bd, arm.torque_map), axis=0)
+        return jnp.max(jax.vmap(lambda A, Bm, *k: one(A, Bm, None, *k))(arm.Ad, arm.Bd, *ks), axis=0)
+    return jnp.max(jax.vmap(one)(arm.Ad, arm.Bd, arm.torque_map, *ks), axis=0)
 
 
 def _broken_arm(arm: SampledArm, Ad, Bd, kp, kv, ki):
@@ -184,7 +222,7 @@ def sampled_responses(arm: SampledArm, gains, *, settle_after=None, disturbance:
 
     Large or not finite where a loop is unstable."""
     n = arm.Bd.shape[-1]
-    kp, kv, ki = _gains(gains, n, arm.integral, arm.Ad.dtype, arm.loop_gains, arm.T)
+    ks = _arm_gains(arm, gains)
     start = setpoint_start(n, delay=arm.delay, velocity=arm.velocity, integral=arm.integral)
     steps = int(np.ceil(float(horizon) / float(arm.T)))
     first = None if settle_after is None else int(np.floor(float(settle_after) / float(arm.T) + 1e-9))
@@ -193,7 +231,7 @@ def sampled_responses(arm: SampledArm, gains, *, settle_after=None, disturbance:
                          f"at most the horizon ({horizon:g} s)")
     maps = arm.torque_map if arm.torque_map is not None else jnp.zeros((arm.Ad.shape[0], 0, 0), arm.Ad.dtype)
 
-    def one(Ad, Bd, Mq):
+    def one(Ad, Bd, Mq, kp, kv, ki):
         A, B, C = _broken_arm(arm, Ad, Bd, kp, kv, ki)
         closed = A + B @ C
         # a computed-torque law's loop is the unit-inertia outer loop: a torque arrives there as (b^-1 M)^-1 d
@@ -218,7 +256,7 @@ def sampled_responses(arm: SampledArm, gains, *, settle_after=None, disturbance:
         (_, _, peak, late, worst), _ = jax.lax.scan(step, carry, jnp.arange(1, steps + 1))
         return jnp.maximum(peak, 0.0), late, worst
 
-    peak, late, worst = (jnp.max(x, axis=0) for x in jax.vmap(one)(arm.Ad, arm.Bd, maps))
+    peak, late, worst = (jnp.max(x, axis=0) for x in jax.vmap(one)(arm.Ad, arm.Bd, maps, *ks))
     out = {"overshoot": peak}
     if first is not None:
         out["settle_excursion"] = late
@@ -241,28 +279,24 @@ def sampled_disk_margin(arm: SampledArm, gains, *, skew: float = 0.0, points: in
     joint perturbed at once (a lower bound, as the host's); ``loop_disk_margin`` (n,): each joint's with
     the others closed.  The host's :func:`loop_margins` gives the same on its grid, which adds the closed
     loop's pole angles."""
-    n = arm.Bd.shape[-1]
-    kp, kv, ki = _gains(gains, n, arm.integral, arm.Ad.dtype, arm.loop_gains, arm.T)
-
-    def one(Ad, Bd):
+    def one(Ad, Bd, kp, kv, ki):
         A, B, C = _broken_arm(arm, Ad, Bd, kp, kv, ki)
         return disk_peak(A, B, C, arm.T, skew=skew, points=points, refinements=refinements)
 
-    peak = jnp.max(jax.vmap(one)(arm.Ad, arm.Bd), axis=0)
+    peak = jnp.max(jax.vmap(one)(arm.Ad, arm.Bd, *_arm_gains(arm, gains)), axis=0)
     return {"disk_margin": 1.0 / peak[0], "loop_disk_margin": 1.0 / peak[1:]}
 
 
 def sampled_radius(arm: SampledArm, gains, *, gain_factor=1.0, extra_delay: int = 0):
     """Largest spectral radius of the closed sampled loop over the configurations (:func:`power_radius`)."""
-    kp, kv, ki = (gain_factor * k for k in _gains(gains, arm.Bd.shape[-1], arm.integral, arm.Ad.dtype,
-                                                  arm.loop_gains, arm.T))
+    ks = tuple(gain_factor * k for k in _arm_gains(arm, gains))
 
-    def one(Ad, Bd):
+    def one(Ad, Bd, kp, kv, ki):
         A = loop_matrix(Ad, Bd, kp, kv, ki, arm.T, delay=arm.delay + int(extra_delay),
                         velocity=arm.velocity, rate_pole=arm.rate_pole, integral=arm.integral)
         return power_radius(A)
 
-    return jnp.max(jax.vmap(one)(arm.Ad, arm.Bd))
+    return jnp.max(jax.vmap(one)(arm.Ad, arm.Bd, *ks))
 
 
 def loop_radius(sim, gains, *, gain_factor=1.0, extra_delay: int = 0, points: int = 16, B=0.0):
@@ -280,7 +314,7 @@ def loop_radius(sim, gains, *, gain_factor=1.0, extra_delay: int = 0, points: in
 
 
 def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 10, disk: bool = True,
-                 skew: float = 0.0):
+                 skew: float = 0.0, at=None):
     """Worst-case margins of ``sim``'s sampled loop with ``gains`` over the configurations of its motion.
 
     At each of ``points`` configurations along the desired trajectory (and x0)
@@ -310,15 +344,14 @@ def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 
     phase inside the disk holds too) and loop_disk_margin (per joint, min:
     one loop at a time, the others closed).
     """
-    lin = _linearised(sim, points, B)
+    lin = _linearised(sim, points, B, at)
     if lin is None:
         return None
     n = sim.plant.n_joints
-    kp, kv, ki = _gains(gains, n, lin.integral, lin.Ad.dtype, sim.controller.loop_gains, lin.T)
+    kp, kv, ki = _lin_gains(sim, lin, gains)  # (P, n): a gain schedule's at each configuration
     P = lin.qs.shape[0]
-    tile = lambda a: jnp.broadcast_to(a, (P,) + a.shape)  # noqa: E731
     sensor = sim.sensor
-    d = _margins(lin.Ad, lin.Bd, tile(kp), tile(kv), tile(ki), jnp.full(P, lin.T),
+    d = _margins(lin.Ad, lin.Bd, kp, kv, ki, jnp.full(P, lin.T),
                  jnp.full(P, float(np.asarray(sensor.rate_pole)), lin.Ad.dtype), delay=int(np.asarray(sensor.delay)),
                  velocity=sensor.velocity, integral=lin.integral, max_extra_delay=int(max_extra_delay), bisections=40)
     d = dict(zip(MARGIN_KEYS, d))
@@ -326,8 +359,9 @@ def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 
     # the modal inertias: eigenvalues of b^-1 M(q) (similar to b^-1/2 M b^-1/2, so real), on the host
     M = np.asarray(lin.M, np.float64)
     lam = np.sort(np.linalg.eigvals(M).real, axis=-1)  # (P, n)
+    rows = lambda k: jnp.repeat(k, n, axis=0)  # noqa: E731  (P n, n): each mode with its configuration's gains
     c = continuous_margins(jnp.asarray(lam.reshape(-1, 1), lin.Ad.dtype),
-                           jnp.broadcast_to(lin.B, (lam.size, n)), kp, kv, ki)
+                           jnp.broadcast_to(lin.B, (lam.size, n)), rows(kp), rows(kv), rows(ki))
     if lin.kind == "independent":  # inertia_range's (J_low, J_high), from the same matrices
         lo = np.full(n, lam.min())
         hi = np.max(np.diagonal(M, axis1=-2, axis2=-1), axis=0)
@@ -352,17 +386,17 @@ def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 
     }
 
 
-def loop_responses(sim, gains, *, points: int = 32, B=0.0, horizon: float = RESPONSE_HORIZON):
+def loop_responses(sim, gains, *, points: int = 32, B=0.0, horizon: float = RESPONSE_HORIZON, at=None):
     """Set-point and disturbance step responses of ``sim``'s sampled loop with ``gains``, worst over the
     configurations of its motion (:func:`jaxarm.analysis.response.response_figures` on the loops of
     :func:`loop_margins`): per joint (n,), each of its own unit step: ``overshoot`` (share of the step, max),
     ``settling_time`` (s to stay within 2 %, max; inf: not within ``horizon``), ``disturbance_peak`` and
     ``disturbance_final`` (deviation per unit step of input torque, max).  Linear loop: no saturation,
     gravity and Coriolis terms dropped.  ``None`` for a law outside the PD/PID family."""
-    lin = _linearised(sim, points, B)
+    lin = _linearised(sim, points, B, at)
     if lin is None:
         return None
-    kp, kv, ki = _gains(gains, sim.plant.n_joints, lin.integral, lin.Ad.dtype, sim.controller.loop_gains, lin.T)
+    kp, kv, ki = _lin_gains(sim, lin, gains)
     sensor = sim.sensor
     delay = int(np.asarray(sensor.delay))
     A, Bb, C = _broken(lin, sensor, kp, kv, ki)
@@ -383,14 +417,14 @@ def _broken(lin, sensor, kp, kv, ki):
 @functools.partial(jax.jit, static_argnames=("delay", "velocity", "integral"))
 def _broken_loops(Ad, Bd, kp, kv, ki, T, rate_pole, *, delay, velocity, integral):
     """:func:`broken_loop_matrix` at every configuration of (Ad, Bd): one compiled program per loop structure."""
-    return jax.vmap(lambda A, B: broken_loop_matrix(A, B, kp, kv, ki, T, delay=delay, velocity=velocity,
-                                                    rate_pole=rate_pole, integral=integral))(Ad, Bd)
+    return jax.vmap(lambda A, B, kp, kv, ki: broken_loop_matrix(
+        A, B, kp, kv, ki, T, delay=delay, velocity=velocity, rate_pole=rate_pole, integral=integral))(Ad, Bd, kp, kv, ki)
 
 
 REFERENCE_NOISE = {"quantum": 2 * np.pi / 4096, "noise_std": 1e-3}  # a 12-bit encoder and 1 mrad of noise
 
 
-def loop_noise(sim, gains, *, points: int = 32, B=0.0, noise_std=None, rate_noise_std=None, quantum=None):
+def loop_noise(sim, gains, *, points: int = 32, B=0.0, noise_std=None, rate_noise_std=None, quantum=None, at=None):
     """Worst-case noise-to-torque gain of ``sim``'s sampled loop with ``gains`` over the configurations of
     its motion (:func:`jaxarm.analysis.noise.noise_gain` on the loops of :func:`loop_margins`).
 
@@ -400,12 +434,12 @@ def loop_noise(sim, gains, *, points: int = 32, B=0.0, noise_std=None, rate_nois
     of the torque the law commands, the noise's share of it alone: linear loop, no saturation.
     Computed-torque laws command M(q) times their outer loop's output, so their torque's statistics are
     those of the outer loop mapped through M(q) at each configuration."""
-    lin = _linearised(sim, points, B)
+    lin = _linearised(sim, points, B, at)
     if lin is None:
         return None
     n = sim.plant.n_joints
     dtype = lin.Ad.dtype
-    kp, kv, ki = _gains(gains, n, lin.integral, dtype, sim.controller.loop_gains, lin.T)
+    kp, kv, ki = _lin_gains(sim, lin, gains)
     s = sim.sensor
     level = lambda given, own: np.broadcast_to(np.asarray(  # noqa: E731
         (0.0 if own is None else own) if given is None else given, float), (n,))
@@ -430,12 +464,12 @@ def _noise_covariances(Ad, Bd, kp, kv, ki, T, rate_pole, noise_std, rate_noise_s
                        integral):
     from jaxarm.analysis.noise import noise_gain
 
-    def one(Ad, Bd):
+    def one(Ad, Bd, kp, kv, ki):
         g = noise_gain(Ad, Bd, kp, kv, ki, T, noise_std=noise_std, rate_noise_std=rate_noise_std, quantum=quantum,
                        delay=delay, velocity=velocity, rate_pole=rate_pole, integral=integral)
         return g.u_cov, g.du_cov
 
-    return jax.vmap(one)(Ad, Bd)
+    return jax.vmap(one)(Ad, Bd, kp, kv, ki)
 
 
 def noise_in_rollouts(sim, gains, *, noise_std=REFERENCE_NOISE["noise_std"], quantum=REFERENCE_NOISE["quantum"],
