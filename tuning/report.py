@@ -107,7 +107,8 @@ def _jsonable(m: dict) -> dict:
 def schedule_report(sim: ja.Simulation, gains) -> Optional[dict]:
     """A gain schedule's check (:func:`jaxarm.analysis.schedule_check`): the frozen loop's margins at 64
     configurations of the motion and on a workspace grid, the gains' range over the motion and their rate,
-    the bound on what the variation adds (eta < 1) and the linear time-varying loop's transition norms.
+    the linear time-varying loop simulated along the motion (window_gain < 1: every settling window
+    contracts, so it is stable as it varies), the no-simulation bound eta and the transition norms.
     None for a law whose gains do not vary."""
     if getattr(sim.controller, "gains_at", None) is None:
         return None
@@ -128,6 +129,8 @@ def schedule_report(sim: ja.Simulation, gains) -> Optional[dict]:
             "workspace": _jsonable({x: c["workspace"][x] for x in keep if x in c["workspace"]}),
             "configurations": c["configurations"], "gain_range_over_motion": span,
             "log_gain_rate_per_s": {x: c["log_gain_rate"][x] for x in keys},
+            "settling_window": c["settling_window"], "gain_drift": c["gain_drift"],
+            "window_gain": c["window_gain"] if np.isfinite(c["window_gain"]) else None,
             "eta": c["eta"] if np.isfinite(c["eta"]) else None, "transition_peak": c["transition_peak"],
             "transition_final": c["transition_final"], "stable": c["stable"]}
 

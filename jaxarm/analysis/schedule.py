@@ -7,17 +7,24 @@ whose loop varies with the inertia too):
 
 1. the frozen loop's margins (:func:`~jaxarm.analysis.loop_margins`) at ``points`` configurations of
    the motion and on a grid over the workspace;
-2. the rate of variation: each gain's d log k / dt = W dphi/dq q' along the motion
-   (:func:`jaxarm.schedule.log_gain_rates`), and a sufficient condition for the linearised,
-   time-varying sampled loop z_{k+1} = A_k z_k to be exponentially stable.  With P_k the solution of
-   A_k^T P_k A_k - P_k = -I (P_k >= I), V_k = z^T P_k z satisfies
-       V_{k+1}(z_{k+1}) - V_k(z_k) = -|z_k|^2 + z_k^T A_k^T (P_{k+1} - P_k) A_k z_k,
-   so ``eta = max_k |A_k|^2 |P_{k+1} - P_k| < 1`` (spectral norms) makes V decrease by a factor of at
-   least 1 - (1 - eta)/max|P_k| a sample: the loop is exponentially stable along the motion however
-   the frozen margins were met.  P_k is found every ``stride`` samples and its change per sample
-   taken as the change over the stride divided by it (the motion is smooth at that scale);
-3. the confirmation by simulation of that linear loop: the norm of its transition matrix
-   Phi(k, 0) = A_{k-1} ... A_0 over the motion, largest and final, at every control sample.
+2. the rate of variation against the margins: each gain's d log k / dt = W dphi/dq q' along the
+   motion (:func:`jaxarm.schedule.log_gain_rates`), and how far the gains drift while the loop settles:
+   the factor exp(max rate x L T) over a window of L samples in which every frozen loop decays to 5 %
+   (rho_max^L <= 0.05), to be set against the frozen gain margin;
+3. the linearised, time-varying sampled loop z_{k+1} = A_k z_k along the motion, at every control
+   sample, simulated (its transition matrices Phi(k, j) = A_{k-1} ... A_j):
+
+   - ``window_gain``: max over window starts j (every L/4 samples) of |Phi(j + L, j)| in the state
+     coordinates that balance the first frozen loop (S = P_0^1/2, below).  Below 1, every window
+     contracts, so the loop is exponentially stable along this motion whatever its gains and inertia
+     do within it, the confirmation the frozen margins cannot give;
+   - ``transition_peak`` and ``transition_final``: max_k |Phi(k, 0)| and |Phi(N, 0)|;
+   - ``eta``, a sufficient condition that needs no simulation and is conservative: with P_k the
+     solution of A_k^T P_k A_k - P_k = -I, V_k = z^T P_k z satisfies
+         V_{k+1}(z_{k+1}) - V_k(z_k) = -|z_k|^2 + z_k^T A_k^T (P_{k+1} - P_k) A_k z_k,
+     so eta = max_k |A_k|^2 |P_{k+1} - P_k| < 1 (spectral norms, in the better of the plain and the
+     balanced coordinates) proves the loop stable while it varies.  P_k is found every ``stride``
+     samples, its change per sample taken as the change over the stride divided by it.
 
 The linearisation is that of :func:`~jaxarm.analysis.loop_margins`: gravity and Coriolis terms
 dropped, no saturation, the arm's inertia at the desired configuration q_d(t_k).
@@ -78,6 +85,21 @@ def _transition(A):
     return jnp.exp(peak), jnp.exp(log_scale + jnp.log(_norm2(Phi)))
 
 
+@functools.partial(jax.jit, static_argnames=("L", "every"))
+def _windows(A, S, Sinv, *, L, every):
+    """|S Phi(j + L, j) S^-1| for window starts j = 0, every, 2 every, ... with j + L <= N."""
+    starts = jnp.arange(0, A.shape[0] - L + 1, every)
+
+    def one(j):
+        def step(Phi, i):
+            return A[j + i] @ Phi, None
+
+        Phi, _ = jax.lax.scan(step, jnp.eye(A.shape[-1], dtype=A.dtype), jnp.arange(L))
+        return _norm2(S @ Phi @ Sinv)
+
+    return jax.lax.map(one, starts)
+
+
 def _norm2(X, iterations: int = 60):
     """Spectral norm by power iteration on X^T X (matrix products only)."""
     v = jnp.ones(X.shape[-1], X.dtype) / jnp.sqrt(X.shape[-1])
@@ -99,25 +121,30 @@ def _lyapunov(A):
     return P, jax.vmap(_norm2)(A)
 
 
-def _eta(A, stride):
+def _balance(A0):
+    """S = P^1/2 and S^-1 of the frozen loop A0's P (A0^T P A0 - P = -I); None if A0 is not stable."""
+    P0 = np.asarray(_lyapunov(jnp.asarray(A0[None]))[0][0], float)
+    if not np.all(np.isfinite(P0)):
+        return None
+    w, V = np.linalg.eigh((P0 + P0.T) / 2)
+    return (V * np.sqrt(w)) @ V.T, (V / np.sqrt(w)) @ V.T
+
+
+def _eta(A, stride, balance):
     """min over state coordinates z' = S z (fixed S: any gives a valid bound) of max_k |A'_k|^2 |P'_{k+1} - P'_k|
-    per sample; S: the identity, and the square root of the first frozen loop's P (its state balanced)."""
+    per sample; S: the identity, and ``balance`` (the first frozen loop's P^1/2)."""
     best = np.inf
-    P0 = None
     for attempt in range(2):
         if attempt == 0:
             At = A
         else:
-            if P0 is None or not np.all(np.isfinite(P0)):
+            if balance is None:
                 break
-            w, V = np.linalg.eigh((P0 + P0.T) / 2)
-            S, Sinv = (V * np.sqrt(w)) @ V.T, (V / np.sqrt(w)) @ V.T
+            S, Sinv = balance
             At = S @ A @ Sinv
         P, normA = (np.asarray(x, float) for x in _lyapunov(jnp.asarray(At)))
         if not np.all(np.isfinite(P)):
             return np.inf
-        if P0 is None:
-            P0 = P[0]
         if P.shape[0] < 2:
             return 0.0
         dP = np.linalg.norm(np.diff(P, axis=0), ord=2, axis=(1, 2)) / stride
@@ -134,11 +161,15 @@ def schedule_check(sim, params, *, points: int = 64, grid: int = 9, B=0.0, disk_
     workspace            the same (without disk margins unless ``disk_on_grid``) on :func:`workspace_grid`
     configurations       how many configurations each covered
     log_gain_rate        per gain (kp, kv, ki) and joint, max |d log k / dt| along the motion, 1/s (0: constant)
-    eta                  max |A_k|^2 |P_{k+1} - P_k| along the motion (< 1: the time-varying loop is stable)
+    settling_window      L, samples: every frozen loop decays to 5 % in L samples
+    gain_drift           exp(max rate x L T): the largest factor a gain changes by within one window (compare
+                         the frozen gain margin)
+    window_gain          max_j |Phi(j + L, j)| in balanced coordinates (< 1: every window contracts)
+    eta                  max |A_k|^2 |P_{k+1} - P_k| along the motion (< 1: stable, without simulation)
     lyapunov_stride      samples between the Lyapunov solutions
     transition_peak      max_k |Phi(k, 0)| of the linear time-varying loop over the motion
     transition_final     |Phi(N, 0)| at its end (<< 1: the loop forgets its initial state)
-    stable               every frozen loop stable, eta < 1 and transition_final < 1
+    stable               every frozen loop stable and window_gain < 1
     """
     from jaxarm.analysis.simulation import _lin_gains, _linearised, loop_margins
     from jaxarm.schedule import log_gain_rates, schedule_of
@@ -166,7 +197,16 @@ def schedule_check(sim, params, *, points: int = 64, grid: int = 9, B=0.0, disk_
                 delay=int(np.asarray(s.delay)), velocity=s.velocity, integral=lin.integral)
     peak, final = (float(x) for x in _transition(A))
     stride = max(1, -(-N // MAX_LYAPUNOV))
-    eta = _eta(np.asarray(A[::stride], float), stride)
+    balance = _balance(np.asarray(A[0], float))
+    eta = _eta(np.asarray(A[::stride], float), stride, balance)
+    rho = float(max(motion["spectral_radius"], workspace["spectral_radius"]))
+    L = int(np.clip(np.ceil(np.log(0.05) / np.log(rho)) if 0 < rho < 1 else N // 2, 8, max(8, N // 2)))
+    L = min(L, N)
+    if balance is None or not rho < 1:
+        window = np.inf
+    else:
+        S, Sinv = (jnp.asarray(x, A.dtype) for x in balance)
+        window = float(np.max(np.asarray(_windows(A, S, Sinv, L=L, every=max(1, L // 4)))))
     schedule = schedule_of(params)
     basis = getattr(sim.controller, "basis", None)
     if schedule is not None and basis is not None:
@@ -175,7 +215,9 @@ def schedule_check(sim, params, *, points: int = 64, grid: int = 9, B=0.0, disk_
     else:
         rate = {k: [0.0] * n for k in ("kp", "kv", "ki")}
     frozen = motion["spectral_radius"] < 1 and workspace["spectral_radius"] < 1
+    drift = float(np.exp(max(max(v) for v in rate.values()) * L * T))
     return {"motion": motion, "workspace": workspace,
             "configurations": {"motion": int(points) + (sim.x0 is not None), "workspace": int(qs_grid.shape[0])},
-            "log_gain_rate": rate, "eta": eta, "lyapunov_stride": stride, "transition_peak": peak,
-            "transition_final": final, "stable": bool(frozen and eta < 1 and final < 1)}
+            "log_gain_rate": rate, "settling_window": L, "gain_drift": drift,
+            "window_gain": window, "eta": eta, "lyapunov_stride": stride, "transition_peak": peak,
+            "transition_final": final, "stable": bool(frozen and window < 1)}
