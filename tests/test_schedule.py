@@ -283,3 +283,57 @@ def test_a_tuned_schedule_beats_the_best_per_joint_gains_where_the_inertia_varie
     assert s["stable"] and s["configurations"]["motion"] >= 64
     span = s["gain_range_over_motion"]["kp"]
     assert span["max"][0] > 3 * span["min"][0]  # joint 1's kp follows its inertia
+
+
+def _schedule_result(law="classical_pid", harmonics=2, seed=7):
+    c = TuneConfig(law=law, gain_schedule=harmonics).validate()
+    wp, wv, wi = _weights(seed, m=2 * harmonics)
+    gains = {"kp": [900.0, 400.0], "kv": [60.0, 30.0], "ki": [300.0, 150.0]}
+    lp = {"kp_weights": wp.tolist(), "kv_weights": wv.tolist(), "ki_weights": wi.tolist()}
+    return {"config": {**c.to_dict(), "u_max": c.u_max}, "tuned": {"gains": gains, "law_params": lp}}, (wp, wv, wi)
+
+
+def test_a_schedule_exports_as_tables_whose_rule_gives_back_the_tuned_gains(tmp_path):
+    """The YAML's tables, read back and interpolated by its own rule, give the schedule's gains: exactly at the
+    grid's points, within the error the file states between them (which is small: under 1 %)."""
+    yaml = pytest.importorskip("yaml")
+    from tuning.export import main
+
+    result, (wp, wv, wi) = _schedule_result()
+    src = tmp_path / "result.json"
+    src.write_text(__import__("json").dumps(result))
+    out = tmp_path / "schedule.yaml"
+    assert main([str(src), "--format", "schedule", "--out", str(out)]) == 0
+    doc = yaml.safe_load(out.read_text())
+    assert doc["law"] == "classical_pid" and doc["scheduling_joints"] == ["joint2"]
+    grid = np.asarray(doc["grid_rad"])
+    assert 0 < doc["max_interpolation_error"] < 0.01
+    basis = ja.FourierBasis(2)
+    params = ja.Schedule(ja.Gains(kp=np.array([900.0, 400.0]), kv=np.array([60.0, 30.0]),
+                                  ki=np.array([300.0, 150.0])), wp, wv, wi)
+    rng = np.random.default_rng(8)
+    for qs, tol in ((np.stack([np.zeros(5), grid[[0, 7, 36, 50, 72]]], 1), 1e-12),
+                    (rng.uniform(-np.pi, np.pi, (40, 2)), doc["max_interpolation_error"] * (1 + 1e-9))):
+        want = gains_at(basis, params, qs)
+        for k in ("kp", "kv", "ki"):
+            for j, name in enumerate(("joint1", "joint2")):
+                g = doc["gains"][k][name]
+                got = g["base"] * np.interp(qs[:, 1], grid, g["factors"]["joint2"])
+                np.testing.assert_allclose(got, np.asarray(getattr(want, k))[:, j], rtol=tol)
+
+
+def test_targets_that_cannot_run_a_schedule_or_the_modal_form_refuse_it_with_the_reason():
+    from tuning.export import ExportRefused, plan
+
+    result, _ = _schedule_result()
+    for fmt in ("ros2_control", "mujoco", "gazebo"):
+        with pytest.raises(ExportRefused, match="does not interpolate them"):
+            plan(result, fmt)
+    modal, _ = _schedule_result(law="modal_pid")
+    with pytest.raises(ExportRefused, match="full-matrix gain M\\(q\\) diag"):
+        plan(modal, "schedule")
+    modal["config"]["gain_schedule"] = 0
+    with pytest.raises(ExportRefused, match="a per-joint PID cannot run it"):
+        plan(modal, "ros2_control")
+    with pytest.raises(ExportRefused, match="the result has constant gains"):
+        plan(modal, "schedule")

@@ -7,6 +7,9 @@ controller's own format, for the control period they were tuned at:
                 release: --control-toolbox 3, 5.0 or current)
   mujoco        MJCF <position> actuators and the timestep
   gazebo        SDF JointPositionController plugins
+  schedule      a gain schedule (tuned with --gain-schedule) as lookup tables, YAML, with the rule that
+                interpolates them: no controller above interpolates gains, so a schedule goes to a
+                controller of one's own, and the three formats above refuse it
 
 An export must mean the same controller: the result's law must be the one the target runs
 (``ros2_pid``, ``mujoco_position``, ``gazebo_pid``, which the tuner tunes directly), or one the
@@ -27,7 +30,11 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 PROG = "python -m tuning.export"
-FORMATS = ("ros2_control", "mujoco", "gazebo")
+FORMATS = ("ros2_control", "mujoco", "gazebo", "schedule")
+TABLE_POINTS = 73  # a schedule's tables: every 5 degrees over one period, both ends
+MODEL_LAWS = ("pd_gravity", "pd_computed_torque", "pid_computed_torque", "acceleration_feedforward", "modal_pd",
+              "modal_pid")
+PER_JOINT_LAWS = ("classical_pd", "classical_pid", "pd_gravity")  # a schedule table's rule: per-joint PD/PID
 DBL_MAX = sys.float_info.max  # written where a clamp is off but the target has no "off" (its default would act)
 
 
@@ -46,6 +53,7 @@ class Export:
     law: str  # the tuned law, as the result names it
     control_toolbox: Optional[str] = None
     differences: list = field(default_factory=list)  # empty: exact
+    schedule: Optional[dict] = None  # format schedule: the tables (schedule_tables)
 
 
 def _per_joint(v, n):
@@ -74,8 +82,17 @@ def plan(result: dict, fmt: str, *, control_toolbox: Optional[str] = None, appro
     law = cfg.law
     integrating = build_controller(cfg).integrating
     ki = ki if integrating else [0.0] * n
+    if fmt == "schedule":
+        return _plan_schedule(result, cfg, law, integrating)
     diffs = []
-    if law in ("pd_gravity", "pd_computed_torque", "pid_computed_torque", "acceleration_feedforward"):
+    if cfg.gain_schedule:
+        diffs.append(f"the gains are scheduled over the configuration (gain_schedule {cfg.gain_schedule}); {fmt}'s "
+                     "controller has constant gains and does not interpolate them (write the tables with --format "
+                     "schedule); the base gains are written, which are the schedule's gains nowhere in particular")
+    if law in ("modal_pd", "modal_pid"):
+        diffs.append(f"law {law!r} is a full-matrix gain M(q) diag(wn^2), M(q) diag(2 zeta wn): a per-joint PID "
+                     f"cannot run it; kp, kv are its wn^2 and 2 zeta wn, not joint gains")
+    elif law in MODEL_LAWS:
         diffs.append(f"law {law!r} uses the arm's model (gravity, inertia or computed torque), which "
                      f"{fmt} does not compute; only its kp, kv{', ki' if integrating else ''} are written")
     if law == "digital_pid":
@@ -228,8 +245,97 @@ def to_gazebo(ex: Export, source: str, model: str = "arm") -> str:
     return "\n".join(out + ["  </model>", "</sdf>"]) + "\n"
 
 
+def _plan_schedule(result: dict, cfg, law: str, integrating: bool) -> Export:
+    """The schedule export: refused for a result without a schedule and for a law whose gains are not per joint."""
+    import numpy as np
+
+    from jaxarm.plants import joint_names
+    from tuning.build import build_plant
+
+    if not cfg.gain_schedule:
+        raise ExportRefused("schedule: the result has constant gains (tuned without --gain-schedule); export them "
+                            "with --format ros2_control, mujoco or gazebo")
+    if law not in PER_JOINT_LAWS:
+        why = ("a full-matrix gain M(q) diag(.), which a per-joint table cannot express" if law.startswith("modal")
+               else "not a per-joint PD/PID on the joint torque")
+        raise ExportRefused(f"schedule: law {law!r} is {why}; the tables' rule is per-joint PD/PID "
+                            f"(laws {', '.join(PER_JOINT_LAWS)})")
+    n = cfg.n_joints
+    names = joint_names(build_plant(cfg))
+    tuned = result["tuned"]
+    lp = tuned.get("law_params", {})
+    keys = ("kp", "kv", "ki") if integrating else ("kp", "kv")
+    base = {k: _per_joint(tuned["gains"].get(k, 0.0), n) for k in keys}
+    try:
+        weights = {k: np.asarray(lp[f"{k}_weights"], float).reshape(n, -1) for k in keys}
+    except (KeyError, ValueError) as exc:
+        raise ValueError(f"result: the schedule's weights are missing or malformed ({exc})") from None
+    tables = schedule_tables(base, weights, cfg.gain_schedule, n, names)
+    return Export("schedule", tuple(names), float(cfg.control_period), {}, law, None, [], tables)
+
+
+def schedule_tables(base: dict, weights: dict, harmonics: int, n: int, names, points: int = TABLE_POINTS) -> dict:
+    """Per gain and joint, the factor tables of the additive log-gain schedule (jaxarm.schedule): with s the
+    scheduling joints (all but the first), k_j(q) = base_j * prod_i f_ji(q_i), f_ji(x) = exp(sum_h W[j, c_ih]
+    cos(h x) + W[j, s_ih] sin(h x)), exact at the table's points; between them each factor is interpolated
+    linearly (periodic in 2 pi).  ``max_interpolation_error``: the largest relative error of the product of
+    linear interpolants, over a grid ten times finer, summed over the factors (a first-order bound)."""
+    import numpy as np
+
+    sched = list(range(1, n))
+    grid = np.linspace(-np.pi, np.pi, points)
+    fine = np.linspace(-np.pi, np.pi, 10 * (points - 1) + 1)
+    h = np.arange(1, harmonics + 1)
+    out = {"rule": "k_j(q) = base_j * prod over the scheduling joints i of f_ji(q_i); each f_ji linearly interpolated "
+                   "in its table, q_i wrapped into [-pi, pi]",
+           "scheduling_joints": [names[i] for i in sched], "grid_rad": [float(x) for x in grid], "gains": {}}
+    worst = 0.0
+    for k, W in weights.items():
+        per = {}
+        for j in range(n):
+            factors, err = {}, 0.0
+            for b, i in enumerate(sched):
+                block = W[j, b * 2 * harmonics:(b + 1) * 2 * harmonics]
+                f = lambda x: np.exp(np.cos(np.outer(x, h)) @ block[:harmonics]  # noqa: E731
+                                     + np.sin(np.outer(x, h)) @ block[harmonics:])
+                table = f(grid)
+                err += float(np.max(np.abs(np.interp(fine, grid, table) / f(fine) - 1)))
+                factors[names[i]] = [float(x) for x in table]
+            worst = max(worst, err)
+            per[names[j]] = {"base": base[k][j], "factors": factors}
+        out["gains"][k] = per
+    out["max_interpolation_error"] = worst
+    return out
+
+
+def to_schedule(ex: Export, source: str) -> str:
+    t = ex.schedule
+    lines = _header(ex, source, "#") + [
+        f"# rule: {t['rule']}",
+        f"# linear interpolation on this grid changes a gain by at most {100 * t['max_interpolation_error']:.3g} % "
+        "relative to the tuned schedule",
+        "# the law, per joint j: u_j = kp_j(q) e_j + kv_j(q) e'_j" + (" + ki_j(q) integral(e_j)"
+                                                                      if "ki" in t["gains"] else "")
+        + (" + G_j(q)" if ex.law == "pd_gravity" else "") + f", every {ex.period * 1e3:g} ms, q measured",
+        f"control_period: {_num(ex.period)}",
+        f"law: {ex.law}",
+        "scheduling_joints: [" + ", ".join(t["scheduling_joints"]) + "]",
+        "grid_rad: [" + ", ".join(_num(x) for x in t["grid_rad"]) + "]",
+        f"max_interpolation_error: {_num(t['max_interpolation_error'])}",
+        "gains:",
+    ]
+    for k, per in t["gains"].items():
+        lines.append(f"  {k}:")
+        for name, g in per.items():
+            lines += [f"    {name}:", f"      base: {_num(g['base'])}", "      factors:"]
+            for i, table in g["factors"].items():
+                lines.append(f"        {i}: [" + ", ".join(_num(x) for x in table) + "]")
+    return "\n".join(lines) + "\n"
+
+
 def render(ex: Export, source: str) -> str:
-    return {"ros2_control": to_ros2_control, "mujoco": to_mujoco, "gazebo": to_gazebo}[ex.format](ex, source)
+    return {"ros2_control": to_ros2_control, "mujoco": to_mujoco, "gazebo": to_gazebo,
+            "schedule": to_schedule}[ex.format](ex, source)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -245,7 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("result", metavar="RESULT_JSON", help="result.json of python -m tuning.optimize")
     p.add_argument("--format", required=True, choices=FORMATS, help="the controller to write for")
-    p.add_argument("--out", required=True, metavar="FILE", help="file to write (.yaml, .xml, .sdf)")
+    p.add_argument("--out", required=True, metavar="FILE", help="file to write (.yaml, .xml, .sdf; schedule: .yaml)")
     p.add_argument("--control-toolbox", dest="control_toolbox", choices=tuple(CONTROL_TOOLBOX),
                    help="ros2_control: the control_toolbox release family (3: 3.0-4.4, Humble; 5.0: 5.0-5.4; "
                         "current: 5.7 and later); default: the one the result was tuned for, else current")
