@@ -150,7 +150,7 @@ def test_the_differentiable_overshoot_equals_the_host_responses(law, delay, velo
     host = analysis.loop_responses(sim, gains, points=12)
     np.testing.assert_allclose(np.asarray(full["disturbance_peak"]), host["disturbance_peak"], rtol=1e-9, atol=1e-15)
     A, B, C = (np.asarray(x) for x in analysis.simulation._broken_loops(
-        arm.Ad, arm.Bd, *analysis.simulation._gains(gains, 2, arm.integral, arm.Ad.dtype, arm.loop_gains, arm.T),
+        arm.Ad, arm.Bd, *analysis.simulation._arm_gains(arm, gains),
         arm.T, arm.rate_pole, delay=arm.delay, velocity=arm.velocity, integral=arm.integral))
     q_step, _ = analysis.step_responses(A, B, C, arm.T, delay=arm.delay, velocity=arm.velocity, integral=arm.integral)
     late = np.abs(q_step[:, int(round(settle / arm.T)):]).max(axis=(0, 1))
