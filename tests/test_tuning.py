@@ -450,3 +450,29 @@ def test_the_settling_bound_is_kept(tmp_path):
     with pytest.raises(ValueError, match=r"max_settling_time must be 'off' or in \(0, 3\]"):
         TuneConfig(max_settling_time=4.0).validate()
     assert 'max_settling_time = 0.5' in to_toml(cfg) and 'max_settling_time = "off"' in to_toml(TuneConfig())
+
+
+def test_a_start_that_ends_past_a_binding_constraint_is_brought_back_to_its_boundary():
+    """The restoration of tuning.tuner: on the segment from the best feasible point to a cheaper start outside the
+    constraints, the boundary is bracketed to 1/(starts + 1)^3 of the segment and the point inside joins the
+    results; here the region is |theta| <= 1 and the cost -theta_0, so the boundary is theta = (1, 0)."""
+    import types
+
+    from tuning import tuner
+    from tuning.state import Best, RunState
+
+    def judge_host(points):
+        points = np.asarray(points, float)
+        return -points[:, 0], np.linalg.norm(points, axis=1) <= 1.0
+
+    run = types.SimpleNamespace(cfg=types.SimpleNamespace(starts=4, iterations=10), judge_host=judge_host)
+    state = RunState(thetas=np.array([[2.0, 0.0], [0.1, 0.1]]), opt_state=None,
+                     best=Best(0.0, np.zeros(2), 0, 0, True), mode="forward", history={})
+    spent = tuner._Run.restore(run, state, np.array([-2.0, -0.1]), np.array([False, True]), state.thetas, 5)
+    assert spent == tuner.RESTORE_ROUNDS * 4
+    assert state.best.feasible and state.best.iteration == 5
+    np.testing.assert_allclose(state.best.theta, [0.992, 0.0], atol=1e-12)  # t = 0.496 of the way to (2, 0)
+    # nothing to restore: no start outside is cheaper than the best feasible one
+    before = state.best
+    assert tuner._Run.restore(run, state, np.array([5.0, -0.1]), np.array([False, True]), state.thetas, 6) == 0
+    assert state.best is before

@@ -198,6 +198,9 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     return result
 
 
+RESTORE_ROUNDS = 3  # rounds of the bracketing in _Run.restore: the boundary to 1/(starts + 1)^3 of the segment
+
+
 def _pick(best: Optional[Best], c, ok, thetas, it) -> Best:
     """The best result so far: one that meets the constraints before any that does not, then the lowest cost."""
     i = max(range(len(c)), key=lambda j: (bool(ok[j]), -float(c[j])))
@@ -332,6 +335,7 @@ class _Run:
                 h["eval_cost"].append(c.tolist())
                 h.setdefault("eval_feasible", []).append(ok.tolist())
                 state.best = _pick(state.best, c, ok, to_host(thetas), it)
+                h["rollouts"][-1] += self.restore(state, c, ok, to_host(thetas), it)
             if cfg.restart_sigma and cfg.optimizer == "lm" and it < cfg.iterations and not stop:
                 moved = restarts(cfg, h, it, to_host(thetas))
                 if moved is not None:
@@ -353,6 +357,40 @@ class _Run:
             if stop_after is not None and it >= stop_after and it < cfg.iterations:
                 self.save(state)
                 raise Interrupted(f"stopped after iteration {it}")
+
+    def restore(self, state: RunState, c, ok, thetas, it) -> int:
+        """Bring back a start that ended below the best feasible cost but outside the constraints; the rollouts
+        spent (0 where there is none).
+
+        A quadratic penalty's minimiser lies outside the region it guards, by the objective's slope over twice
+        the weight: where the constraint binds and the cost falls steeply across it (a gain schedule pressing
+        on the gain margin) that is more than the penalty's cushion, and the steps end just outside.  On the
+        segment theta_b + t (theta_i - theta_b) from the best feasible point theta_b to the lowest-cost such
+        start, the boundary is bracketed in :data:`RESTORE_ROUNDS` rounds, each judging ``starts`` evenly
+        spaced points of the bracket in one batch (the judge's own program); the best of them that meets the
+        constraints joins the results.  The start itself goes on from where it was (moving it to the boundary
+        was measured to end worse: LM then crosses the same boundary again and again)."""
+        best = state.best
+        if best is None or not best.feasible:
+            return 0
+        c, ok = np.asarray(c, float), np.asarray(ok, bool)
+        outside = np.flatnonzero(~ok & np.isfinite(c) & (c < best.cost))
+        if not outside.size:
+            return 0
+        i = outside[np.argmin(c[outside])]
+        base = np.asarray(best.theta, float)
+        direction = np.asarray(thetas[i], float) - base
+        lo, hi, k = 0.0, 1.0, self.cfg.starts
+        for _ in range(RESTORE_ROUNDS):
+            t = lo + (hi - lo) * np.arange(1, k + 1) / (k + 1)
+            points = base[None] + t[:, None] * direction[None]
+            c2, ok2 = (np.asarray(x) for x in self.judge_host(points))
+            state.best = _pick(state.best, c2, ok2, points, it)
+            inside = np.flatnonzero(ok2)
+            lo = t[inside[-1]] if inside.size else lo
+            above = np.flatnonzero(~ok2 & (t > lo))
+            hi = t[above[0]] if above.size else hi
+        return RESTORE_ROUNDS * k
 
     def polish(self, state: RunState, per_start) -> float:
         """The local CMA-ES from the best gains (``polish``), with the budget the steps left; its seconds."""
