@@ -18,6 +18,12 @@ method).  The baselines' box is widened (in steps of 0.5) where a tuner
 result lies outside theta0 +- 3, so that they can reach it too.  The table
 gives medians over the seeds.  The optax Adam tuner (the previous
 default: no exploration, 60 steps) is shown for one seed as a reference.
+
+With ``--cma pycma`` the CMA-ES is the external one (pycma, ``pip install -e ".[bench]"``): sigma0 0.7
+log-gain units, the library's default population 4 + floor(3 ln P), its own bound handling in the box,
+seeded with the run's seed; the default ``internal`` is the project's own (tuning/cma.py, population 16).
+``varying_inertia_*`` are the gain-schedule problem of docs/tuning.md (an arm whose joint-1 inertia varies
+17-fold over the motion), per joint and with a K = 1 schedule.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ import numpy as np
 import jaxarm as ja
 
 from experiments._common import parser, plt, report, save_figure, save_json
+from jaxarm.schedule import WEIGHTS
 from tuning import baselines
 from tuning.config import PLAIN, TuneConfig
 from tuning.params import from_params
@@ -55,20 +62,54 @@ PROBLEMS = {
     "robust_default_per_joint": dict(per_joint=True, max_noise_step=0.0),
     "robust_default_shared": dict(per_joint=False, max_noise_step=0.0),
 }
+# the gain-schedule problem (tests/test_schedule.py, docs/tuning.md): PD-gravity at a 4 ms loop on an arm whose
+# joint-1 inertia is 9 + 8 cos q2, the elbow swept over 0..2.8 rad
+VARYING = dict(m2=4.0, trajectory="sinusoid", amplitude=[0.5, 1.4], offset=[0.0, 1.4], period=4.0, duration=4.0,
+               x0=[], control_period=0.004, u_max=[400.0, 150.0], kp=[2500.0], kv=[100.0], law="pd_gravity",
+               scenario_set="nominal", float64=True)
+EXTRA = {
+    "varying_inertia_per_joint": dict(VARYING),
+    "varying_inertia_schedule": dict(VARYING, gain_schedule=1),
+}
 
 
 def _theta(result, problem):
     """The tuned gains of a result as the log-gain vector the baselines search."""
     g = result["tuned"]["gains"]
-    return from_params(ja.Gains(*(np.asarray(g[k], float) for k in ("kp", "kv", "ki"))), problem.space)
+    gains = ja.Gains(*(np.asarray(g[k], float) for k in ("kp", "kv", "ki")))
+    lp = result["tuned"].get("law_params", {})
+    if WEIGHTS[0] in lp:  # a gain schedule: its weights too
+        gains = ja.Schedule(gains, *(np.asarray(lp[k], float) for k in WEIGHTS))
+    return from_params(gains, problem.space)
 
 
 def _median(xs):
     return float(np.median(np.asarray(xs, float)))
 
 
+def pycma_es(problem, objective, budget=None, seconds=None, sigma0: float = 0.7, span: float = 3.0, seed: int = 0):
+    """The external CMA-ES (pycma) on the same objective, box and bookkeeping as tuning.baselines' methods."""
+    import cma
+
+    if (budget is None) == (seconds is None):
+        raise ValueError("give exactly one of budget or seconds")
+    lo, hi = baselines._box(problem, span)
+    es = cma.CMAEvolutionStrategy(np.asarray(problem.theta0, float), sigma0,
+                                  {"bounds": [lo.tolist(), hi.tolist()], "seed": seed + 1, "verbose": -9,
+                                   "tolfun": 0, "tolx": 0, "tolfunhist": 0, "tolstagnation": 10**9})
+    ev = baselines._Evaluator(problem, objective)
+    while (budget is not None and ev.n < budget) or (seconds is not None and ev.elapsed < seconds):
+        x = np.asarray(es.ask())
+        count = len(x) if budget is None else min(len(x), budget - ev.n)
+        c = ev(x, count=count)
+        if count < len(x):
+            break
+        es.tell(list(x), np.where(np.isfinite(c), c, 1e300).tolist())
+    return ev.result()
+
+
 def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log, polish: int = 0,
-                train_saturation: str = "hard", seeds=SEEDS, restart_sigma: float = 0.0):
+                train_saturation: str = "hard", seeds=SEEDS, restart_sigma: float = 0.0, cma: str = "internal"):
     seeds = tuple(seeds)[:1] if quick else tuple(seeds)
     base = dict(HARD, polish=polish, train_saturation=train_saturation, restart_sigma=restart_sigma)
     if quick:
@@ -98,9 +139,14 @@ def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log, poli
     for seed, r, own in zip(seeds, tuned, runs["lm"]):
         evals, seconds = own["evals"], own["seconds"]
         log(f"[{name}] baselines, seed {seed}: {evals} evaluations, {seconds:.1f} s, box theta0 +- {span:g}")
-        cma = baselines.cma_es(problem, budget=evals, seed=seed, span=span, objective=fn)
-        runs["cma-es@evals"].append(dict(cost=cma.cost, evals=cma.rollouts[-1], seconds=cma.seconds[-1]))
-        timed = baselines.cma_es(problem, seconds=seconds, seed=seed, span=span, objective=fn)
+        if cma == "pycma":
+            es = lambda **kw: pycma_es(problem, fn, seed=seed, span=span, **kw)  # noqa: E731
+        else:
+            es = lambda **kw: baselines.cma_es(problem, seed=seed, span=span, objective=fn, **kw)  # noqa: E731
+        cma_run = es(budget=evals)
+        runs["cma-es@evals"].append(dict(cost=cma_run.cost, evals=cma_run.rollouts[-1],
+                                         seconds=cma_run.seconds[-1]))
+        timed = es(seconds=seconds)
         runs["cma-es@time"].append(dict(cost=timed.cost, evals=timed.rollouts[-1], seconds=timed.seconds[-1]))
         rnd = baselines.random_search(problem, budget=evals, batch=64, seed=seed, span=span, objective=fn)
         runs["random@evals"].append(dict(cost=rnd.cost, evals=rnd.rollouts[-1], seconds=rnd.seconds[-1]))
@@ -112,7 +158,7 @@ def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log, poli
                 x += h["polish"]["evaluations"]
                 best = np.minimum.accumulate(np.concatenate([best, h["polish"]["best_cost"]]))
             curves = {"tuner (judged on the hard model)": (x, best.tolist()),
-                      "cma-es": (cma.rollouts, cma.best_cost), "random": (rnd.rollouts, rnd.best_cost)}
+                      "cma-es": (cma_run.rollouts, cma_run.best_cost), "random": (rnd.rollouts, rnd.best_cost)}
     per_axis = max(2, int(math.floor(runs["lm"][0]["evals"] ** (1.0 / P) + 1e-9)))
     grid = baselines.grid_search(problem, per_axis, span=span, batch=64, objective=fn)
     runs["grid@evals"] = [dict(cost=grid.cost, evals=grid.rollouts[-1], seconds=grid.seconds[-1])]
@@ -124,7 +170,7 @@ def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log, poli
     runs["adam (previous default)"] = [dict(cost=evaluate(_theta(a, problem)), evals=int(a["history"]["rollouts"][-1]),
                                             seconds=float(a["time_s"]["optimisation"]))]
     med = {m: _median([x["cost"] for x in v]) for m, v in runs.items()}
-    return dict(name=name, config=cfg0.to_dict(), parameters=P, initial_cost=evaluate(problem.theta0), span=span,
+    return dict(name=name, cma=cma, config=cfg0.to_dict(), parameters=P, initial_cost=evaluate(problem.theta0), span=span,
                 runs=runs, median=med, wins={"evals": med["lm"] <= med["cma-es@evals"],
                                              "time": med["lm"] <= med["cma-es@time"]}, curves=curves)
 
@@ -138,7 +184,9 @@ def beats(a, b) -> float:
 
 def table(results) -> str:
     n = len(results[0]["runs"]["lm"]) if results else 0
-    lines = [f"| problem | P | initial | tuner (median of {n}) | CMA-ES, equal evaluations | CMA-ES, equal time | "
+    which = "pycma" if results and results[0].get("cma") == "pycma" else "own"
+    lines = [f"| problem | P | initial | tuner (median of {n}) | CMA-ES ({which}), equal evaluations | "
+             "CMA-ES, equal time | "
              "random, equal evaluations | grid | Adam (previous default) | evaluations | tuner s | box | "
              "P(tuner < CMA-ES) |",
              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
@@ -180,7 +228,11 @@ def plot(results, out: str) -> str:
 
 def main(argv=None) -> int:
     p = parser("tuning_baselines", __doc__)
-    p.add_argument("--problems", nargs="+", choices=sorted(PROBLEMS), default=list(PROBLEMS))
+    p.add_argument("--problems", nargs="+", choices=sorted({**PROBLEMS, **EXTRA}), default=list(PROBLEMS),
+                   help="problems to run (the varying_inertia ones are not in the default set)")
+    p.add_argument("--cma", choices=("internal", "pycma"), default="internal",
+                   help="the CMA-ES baseline: the project's own (tuning/cma.py, population 16) or pycma's "
+                        "(pip install -e '.[bench]'; its default population)")
     p.add_argument("--polish", type=int, default=0,
                    help="the tuner's --polish (evaluations of its local CMA-ES after the steps); the baselines "
                         "get the same total budget")
@@ -200,8 +252,9 @@ def main(argv=None) -> int:
     if not 0.0 <= args.restart_sigma <= 5.0:
         p.error(f"--restart-sigma must be in [0, 5] (got {args.restart_sigma})")
     with tempfile.TemporaryDirectory() as scratch:  # the tuner's own checkpoints and files
-        results = [run_problem(n, PROBLEMS[n], args.quick, scratch, print, args.polish, args.train_saturation,
-                               range(args.seeds), args.restart_sigma) for n in args.problems]
+        results = [run_problem(n, {**PROBLEMS, **EXTRA}[n], args.quick, scratch, print, args.polish,
+                               args.train_saturation, range(args.seeds), args.restart_sigma, args.cma)
+                   for n in args.problems]
     plot(results, args.out)
     save_json(args.out, "results.json", results)
     return report(args.out, "table.md", table(results).rstrip("\n").split("\n"))

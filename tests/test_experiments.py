@@ -3,6 +3,7 @@
 import json
 import shutil
 
+import numpy as np
 import pytest
 
 from experiments import (
@@ -82,6 +83,29 @@ def test_tuning_baselines_pair_statistic_and_bad_seeds(tmp_path):
         with pytest.raises(SystemExit):
             tuning_baselines.main([*bad, "--out", str(tmp_path / "out")])
     assert not (tmp_path / "out").exists()
+
+
+def test_the_external_cma_es_minimises_in_its_box_at_its_budget():
+    """pycma behind the benchmark's bookkeeping: a shifted sphere with its minimum inside the box is found, the
+    budget is kept to the rollout, and every sample lies in theta0 +- span."""
+    import types
+
+    import jax.numpy as jnp
+
+    pytest.importorskip("cma")
+    seen = []
+
+    def sphere(thetas):
+        seen.append(np.asarray(thetas))
+        return jnp.sum((thetas - 0.5) ** 2, axis=1)
+
+    problem = types.SimpleNamespace(theta0=np.zeros(4), final=types.SimpleNamespace(dtype="float64"))
+    r = tuning_baselines.pycma_es(problem, sphere, budget=1203, span=1.0, seed=3)
+    assert r.rollouts[-1] == 1203 and r.cost < 1e-6
+    np.testing.assert_allclose(r.theta, 0.5, atol=1e-3)
+    assert all(np.all(np.abs(x) <= 1.0 + 1e-12) for x in seen)
+    timed = tuning_baselines.pycma_es(problem, sphere, seconds=0.05, seed=3)
+    assert timed.seconds[-1] >= 0.05 and np.isfinite(timed.cost)
 
 
 @pytest.mark.slow

@@ -2,7 +2,6 @@
 configuration against an independent numpy/scipy loop, the time-varying check, and a tuned schedule
 against the best per-joint gains on an arm whose inertia varies 17-fold over the motion."""
 
-import dataclasses
 import math
 
 import jax
@@ -262,10 +261,11 @@ def test_the_rollout_cost_gradient_in_the_weights_equals_central_differences():
 
 
 # an arm whose joint-1 inertia varies 17-fold over the motion (m2 = 4 kg: M11 = 9 + 8 cos q2, the elbow swept
-# over 0..2.8 rad), under a 4 ms loop whose gain margin of 2 binds at the low-inertia end
+# over 0..2.8 rad), under a 4 ms loop whose gain margin of 2 binds at the low-inertia end; with the polish,
+# the per-joint result equals the external CMA-ES's best (docs/tuning.md): the best per-joint gains
 VARYING = dict(m2=4.0, trajectory="sinusoid", amplitude=[0.5, 1.4], offset=[0.0, 1.4], period=4.0, duration=4.0,
                x0=[], control_period=0.004, u_max=[400.0, 150.0], kp=[2500.0], kv=[100.0], law="pd_gravity",
-               scenario_set="nominal", iterations=20, float64=True)
+               scenario_set="nominal", iterations=20, polish=1000, float64=True)
 
 
 @pytest.mark.slow
@@ -337,3 +337,23 @@ def test_targets_that_cannot_run_a_schedule_or_the_modal_form_refuse_it_with_the
         plan(modal, "ros2_control")
     with pytest.raises(ExportRefused, match="the result has constant gains"):
         plan(modal, "schedule")
+
+
+def test_a_scheduled_modal_law_is_the_unit_inertia_joint_with_each_configurations_wn_and_zeta():
+    """The modal form with a schedule of wn^2 and 2 zeta wn: at each configuration its sampled loop is the
+    unit-inertia joint (scipy ZOH, numpy eigenvalues) closed with the schedule's values there, whatever M(q)."""
+    basis = ja.FourierBasis(1)
+    sched = ja.scheduled(ja.modal_pd, basis, 2)
+    g = ja.Gains(kp=np.array([900.0, 400.0]), kv=np.array([48.0, 44.0]))
+    wp, wv, _ = _weights(9, m=2, scale=0.5)
+    params = ja.Schedule(g, wp, wv, np.zeros((2, 2)))
+    T = 1e-3
+    Ad, Bd, *_ = sig.cont2discrete((np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]), np.eye(2),
+                                    np.zeros((2, 1))), T, method="zoh")
+    qs = np.stack([np.zeros(6), np.linspace(-2.5, 2.5, 6)], 1)
+    k = gains_at(basis, params, qs)
+    for i, q in enumerate(qs):
+        m = an.loop_margins(_sim(sched), params, at=q[None], disk=False)
+        rho = max(max(abs(np.linalg.eigvals(Ad - Bd @ np.array([[kp, kv]]))))
+                  for kp, kv in zip(np.asarray(k.kp[i]), np.asarray(k.kv[i])))
+        np.testing.assert_allclose(m["spectral_radius"], rho, rtol=1e-9)
