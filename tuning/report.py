@@ -85,17 +85,11 @@ def margins_report(sim: ja.Simulation, gains: ja.Gains, disk: bool = True) -> Op
     done, m = within_deadline(functools.partial(analysis.loop_margins, disk=disk), sim, gains)
     if not done:
         return {"not_available": f"the margins did not finish within the report deadline (${DEADLINE_ENV})"}
-    if m is None:
-        return None
-    finite = lambda x: float(x) if np.isfinite(x) else None  # an infinite margin is null  # noqa: E731
-    out = {}
-    for k, v in m.items():
-        v = np.asarray(v, float)
-        out[k] = finite(v) if v.ndim == 0 else [finite(x) for x in v]
-    return out
+    return None if m is None else _jsonable(m)
 
 
 def _jsonable(m: dict) -> dict:
+    """Margins as JSON: floats and lists of floats, an infinite margin as null."""
     finite = lambda x: float(x) if np.isfinite(x) else None  # an infinite margin is null  # noqa: E731
     out = {}
     for k, v in m.items():
