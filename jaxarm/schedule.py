@@ -35,6 +35,7 @@ import numpy as np
 
 from jaxarm._pytree import pytree_dataclass
 from jaxarm.controllers import Controller, Gains, gains_of, resolve_params
+from jaxarm.trig import sincos
 
 __all__ = ["FourierBasis", "Schedule", "scheduled", "schedule_of", "gains_at", "log_gain_rates", "WEIGHTS"]
 
@@ -83,7 +84,8 @@ class FourierBasis:
             return jnp.zeros(q.shape[:-1] + (0,), q.dtype)
         k = jnp.arange(1, self.harmonics + 1, dtype=q.dtype) * (2 * math.pi / self.period)
         x = q[..., list(joints), None] * k  # (..., n_sched, K)
-        return jnp.concatenate([jnp.cos(x), jnp.sin(x)], axis=-1).reshape(q.shape[:-1] + (-1,))
+        s, c = sincos(x)  # the arm's own sin and cos (jaxarm.trig): the rollout's loops stay vectorised
+        return jnp.concatenate([c, s], axis=-1).reshape(q.shape[:-1] + (-1,))
 
 
 @pytree_dataclass
