@@ -283,6 +283,12 @@ def test_a_tuned_schedule_beats_the_best_per_joint_gains_where_the_inertia_varie
     assert s["stable"] and s["configurations"]["motion"] >= 64
     span = s["gain_range_over_motion"]["kp"]
     assert span["max"][0] > 3 * span["min"][0]  # joint 1's kp follows its inertia
+    # the report names the criterion that decides "stable": the window gain, with the Lyapunov bound beside it
+    from tuning.optimize import format_report
+
+    line = next(x for x in format_report(sched).splitlines() if x.startswith("gain schedule over the motion"))
+    assert f"window gain {s['window_gain']:.3g} over {s['settling_window']} samples" in line
+    assert line.endswith(": stable")
 
 
 def _schedule_result(law="classical_pid", harmonics=2, seed=7):

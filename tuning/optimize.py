@@ -254,8 +254,12 @@ def format_report(r: dict) -> str:
         lines.append(f"gain schedule over the motion: {span}; frozen loops at {sch['configurations']['motion']} "
                      f"configurations of the motion and {sch['configurations']['workspace']} of the workspace: "
                      f"gain margin {_margin(sch['motion'], 'gain_margin', lambda v: f'{v:.3g}')} over the motion, "
-                     f"{_margin(sch['workspace'], 'gain_margin', lambda v: f'{v:.3g}')} on the workspace; variation bound eta = {'n/a' if sch['eta'] is None else format(sch['eta'], '.3g')} "
-                     f"(< 1: stable as it varies): {'stable' if sch['stable'] else 'NOT SHOWN STABLE'}")
+                     f"{_margin(sch['workspace'], 'gain_margin', lambda v: f'{v:.3g}')} on the workspace; the "
+                     f"time-varying loop along the motion: window gain "
+                     f"{'inf' if sch['window_gain'] is None else format(sch['window_gain'], '.3g')} over "
+                     f"{sch['settling_window']} samples (< 1: stable as it varies), Lyapunov bound eta "
+                     f"{'inf' if sch['eta'] is None else format(sch['eta'], '.3g')}: "
+                     f"{'stable' if sch['stable'] else 'NOT SHOWN STABLE'}")
     ratio = r["initial"]["cost"] / r["tuned"]["cost"] if r["tuned"]["cost"] > 0 else math.inf
     t = r["time_s"]
     polished = f", polish {t['polish']:.1f} s" if r["history"].get("polish") else ""
