@@ -134,14 +134,7 @@ def _eta(A, stride, balance):
     """min over state coordinates z' = S z (fixed S: any gives a valid bound) of max_k |A'_k|^2 |P'_{k+1} - P'_k|
     per sample; S: the identity, and ``balance`` (the first frozen loop's P^1/2)."""
     best = np.inf
-    for attempt in range(2):
-        if attempt == 0:
-            At = A
-        else:
-            if balance is None:
-                break
-            S, Sinv = balance
-            At = S @ A @ Sinv
+    for At in [A] + ([] if balance is None else [balance[0] @ A @ balance[1]]):
         P, normA = (np.asarray(x, float) for x in _lyapunov(jnp.asarray(At)))
         if not np.all(np.isfinite(P)):
             return np.inf

@@ -67,9 +67,9 @@ class _Linear(NamedTuple):
     integral: bool
 
 
-def _gains(gains, n, integral, dtype, loop_gains=None, T=None, gains_at=None, qs=None):
-    """(kp, kv, ki) of the law's parameters ``gains``: (n,) each, or with a gain schedule (``gains_at``, the
-    law's ``Controller.gains_at``) and configurations ``qs`` (P, n), (P, n) each: the gains at each one."""
+def _gains(gains, P, n, integral, dtype, loop_gains=None, T=None, gains_at=None, qs=None):
+    """(kp, kv, ki), (P, n) each, of the law's parameters ``gains`` at P configurations: the same gains at every
+    one, or with a gain schedule (``gains_at``, the law's ``Controller.gains_at``) its gains at each of ``qs``."""
     from jaxarm.controllers import gains_of
     from jaxarm.schedule import schedule_of
 
@@ -78,33 +78,29 @@ def _gains(gains, n, integral, dtype, loop_gains=None, T=None, gains_at=None, qs
         if qs is None:
             raise ValueError("gains: a gain schedule's loop needs the configurations to evaluate it at")
         found = gains_at(schedule, jnp.asarray(qs, dtype))
-        shape = (qs.shape[0], n)
     else:
         found = gains_of(gains)
-        shape = (n,)
     if found is not None and loop_gains is not None:  # the law's equivalent classical PID (Controller.loop_gains)
         found = loop_gains(found, T)
     if found is None:
         raise TypeError(f"gains: the sampled-loop analysis needs the law's Gains (kp, kv, ki) in its parameters "
                         f"(got {type(gains).__name__})")
     gains = found
-    vec = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), shape)  # noqa: E731
-    return vec(gains.kp), vec(gains.kv), (vec(gains.ki) if integral else jnp.zeros(shape, dtype))
+    vec = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (P, n))  # noqa: E731
+    return vec(gains.kp), vec(gains.kv), (vec(gains.ki) if integral else jnp.zeros((P, n), dtype))
 
 
 def _arm_gains(arm, gains):
     """(kp, kv, ki), (P, n) each: the gains of the loop at each configuration of the SampledArm ``arm``."""
-    P, n = arm.Ad.shape[0], arm.Bd.shape[-1]
-    k = _gains(gains, n, arm.integral, arm.Ad.dtype, arm.loop_gains, arm.T, arm.gains_at, arm.qs)
-    return tuple(jnp.broadcast_to(x, (P, n)) for x in k)
+    return _gains(gains, arm.Ad.shape[0], arm.Bd.shape[-1], arm.integral, arm.Ad.dtype, arm.loop_gains, arm.T,
+                  arm.gains_at, arm.qs)
 
 
 def _lin_gains(sim, lin, gains):
     """(kp, kv, ki), (P, n) each, of ``sim``'s law at each configuration of the linearised arm ``lin``."""
-    P, n = lin.qs.shape[0], sim.plant.n_joints
     c = sim.controller
-    k = _gains(gains, n, lin.integral, lin.Ad.dtype, c.loop_gains, lin.T, getattr(c, "gains_at", None), lin.qs)
-    return tuple(jnp.broadcast_to(x, (P, n)) for x in k)
+    return _gains(gains, lin.qs.shape[0], sim.plant.n_joints, lin.integral, lin.Ad.dtype, c.loop_gains, lin.T,
+                  getattr(c, "gains_at", None), lin.qs)
 
 
 def _linearised(sim, points, B, at=None) -> Optional[_Linear]:
