@@ -476,3 +476,18 @@ def test_a_start_that_ends_past_a_binding_constraint_is_brought_back_to_its_boun
     before = state.best
     assert tuner._Run.restore(run, state, np.array([5.0, -0.1]), np.array([False, True]), state.thetas, 6) == 0
     assert state.best is before
+
+
+def test_the_cost_history_shows_the_best_result_as_the_tuner_ranks_it():
+    """A cheaper result that misses the constraints (the initial gains here) is not the best so far once a start
+    meets them: the plotted curve follows the results that do, as the tuner picks."""
+    from tuning.plots import best_so_far
+
+    h = {"eval_cost": [[8e-5, 1e-2], [9e-5, 4e-3], [3e-5, 2e-4]],
+         "eval_feasible": [[False, False], [False, True], [False, True]]}
+    best, met = best_so_far(h)
+    np.testing.assert_array_equal(best, [8e-5, 4e-3, 2e-4])
+    np.testing.assert_array_equal(met, [False, True, True])
+    best, met = best_so_far({"eval_cost": [[3.0, 2.0], [1.0, 4.0]]})  # a history from before eval_feasible
+    np.testing.assert_array_equal(best, [2.0, 1.0])
+    np.testing.assert_array_equal(met, [True, True])

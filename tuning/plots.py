@@ -21,6 +21,15 @@ def _save(fig, path):
         plt.close(fig)
 
 
+def best_so_far(history: dict):
+    """The best hard-limit cost after each judgement as the tuner ranks results (a result that meets the
+    constraints before any that does not, then the lowest cost), and whether it meets them."""
+    ev = np.asarray(history["eval_cost"], float)
+    ok = np.asarray(history.get("eval_feasible", np.ones_like(ev, bool)), bool)
+    met = np.minimum.accumulate(np.where(ok, ev, np.inf).min(axis=1))
+    return np.where(np.isfinite(met), met, np.minimum.accumulate(ev.min(axis=1))), np.isfinite(met)
+
+
 def cost_history(result: dict, path: str) -> None:
     h = result["history"]
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
@@ -28,9 +37,11 @@ def cost_history(result: dict, path: str) -> None:
     if train.size:
         ax.semilogy(h["iteration"], train, color="0.8", lw=0.8)
         ax.semilogy(h["iteration"], train.min(axis=1), color="C0", label="training model, best start")
-    ev = np.asarray(h["eval_cost"])
-    best = np.minimum.accumulate(ev.min(axis=1))
+    best, met = best_so_far(h)
     ax.semilogy(h["eval_iteration"], best, "o-", color="C3", label="hard-limit model, best so far")
+    if not np.all(met):  # before any start met the constraints: the best that did not, hollow
+        ax.semilogy(np.asarray(h["eval_iteration"])[~met], best[~met], "o", color="C3", mfc="white",
+                    label="(constraints not met yet)")
     p = h.get("polish")
     polished = bool(p and p["best_cost"])
     if polished:  # the polishing generations, spread over one step after the last
@@ -47,10 +58,14 @@ def cost_history(result: dict, path: str) -> None:
     _save(fig, path)
 
 
-def _label(gains):
+def _label(gains, schedule=None):
     def fmt(v):
         return "(" + ", ".join(f"{x:.4g}" for x in np.ravel(v)) + ")" if np.ndim(v) else f"{v:.4g}"
 
+    span = (schedule or {}).get("gain_range_over_motion")
+    if span:  # a gain schedule: its base gains are its gains nowhere in particular; the range over the motion
+        return "scheduled, over the motion:\n" + "\n".join(
+            f"{k} {fmt(v['min'])}..{fmt(v['max'])}" for k, v in span.items())
     if np.size(gains["kp"]) > 2:  # many joints: one line per gain
         return f"kp={fmt(gains['kp'])}\nkv={fmt(gains['kv'])}\nki={fmt(gains['ki'])}"
     return f"kp={fmt(gains['kp'])}\nkv={fmt(gains['kv'])}, ki={fmt(gains['ki'])}"
@@ -78,7 +93,7 @@ def tracking(result: dict, traces, path: str) -> None:
         for j in range(n):
             ax.plot(t, np.asarray(tr.e)[:, j], label=f"e{j + 1}")
         ax.set_ylabel("tracking error (rad)")
-        ax.set_title(f"{key}: {_label(result[key]['gains'])}", fontsize=9 if n <= 2 else 7)
+        ax.set_title(f"{key}: {_label(result[key]['gains'], result[key].get('schedule'))}", fontsize=9 if n <= 2 else 7)
         ax.legend(loc="upper right", fontsize=None if n <= 2 else 6, ncol=1 if n <= 2 else 3)
         ax.grid(alpha=0.3)
         ax.sharex(axes[1, col])
