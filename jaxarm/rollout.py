@@ -229,8 +229,17 @@ def _scan(body, carry0, xs, checkpoint=False):
 
 
 def _segment_length(steps: int) -> int:
-    """Steps per checkpointed segment: about sqrt(steps); 1 (no segments) for short scans."""
-    return 1 if steps < 64 else int(math.isqrt(steps))
+    """Steps per checkpointed segment: about sqrt(steps); 1 (no segments) for short scans.
+
+    A divisor of ``steps`` within a factor 2 of sqrt(steps) where there is one (1,000 steps: 25 or 40),
+    so that no tail of leftover steps needs a scan of its own: the tail's scan is a second copy of the
+    loop's body in the program, which every transformation and XLA's compiler then go through twice.
+    Without such a divisor (a prime number of steps), sqrt(steps) and the tail."""
+    if steps < 64:
+        return 1
+    root = math.isqrt(steps)
+    near = [d for d in range(2, 2 * root + 1) if steps % d == 0 and 4 * d * d >= steps]  # sqrt(N)/2 <= d <= 2 sqrt(N)
+    return min(near, key=lambda d: (abs(math.log(d / math.sqrt(steps))), d)) if near else root
 
 
 _run_jit = jax.jit(run, static_argnames=("record",))

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import jaxarm as ja
+from jaxarm import models
 
 
 def make_cost(sim):
@@ -83,12 +84,13 @@ def test_gradient_finite_for_unstable_gains():
         assert np.isfinite(float(cost(jnp.asarray(theta, jnp.float32))))
 
 
-@pytest.mark.parametrize("duration", [0.07, 0.2])  # 70 samples: 8 segments of 8 and a tail of 6; 200: 14 x 14 + 4
-def test_segmented_checkpointing_gives_the_same_gradient_and_trace(duration):
+# 97 samples (a prime): 10 segments of 9 and a tail of 7; 200: 20 segments of 10, no tail
+@pytest.mark.parametrize("duration, tail", [(0.097, 7), (0.2, 0)])
+def test_segmented_checkpointing_gives_the_same_gradient_and_trace(duration, tail):
     from jaxarm.rollout import _segment_length
 
     sim = ja.book_simulation(ja.classical_pid, u_max=35.0, saturation="smooth", duration=duration, dtype="float64")
-    assert _segment_length(sim.samples) > 1 and sim.samples % _segment_length(sim.samples) != 0
+    assert _segment_length(sim.samples) > 1 and sim.samples % _segment_length(sim.samples) == tail
     cost = make_cost(sim)
     theta = jnp.array([2500.0, 100.0, 1000.0])
     reverse = jax.grad(cost)(theta)  # through the segmented, checkpointed scan
@@ -104,6 +106,35 @@ def test_segmented_checkpointing_gives_the_same_gradient_and_trace(duration):
     assert _segment_length(50) == 1
     np.testing.assert_allclose(trace.q[:50], short.q, rtol=0, atol=1e-13)
     np.testing.assert_allclose(trace.u_cmd[:50], short.u_cmd, rtol=0, atol=1e-9)
+
+
+def test_segments_divide_the_steps_where_they_can_so_the_body_is_in_the_program_once():
+    """Segments of about sqrt(N) steps: a divisor of N within a factor 2 of sqrt(N) where there is one, so the
+    checkpointed rollout has no tail scan (a second copy of the loop's body); memory stays about 2 sqrt(N)."""
+    import math
+
+    from jaxarm.rollout import _segment_length
+
+    for n in range(64, 6000):
+        seg, root = _segment_length(n), math.sqrt(n)
+        has = any(n % d == 0 and root / 2 <= d <= 2 * root for d in range(2, n))
+        assert (n % seg == 0) == has, n
+        assert n // seg + seg <= 2.5 * root + 2, (n, seg)
+
+    def scans(jaxpr):
+        count = 0
+        for eqn in jaxpr.eqns:
+            count += eqn.primitive.name == "scan"
+            for v in eqn.params.values():
+                for sub in v if isinstance(v, (tuple, list)) else (v,):
+                    inner = getattr(sub, "jaxpr", sub)
+                    if hasattr(inner, "eqns"):
+                        count += scans(inner)
+        return count
+
+    for duration, expected in ((1.0, 2), (0.997, 3)):  # 1,000 samples: 40 x 25; 997 (a prime): 32 x 31 + 5
+        sim = ja.book_simulation(ja.pd_gravity, duration=duration)
+        assert scans(jax.make_jaxpr(lambda g: ja.evaluate(sim, g).ise)(ja.Gains(2500.0, 100.0)).jaxpr) == expected
 
 
 def _primitives(jaxpr):
@@ -137,6 +168,11 @@ def test_components_transposes_to_one_concatenation():
     q, qd, u = jnp.asarray([0.3, -0.2]), jnp.asarray([0.1, 0.4]), jnp.asarray([5.0, -1.0])
     fd = lambda q, qd, u: jnp.sum(arm.forward_dynamics(q, qd, u) ** 2)
     assert "pad" not in _primitives(jax.make_jaxpr(jax.grad(fd, argnums=(0, 1, 2)))(q, qd, u).jaxpr)
+    # nor are a serial chain's: its entries are split once (a split transposes to one concatenation)
+    chain = models.puma560(quiet=True)
+    q6, qd6, u6 = (jnp.linspace(-0.5, 0.7, 6) * k for k in (1.0, 0.3, 2.0))
+    fd6 = lambda q, qd, u: jnp.sum(chain.forward_dynamics(q, qd, u) ** 2)
+    assert "pad" not in _primitives(jax.make_jaxpr(jax.grad(fd6, argnums=(0, 1, 2)))(q6, qd6, u6).jaxpr)
     two = jnp.asarray([20.0, 20.0])
     for law in (ja.classical_pd, ja.classical_pid, ja.pd_gravity, ja.pid_computed_torque):  # M, V, G all used
         sim = ja.book_simulation(law, duration=0.05, u_max=35.0)

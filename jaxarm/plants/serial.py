@@ -43,54 +43,74 @@ import numpy as np
 
 from jaxarm._pytree import check_finite, check_positive, check_shape, is_concrete, pytree_dataclass
 from jaxarm.arm import RigidArm
-from jaxarm.linalg import cholesky_solve
+from jaxarm.linalg import cholesky_solve, entries as _entries
 from jaxarm.trig import sincos
 
 JOINT_TYPES = ("revolute", "prismatic")
 STANDARD_GRAVITY = 9.80665
 
 
+# The dynamics work on entries: a 3-vector is a tuple of three 0-d arrays, a 3x3 matrix a tuple of three
+# rows.  An array's entries are taken once (:func:`_entries`: one split, one reshape each), where indexing an
+# entry where it is used costs a slice and a squeeze every time; the products below are then multiplies and
+# adds alone.  The program is the same arithmetic, in the same order, with about a third of the operations,
+# which every transformation (vmap, jvp) and XLA's compiler go through.  Written out rather than as jnp's @
+# on (3,) operands, which vmap makes a batched matrix product that XLA's CPU backend runs as a library call
+# per op, outside the fused elementwise loops; written out, a link's whole recursion fuses.
+def _add(a, b):
+    return tuple(x + y for x, y in zip(a, b))
+
+
+def _sub(a, b):
+    return tuple(x - y for x, y in zip(a, b))
+
+
+def _scale(s, a):
+    return tuple(s * x for x in a)
+
+
 def _cross(a, b):
-    return jnp.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-# 3-vector and 3x3 products written out: under vmap, jnp's @ on such small operands becomes a batched
-# matrix product that XLA's CPU backend runs as a library call per op, outside the fused elementwise
-# loops; written out, a link's whole recursion fuses.
 def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
 def _mv(A, v):
     """A v."""
-    return jnp.stack([A[i, 0] * v[0] + A[i, 1] * v[1] + A[i, 2] * v[2] for i in range(3)])
+    return tuple(A[i][0] * v[0] + A[i][1] * v[1] + A[i][2] * v[2] for i in range(3))
 
 
 def _mtv(A, v):
     """A^T v."""
-    return jnp.stack([A[0, i] * v[0] + A[1, i] * v[1] + A[2, i] * v[2] for i in range(3)])
+    return tuple(A[0][i] * v[0] + A[1][i] * v[1] + A[2][i] * v[2] for i in range(3))
 
 
 def _mm(A, B):
     """A B."""
-    return jnp.stack([jnp.stack([A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j] for j in range(3)])
-                      for i in range(3)])
+    return tuple(tuple(A[i][0] * B[0][j] + A[i][1] * B[1][j] + A[i][2] * B[2][j] for j in range(3))
+                 for i in range(3))
 
 
-def _outer(a, b):
-    return jnp.stack([jnp.stack([a[i] * b[j] for j in range(3)]) for i in range(3)])
+def _mmt(A, B):
+    """A B^T."""
+    return tuple(tuple(A[i][0] * B[j][0] + A[i][1] * B[j][1] + A[i][2] * B[j][2] for j in range(3))
+                 for i in range(3))
 
 
-def _rotation(axis, angle):
-    """Rodrigues' rotation by ``angle`` about the unit ``axis``."""
-    x, y, z = axis[0], axis[1], axis[2]
-    s, c = sincos(angle)  # plain arithmetic: XLA's CPU sin/cos would keep the batch loops scalar
+def _rotation(axis, s, c):
+    """Rodrigues' rotation by the angle whose sine and cosine are ``s``, ``c`` about the unit ``axis``."""
+    x, y, z = axis
     v = 1 - c
-    return jnp.stack([
-        jnp.stack([c + x * x * v, x * y * v - z * s, x * z * v + y * s]),
-        jnp.stack([y * x * v + z * s, c + y * y * v, y * z * v - x * s]),
-        jnp.stack([z * x * v - y * s, z * y * v + x * s, c + z * z * v]),
-    ])
+    return ((c + x * x * v, x * y * v - z * s, x * z * v + y * s),
+            (y * x * v + z * s, c + y * y * v, y * z * v - x * s),
+            (z * x * v - y * s, z * y * v + x * s, c + z * z * v))
+
+
+def _stack(A):
+    """The array of nested tuples of entries."""
+    return jnp.stack([_stack(r) for r in A]) if isinstance(A[0], tuple) else jnp.stack(A)
 
 
 @pytree_dataclass(static=("joints", "name", "joint_names"))
@@ -133,21 +153,27 @@ class SerialArm(RigidArm):
         return len(self.joints)
 
     # --- kinematics -------------------------------------------------------
-    def _local(self, i, qi):
-        """(R, p): joint frame i in frame i - 1 at q_i."""
-        R0, p0 = self.origin_rot[i], self.origin_pos[i]
-        if self.joints[i] == "revolute":
-            return _mm(R0, _rotation(self.axis[i], qi)), p0
-        return R0, p0 + _mv(R0, self.axis[i] * qi)
+    def _local(self, q):
+        """Each joint frame i in frame i - 1 at q_i, as entries: [(R, p)] * n."""
+        q = jnp.asarray(q)
+        qe, R0, p0, ax = _entries(q), _entries(self.origin_rot), _entries(self.origin_pos), _entries(self.axis)
+        if "revolute" in self.joints:  # one vectorised sine and cosine for the whole chain
+            s, c = (_entries(x) for x in sincos(q))  # plain arithmetic: XLA's CPU sin/cos keeps loops scalar
+        local = []
+        for i, kind in enumerate(self.joints):
+            if kind == "revolute":
+                local.append((_mm(R0[i], _rotation(ax[i], s[i], c[i])), p0[i]))
+            else:
+                local.append((R0[i], _add(p0[i], _mv(R0[i], _scale(qe[i], ax[i])))))
+        return local
 
     def forward_kinematics(self, q):
         """Every joint frame in the base frame: (R (n, 3, 3), p (n, 3))."""
         R, p = jnp.eye(3, dtype=jnp.result_type(q, float)), jnp.zeros(3, jnp.result_type(q, float))
         Rs, ps = [], []
-        for i in range(self.n_joints):
-            Ri, pi = self._local(i, q[i])
-            p = p + R @ pi
-            R = R @ Ri
+        for Ri, pi in self._local(q):
+            p = p + R @ jnp.stack(pi)
+            R = R @ _stack(Ri)
             Rs.append(R)
             ps.append(p)
         return jnp.stack(Rs), jnp.stack(ps)
@@ -168,78 +194,101 @@ class SerialArm(RigidArm):
         """Joint forces M q'' + V(q, q') (+ G(q)) by the recursive Newton-Euler algorithm (no friction)."""
         n = self.n_joints
         dtype = jnp.result_type(q, qdot, qddot, self.mass)
-        w = jnp.zeros(3, dtype)
-        dw = jnp.zeros(3, dtype)
-        g = jnp.asarray(self.gravity_vector, dtype)
-        a = -g if gravity else jnp.zeros(3, dtype)  # the base accelerates upwards: gravity on every link
-        local, forces, moments = [], [], []
+        qd, qdd = _entries(jnp.asarray(qdot)), _entries(jnp.asarray(qddot))
+        ax, com, mass, inertia = _entries(self.axis), _entries(self.com), _entries(self.mass), _entries(self.inertia)
+        zeros = (jnp.zeros((), dtype),) * 3
+        w = dw = zeros
+        # the base accelerates upwards: gravity on every link
+        a = tuple(-x for x in _entries(jnp.asarray(self.gravity_vector, dtype))) if gravity else zeros
+        local = self._local(q)
+        forces, moments = [], []
         for i in range(n):
-            R, p = self._local(i, q[i])
-            z = self.axis[i]
-            a = _mtv(R, a + _cross(dw, p) + _cross(w, _cross(w, p)))
+            R, p = local[i]
+            z = ax[i]
+            a = _mtv(R, _add(_add(a, _cross(dw, p)), _cross(w, _cross(w, p))))
             w_in, dw_in = _mtv(R, w), _mtv(R, dw)
             if self.joints[i] == "revolute":
-                w = w_in + z * qdot[i]
-                dw = dw_in + z * qddot[i] + _cross(w_in, z * qdot[i])
+                w = _add(w_in, _scale(qd[i], z))
+                dw = _add(_add(dw_in, _scale(qdd[i], z)), _cross(w_in, _scale(qd[i], z)))
             else:
                 w, dw = w_in, dw_in
-                a = a + 2 * _cross(w, z * qdot[i]) + z * qddot[i]
-            c, m, inertia = self.com[i], self.mass[i], self.inertia[i]
-            ac = a + _cross(dw, c) + _cross(w, _cross(w, c))
-            forces.append(m * ac)
-            moments.append(_mv(inertia, dw) + _cross(w, _mv(inertia, w)))
-            local.append((R, p))
-        f = jnp.zeros(3, dtype)
-        nm = jnp.zeros(3, dtype)
+                a = _add(_add(a, _scale(2, _cross(w, _scale(qd[i], z)))), _scale(qdd[i], z))
+            c, m, I = com[i], mass[i], inertia[i]
+            ac = _add(_add(a, _cross(dw, c)), _cross(w, _cross(w, c)))
+            forces.append(_scale(m, ac))
+            moments.append(_add(_mv(I, dw), _cross(w, _mv(I, w))))
+        f = nm = zeros
         tau = [None] * n
         for i in reversed(range(n)):
             if i + 1 < n:
                 R_child, p_child = local[i + 1]
                 f_child, n_child = _mv(R_child, f), _mv(R_child, nm)
             else:
-                p_child, f_child, n_child = jnp.zeros(3, dtype), jnp.zeros(3, dtype), jnp.zeros(3, dtype)
-            f = forces[i] + f_child
-            nm = moments[i] + n_child + _cross(self.com[i], forces[i]) + _cross(p_child, f_child)
-            tau[i] = _dot(nm if self.joints[i] == "revolute" else f, self.axis[i])
+                p_child = f_child = n_child = zeros
+            f = _add(forces[i], f_child)
+            nm = _add(_add(_add(moments[i], n_child), _cross(com[i], forces[i])), _cross(p_child, f_child))
+            tau[i] = _dot(nm if self.joints[i] == "revolute" else f, ax[i])
         return jnp.stack(tau)
 
     def _armature(self, dtype):
         return jnp.broadcast_to(jnp.asarray(self.armature, dtype), (self.n_joints,))
 
-    def mass_matrix(self, q):
-        """M(q) by the composite-rigid-body algorithm, plus the armature on the diagonal."""
+    def _mass_entries(self, q):
+        """M(q) as entries (rows of n 0-d arrays): the composite-rigid-body algorithm, plus the armature."""
         n = self.n_joints
         dtype = jnp.result_type(q, self.mass)
-        eye = jnp.eye(3, dtype=dtype)
-        local = [self._local(i, q[i]) for i in range(n)]
+        ax, com, mass, inertia = _entries(self.axis), _entries(self.com), _entries(self.mass), _entries(self.inertia)
+        local = self._local(q)
+
+        def eye_minus(d, A):  # d I - A
+            return tuple(tuple(d - A[r][s] if r == s else -A[r][s] for s in range(3)) for r in range(3))
+
+        def outer(a, b):
+            return tuple(tuple(a[r] * b[s] for s in range(3)) for r in range(3))
+
+        def madd(*Ms):
+            out = Ms[0]
+            for B in Ms[1:]:
+                out = tuple(_add(x, y) for x, y in zip(out, B))
+            return out
+
         # composite body of links i..n-1 about the origin of frame i: mass m, first moment h = m c, inertia I
         m = h = I = None
         M = [[None] * n for _ in range(n)]
         for i in reversed(range(n)):
-            c, mi = self.com[i], self.mass[i]
-            Ii = self.inertia[i] + mi * (_dot(c, c) * eye - _outer(c, c))
+            c, mi = com[i], mass[i]
+            Ii = madd(inertia[i], tuple(_scale(mi, r) for r in eye_minus(_dot(c, c), outer(c, c))))
             if m is None:
-                m, h, I = mi, mi * c, Ii
+                m, h, I = mi, _scale(mi, c), Ii
             else:  # the composite of links i+1.. moved from frame i+1 into frame i
                 R, p = local[i + 1]
                 hr = _mv(R, h)
-                I = Ii + _mm(_mm(R, I), R.T) + 2 * _dot(p, hr) * eye - _outer(hr, p) - _outer(p, hr) \
-                    + m * (_dot(p, p) * eye - _outer(p, p))
-                h = mi * c + hr + m * p
+                shifted = madd(Ii, _mmt(_mm(R, I), R))
+                d2 = 2 * _dot(p, hr)
+                shifted = tuple(tuple(x + d2 if r == s else x for s, x in enumerate(row)) for r, row in enumerate(shifted))
+                shifted = tuple(tuple(x - hp - ph for x, hp, ph in zip(row, hrow, prow))
+                                for row, hrow, prow in zip(shifted, outer(hr, p), outer(p, hr)))
+                I = madd(shifted, tuple(_scale(m, r) for r in eye_minus(_dot(p, p), outer(p, p))))
+                h = _add(_add(_scale(mi, c), hr), _scale(m, p))
                 m = mi + m
-            z = self.axis[i]
+            z = ax[i]
             if self.joints[i] == "revolute":  # force (f, moment about the origin) for a unit rotation rate of i
                 f, nm = _cross(z, h), _mv(I, z)
             else:
-                f, nm = m * z, _cross(h, z)
+                f, nm = _scale(m, z), _cross(h, z)
             for j in range(i, -1, -1):
                 if j < i:  # carry the force into frame j
                     R, p = local[j + 1]
                     f = _mv(R, f)
-                    nm = _mv(R, nm) + _cross(p, f)
-                M[i][j] = _dot(nm if self.joints[j] == "revolute" else f, self.axis[j])
-        M = jnp.stack([jnp.stack([M[max(i, j)][min(i, j)] for j in range(n)]) for i in range(n)])
-        return M + jnp.diag(self._armature(dtype))
+                    nm = _add(_mv(R, nm), _cross(p, f))
+                M[i][j] = _dot(nm if self.joints[j] == "revolute" else f, ax[j])
+        arm = _entries(self._armature(dtype))
+        return tuple(tuple(M[max(i, j)][min(i, j)] + arm[i] if i == j else M[max(i, j)][min(i, j)]
+                           for j in range(n)) for i in range(n))
+
+    def mass_matrix(self, q):
+        """M(q) by the composite-rigid-body algorithm, plus the armature on the diagonal."""
+        return _stack(self._mass_entries(q))
 
     def mass_matrix_rnea(self, q):
         """M(q) column by column by Newton-Euler (Walker & Orin method 1): a slower cross-check."""
@@ -268,7 +317,7 @@ class SerialArm(RigidArm):
     def forward_dynamics(self, q, qdot, u, tau_d=0.0):
         """q'' = M^-1 (u - N - tau_d), M by its Cholesky factor."""
         rhs = self.input_gain() * u - self.nonlinear(q, qdot) - tau_d
-        return cholesky_solve(self.mass_matrix(q), rhs)
+        return cholesky_solve(self._mass_entries(q), rhs)
 
     def inverse_dynamics(self, q, qdot, qddot, tau_d=0.0):
         dtype = jnp.result_type(q, qddot, self.mass)
