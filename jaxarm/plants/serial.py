@@ -99,6 +99,30 @@ def _mmt(A, B):
                  for i in range(3))
 
 
+# The same with None for a vector known to be zero: its terms are left out (x + 0 is x exactly).
+def _sum0(*vs):
+    out = None
+    for v in vs:
+        out = v if out is None else out if v is None else _add(out, v)
+    return out
+
+
+def _cross0(a, b):
+    return None if a is None or b is None else _cross(a, b)
+
+
+def _scale0(s, a):
+    return None if s is None or a is None else _scale(s, a)
+
+
+def _m0(A, v):
+    return None if v is None else _mv(A, v)
+
+
+def _mt0(A, v):
+    return None if v is None else _mtv(A, v)
+
+
 def _rotation(axis, s, c):
     """Rodrigues' rotation by the angle whose sine and cosine are ``s``, ``c`` about the unit ``axis``."""
     x, y, z = axis
@@ -191,44 +215,46 @@ class SerialArm(RigidArm):
 
     # --- dynamics ---------------------------------------------------------
     def rnea(self, q, qdot, qddot, gravity: bool = True):
-        """Joint forces M q'' + V(q, q') (+ G(q)) by the recursive Newton-Euler algorithm (no friction)."""
+        """Joint forces M q'' + V(q, q') (+ G(q)) by the recursive Newton-Euler algorithm (no friction).
+
+        ``qdot`` or ``qddot`` None: zero, and the terms it would enter are left out of the program (the
+        gravity of a PD-gravity law, evaluated every sample, needs no velocity or acceleration terms)."""
         n = self.n_joints
-        dtype = jnp.result_type(q, qdot, qddot, self.mass)
-        qd, qdd = _entries(jnp.asarray(qdot)), _entries(jnp.asarray(qddot))
+        dtype = jnp.result_type(q, self.mass, *(x for x in (qdot, qddot) if x is not None))
+        qd = (None,) * n if qdot is None else _entries(jnp.asarray(qdot))
+        qdd = (None,) * n if qddot is None else _entries(jnp.asarray(qddot))
         ax, com, mass, inertia = _entries(self.axis), _entries(self.com), _entries(self.mass), _entries(self.inertia)
-        zeros = (jnp.zeros((), dtype),) * 3
-        w = dw = zeros
+        w = dw = None  # None: a vector known to be zero (the base does not turn)
         # the base accelerates upwards: gravity on every link
-        a = tuple(-x for x in _entries(jnp.asarray(self.gravity_vector, dtype))) if gravity else zeros
+        a = tuple(-x for x in _entries(jnp.asarray(self.gravity_vector, dtype))) if gravity else None
         local = self._local(q)
         forces, moments = [], []
         for i in range(n):
             R, p = local[i]
             z = ax[i]
-            a = _mtv(R, _add(_add(a, _cross(dw, p)), _cross(w, _cross(w, p))))
-            w_in, dw_in = _mtv(R, w), _mtv(R, dw)
+            a = _mt0(R, _sum0(a, _cross0(dw, p), _cross0(w, _cross0(w, p))))
+            w_in, dw_in = _mt0(R, w), _mt0(R, dw)
+            wz = _scale0(qd[i], z)
             if self.joints[i] == "revolute":
-                w = _add(w_in, _scale(qd[i], z))
-                dw = _add(_add(dw_in, _scale(qdd[i], z)), _cross(w_in, _scale(qd[i], z)))
+                w = _sum0(w_in, wz)
+                dw = _sum0(dw_in, _scale0(qdd[i], z), _cross0(w_in, wz))
             else:
                 w, dw = w_in, dw_in
-                a = _add(_add(a, _scale(2, _cross(w, _scale(qd[i], z)))), _scale(qdd[i], z))
+                a = _sum0(a, _scale0(2, _cross0(w, wz)), _scale0(qdd[i], z))
             c, m, I = com[i], mass[i], inertia[i]
-            ac = _add(_add(a, _cross(dw, c)), _cross(w, _cross(w, c)))
-            forces.append(_scale(m, ac))
-            moments.append(_add(_mv(I, dw), _cross(w, _mv(I, w))))
-        f = nm = zeros
+            ac = _sum0(a, _cross0(dw, c), _cross0(w, _cross0(w, c)))
+            forces.append(_scale0(m, ac))
+            moments.append(_sum0(_m0(I, dw), _cross0(w, _m0(I, w))))
+        f = nm = None
         tau = [None] * n
         for i in reversed(range(n)):
-            if i + 1 < n:
-                R_child, p_child = local[i + 1]
-                f_child, n_child = _mv(R_child, f), _mv(R_child, nm)
-            else:
-                p_child = f_child = n_child = zeros
-            f = _add(forces[i], f_child)
-            nm = _add(_add(_add(moments[i], n_child), _cross(com[i], forces[i])), _cross(p_child, f_child))
-            tau[i] = _dot(nm if self.joints[i] == "revolute" else f, ax[i])
-        return jnp.stack(tau)
+            R_child, p_child = local[i + 1] if i + 1 < n else (None, None)
+            f_child, n_child = (_m0(R_child, f), _m0(R_child, nm)) if i + 1 < n else (None, None)
+            f = _sum0(forces[i], f_child)
+            nm = _sum0(moments[i], n_child, _cross0(com[i], forces[i]), _cross0(p_child, f_child))
+            v = nm if self.joints[i] == "revolute" else f
+            tau[i] = jnp.zeros((), dtype) if v is None else _dot(v, ax[i])
+        return jnp.stack(tau).astype(dtype)
 
     def _armature(self, dtype):
         return jnp.broadcast_to(jnp.asarray(self.armature, dtype), (self.n_joints,))
@@ -300,15 +326,14 @@ class SerialArm(RigidArm):
         return M + jnp.diag(self._armature(dtype))
 
     def coriolis(self, q, qdot):
-        return self.rnea(q, qdot, jnp.zeros_like(qdot), gravity=False)
+        return self.rnea(q, qdot, None, gravity=False)
 
     def gravity(self, q):
-        z = jnp.zeros_like(q)
-        return self.rnea(q, z, z, gravity=True)
+        return self.rnea(q, None, None, gravity=True)
 
     def nonlinear(self, q, qdot):
         """N = V + F + G in one Newton-Euler pass."""
-        return self.rnea(q, qdot, jnp.zeros_like(qdot), gravity=True) + self.friction(qdot)
+        return self.rnea(q, qdot, None, gravity=True) + self.friction(qdot)
 
     def constant_inertia(self):
         """diag M at q = 0: the nominal joint inertias of the decoupled model (no constant part in general)."""
