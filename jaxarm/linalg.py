@@ -41,37 +41,19 @@ def expm(M, degree: int = 24, target: float = 2.0):
     return jax.lax.fori_loop(0, s, lambda _, E: E @ E, E)
 
 
-def entries(a):
-    """The entries of an array of shape (k, ...) as nested tuples of 0-d arrays (rows outermost).
-
-    One split and one reshape per entry, where indexing each entry costs a slice and a squeeze every
-    time it is read; and a split transposes to one concatenation, where each index's transpose pads."""
-    a = jnp.asarray(a)
-    flat = a.reshape(-1)
-    parts = [p.reshape(()) for p in jax.lax.split(flat, [1] * flat.shape[0])]
-    for size in reversed(a.shape[1:]):
-        parts = [tuple(parts[k:k + size]) for k in range(0, len(parts), size)]
-    return tuple(parts)
-
-
 def cholesky_solve(A, b):
     """x = A^-1 b for a symmetric positive definite (n, n) ``A`` by A = L L^T, unrolled entry by entry.
 
-    ``A``: an array, or its rows as sequences of 0-d arrays (entries at and below the diagonal are read);
-    ``b``: (n,) or (n, k), or a sequence of n entries.
-
     For the small n of an arm this is a few dozen multiply-adds that vectorise over a
     batch, where a LAPACK call per matrix would not."""
-    n = len(A)
-    A = A if isinstance(A, (list, tuple)) else entries(A)
+    n = A.shape[0]
     L = [[None] * n for _ in range(n)]
     inv = [None] * n
     for j in range(n):
-        d = jnp.sqrt(A[j][j] - sum((L[j][k] ** 2 for k in range(j)), 0.0))
+        d = jnp.sqrt(A[j, j] - sum((L[j][k] ** 2 for k in range(j)), 0.0))
         L[j][j], inv[j] = d, 1.0 / d
         for i in range(j + 1, n):
-            L[i][j] = (A[i][j] - sum((L[i][k] * L[j][k] for k in range(j)), 0.0)) * inv[j]
-    b = entries(b) if not isinstance(b, (list, tuple)) and jnp.ndim(b) == 1 else b
+            L[i][j] = (A[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), 0.0)) * inv[j]
     y = [None] * n
     for i in range(n):
         y[i] = (b[i] - sum((L[i][k] * y[k] for k in range(i)), 0.0)) * inv[i]

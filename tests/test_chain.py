@@ -80,6 +80,27 @@ def test_composite_rigid_body_mass_matrix_equals_newton_euler_columns(name):
                                    atol=1e-12 * np.linalg.cond(np.asarray(ref)) * np.max(np.abs(b)))
 
 
+@pytest.mark.parametrize("name", sorted(ARMS) + ["mixed"])
+def test_newton_euler_leaves_out_a_zero_velocity_or_acceleration_and_gives_the_same_forces(name):
+    """rnea with None for q' or q'' equals it with zeros (the terms left out are exactly zero), and the
+    program is smaller: gravity alone, what a PD-gravity law evaluates every sample, far smaller."""
+    arm = _mixed_chain() if name == "mixed" else ARMS[name]()
+    n = arm.n_joints
+    zero = jnp.zeros(n)
+    for q, qd, qdd in states(n, 4, seed=11):
+        q, qd, qdd = (jnp.asarray(x) for x in (q, qd, qdd))
+        np.testing.assert_array_equal(arm.rnea(q, qd, None), arm.rnea(q, qd, zero))
+        np.testing.assert_array_equal(arm.rnea(q, None, qdd), arm.rnea(q, zero, qdd))
+        np.testing.assert_array_equal(arm.gravity(q), arm.rnea(q, zero, zero))
+        np.testing.assert_array_equal(arm.coriolis(q, qd), arm.rnea(q, qd, zero, gravity=False))
+        assert arm.rnea(q, None, None, gravity=False).dtype == q.dtype
+        np.testing.assert_array_equal(arm.rnea(q, None, None, gravity=False), zero)
+    size = lambda f: len(jax.make_jaxpr(f)(zero).jaxpr.eqns)  # noqa: E731
+    full = size(lambda q: arm.rnea(q, zero, zero))
+    assert size(arm.gravity) < 0.5 * full
+    assert size(lambda q: arm.nonlinear(q, zero + 0.1)) < full
+
+
 @pytest.mark.parametrize("name", sorted(ARMS))
 def test_coriolis_from_christoffel_symbols_and_skew_symmetry(name):
     """V from the Newton-Euler pass equals C(q, q') q' with C from the derivatives of M

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 import jaxarm as ja
-from jaxarm import models
 
 
 def make_cost(sim):
@@ -168,11 +167,6 @@ def test_components_transposes_to_one_concatenation():
     q, qd, u = jnp.asarray([0.3, -0.2]), jnp.asarray([0.1, 0.4]), jnp.asarray([5.0, -1.0])
     fd = lambda q, qd, u: jnp.sum(arm.forward_dynamics(q, qd, u) ** 2)
     assert "pad" not in _primitives(jax.make_jaxpr(jax.grad(fd, argnums=(0, 1, 2)))(q, qd, u).jaxpr)
-    # nor are a serial chain's: its entries are split once (a split transposes to one concatenation)
-    chain = models.puma560(quiet=True)
-    q6, qd6, u6 = (jnp.linspace(-0.5, 0.7, 6) * k for k in (1.0, 0.3, 2.0))
-    fd6 = lambda q, qd, u: jnp.sum(chain.forward_dynamics(q, qd, u) ** 2)
-    assert "pad" not in _primitives(jax.make_jaxpr(jax.grad(fd6, argnums=(0, 1, 2)))(q6, qd6, u6).jaxpr)
     two = jnp.asarray([20.0, 20.0])
     for law in (ja.classical_pd, ja.classical_pid, ja.pd_gravity, ja.pid_computed_torque):  # M, V, G all used
         sim = ja.book_simulation(law, duration=0.05, u_max=35.0)

@@ -43,67 +43,53 @@ import numpy as np
 
 from jaxarm._pytree import check_finite, check_positive, check_shape, is_concrete, pytree_dataclass
 from jaxarm.arm import RigidArm
-from jaxarm.linalg import cholesky_solve, entries as _entries
+from jaxarm.linalg import cholesky_solve
 from jaxarm.trig import sincos
 
 JOINT_TYPES = ("revolute", "prismatic")
 STANDARD_GRAVITY = 9.80665
 
 
-# The dynamics work on entries: a 3-vector is a tuple of three 0-d arrays, a 3x3 matrix a tuple of three
-# rows.  An array's entries are taken once (:func:`_entries`: one split, one reshape each), where indexing an
-# entry where it is used costs a slice and a squeeze every time; the products below are then multiplies and
-# adds alone.  The program is the same arithmetic, in the same order, with about a third of the operations,
-# which every transformation (vmap, jvp) and XLA's compiler go through.  Written out rather than as jnp's @
-# on (3,) operands, which vmap makes a batched matrix product that XLA's CPU backend runs as a library call
-# per op, outside the fused elementwise loops; written out, a link's whole recursion fuses.
-def _add(a, b):
-    return tuple(x + y for x, y in zip(a, b))
-
-
-def _sub(a, b):
-    return tuple(x - y for x, y in zip(a, b))
-
-
-def _scale(s, a):
-    return tuple(s * x for x in a)
-
-
 def _cross(a, b):
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+    return jnp.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
+# 3-vector and 3x3 products written out: under vmap, jnp's @ on such small operands becomes a batched
+# matrix product that XLA's CPU backend runs as a library call per op, outside the fused elementwise
+# loops; written out, a link's whole recursion fuses.
 def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
 def _mv(A, v):
     """A v."""
-    return tuple(A[i][0] * v[0] + A[i][1] * v[1] + A[i][2] * v[2] for i in range(3))
+    return jnp.stack([A[i, 0] * v[0] + A[i, 1] * v[1] + A[i, 2] * v[2] for i in range(3)])
 
 
 def _mtv(A, v):
     """A^T v."""
-    return tuple(A[0][i] * v[0] + A[1][i] * v[1] + A[2][i] * v[2] for i in range(3))
+    return jnp.stack([A[0, i] * v[0] + A[1, i] * v[1] + A[2, i] * v[2] for i in range(3)])
 
 
 def _mm(A, B):
     """A B."""
-    return tuple(tuple(A[i][0] * B[0][j] + A[i][1] * B[1][j] + A[i][2] * B[2][j] for j in range(3))
-                 for i in range(3))
+    return jnp.stack([jnp.stack([A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j] for j in range(3)])
+                      for i in range(3)])
 
 
-def _mmt(A, B):
-    """A B^T."""
-    return tuple(tuple(A[i][0] * B[j][0] + A[i][1] * B[j][1] + A[i][2] * B[j][2] for j in range(3))
-                 for i in range(3))
+def _outer(a, b):
+    return jnp.stack([jnp.stack([a[i] * b[j] for j in range(3)]) for i in range(3)])
 
 
-# The same with None for a vector known to be zero: its terms are left out (x + 0 is x exactly).
-def _sum0(*vs):
-    out = None
-    for v in vs:
-        out = v if out is None else out if v is None else _add(out, v)
+# The same with None for a vector known to be zero (the base's rotation, gravity alone, the last link's
+# child): a term with a zero factor is left out of the program rather than computed and added.
+def _sum0(*xs):
+    xs = [x for x in xs if x is not None]
+    if not xs:
+        return None
+    out = xs[0]
+    for x in xs[1:]:
+        out = out + x
     return out
 
 
@@ -111,30 +97,28 @@ def _cross0(a, b):
     return None if a is None or b is None else _cross(a, b)
 
 
-def _scale0(s, a):
-    return None if s is None or a is None else _scale(s, a)
+def _scale0(s, v):
+    return None if v is None else s * v
 
 
-def _m0(A, v):
-    return None if v is None else _mv(A, v)
+def _mv0(A, v):
+    return None if A is None or v is None else _mv(A, v)
 
 
-def _mt0(A, v):
+def _mtv0(A, v):
     return None if v is None else _mtv(A, v)
 
 
-def _rotation(axis, s, c):
-    """Rodrigues' rotation by the angle whose sine and cosine are ``s``, ``c`` about the unit ``axis``."""
-    x, y, z = axis
+def _rotation(axis, angle):
+    """Rodrigues' rotation by ``angle`` about the unit ``axis``."""
+    x, y, z = axis[0], axis[1], axis[2]
+    s, c = sincos(angle)  # plain arithmetic: XLA's CPU sin/cos would keep the batch loops scalar
     v = 1 - c
-    return ((c + x * x * v, x * y * v - z * s, x * z * v + y * s),
-            (y * x * v + z * s, c + y * y * v, y * z * v - x * s),
-            (z * x * v - y * s, z * y * v + x * s, c + z * z * v))
-
-
-def _stack(A):
-    """The array of nested tuples of entries."""
-    return jnp.stack([_stack(r) for r in A]) if isinstance(A[0], tuple) else jnp.stack(A)
+    return jnp.stack([
+        jnp.stack([c + x * x * v, x * y * v - z * s, x * z * v + y * s]),
+        jnp.stack([y * x * v + z * s, c + y * y * v, y * z * v - x * s]),
+        jnp.stack([z * x * v - y * s, z * y * v + x * s, c + z * z * v]),
+    ])
 
 
 @pytree_dataclass(static=("joints", "name", "joint_names"))
@@ -177,27 +161,21 @@ class SerialArm(RigidArm):
         return len(self.joints)
 
     # --- kinematics -------------------------------------------------------
-    def _local(self, q):
-        """Each joint frame i in frame i - 1 at q_i, as entries: [(R, p)] * n."""
-        q = jnp.asarray(q)
-        qe, R0, p0, ax = _entries(q), _entries(self.origin_rot), _entries(self.origin_pos), _entries(self.axis)
-        if "revolute" in self.joints:  # one vectorised sine and cosine for the whole chain
-            s, c = (_entries(x) for x in sincos(q))  # plain arithmetic: XLA's CPU sin/cos keeps loops scalar
-        local = []
-        for i, kind in enumerate(self.joints):
-            if kind == "revolute":
-                local.append((_mm(R0[i], _rotation(ax[i], s[i], c[i])), p0[i]))
-            else:
-                local.append((R0[i], _add(p0[i], _mv(R0[i], _scale(qe[i], ax[i])))))
-        return local
+    def _local(self, i, qi):
+        """(R, p): joint frame i in frame i - 1 at q_i."""
+        R0, p0 = self.origin_rot[i], self.origin_pos[i]
+        if self.joints[i] == "revolute":
+            return _mm(R0, _rotation(self.axis[i], qi)), p0
+        return R0, p0 + _mv(R0, self.axis[i] * qi)
 
     def forward_kinematics(self, q):
         """Every joint frame in the base frame: (R (n, 3, 3), p (n, 3))."""
         R, p = jnp.eye(3, dtype=jnp.result_type(q, float)), jnp.zeros(3, jnp.result_type(q, float))
         Rs, ps = [], []
-        for Ri, pi in self._local(q):
-            p = p + R @ jnp.stack(pi)
-            R = R @ _stack(Ri)
+        for i in range(self.n_joints):
+            Ri, pi = self._local(i, q[i])
+            p = p + R @ pi
+            R = R @ Ri
             Rs.append(R)
             ps.append(p)
         return jnp.stack(Rs), jnp.stack(ps)
@@ -221,100 +199,76 @@ class SerialArm(RigidArm):
         gravity of a PD-gravity law, evaluated every sample, needs no velocity or acceleration terms)."""
         n = self.n_joints
         dtype = jnp.result_type(q, self.mass, *(x for x in (qdot, qddot) if x is not None))
-        qd = (None,) * n if qdot is None else _entries(jnp.asarray(qdot))
-        qdd = (None,) * n if qddot is None else _entries(jnp.asarray(qddot))
-        ax, com, mass, inertia = _entries(self.axis), _entries(self.com), _entries(self.mass), _entries(self.inertia)
         w = dw = None  # None: a vector known to be zero (the base does not turn)
         # the base accelerates upwards: gravity on every link
-        a = tuple(-x for x in _entries(jnp.asarray(self.gravity_vector, dtype))) if gravity else None
-        local = self._local(q)
-        forces, moments = [], []
+        a = -jnp.asarray(self.gravity_vector, dtype) if gravity else None
+        local, forces, moments = [], [], []
         for i in range(n):
-            R, p = local[i]
-            z = ax[i]
-            a = _mt0(R, _sum0(a, _cross0(dw, p), _cross0(w, _cross0(w, p))))
-            w_in, dw_in = _mt0(R, w), _mt0(R, dw)
-            wz = _scale0(qd[i], z)
+            R, p = self._local(i, q[i])
+            z = self.axis[i]
+            wz = None if qdot is None else z * qdot[i]
+            zqdd = None if qddot is None else z * qddot[i]
+            a = _mtv0(R, _sum0(a, _cross0(dw, p), _cross0(w, _cross0(w, p))))
+            w_in, dw_in = _mtv0(R, w), _mtv0(R, dw)
             if self.joints[i] == "revolute":
                 w = _sum0(w_in, wz)
-                dw = _sum0(dw_in, _scale0(qdd[i], z), _cross0(w_in, wz))
+                dw = _sum0(dw_in, zqdd, _cross0(w_in, wz))
             else:
                 w, dw = w_in, dw_in
-                a = _sum0(a, _scale0(2, _cross0(w, wz)), _scale0(qdd[i], z))
-            c, m, I = com[i], mass[i], inertia[i]
+                a = _sum0(a, _scale0(2, _cross0(w, wz)), zqdd)
+            c, m, inertia = self.com[i], self.mass[i], self.inertia[i]
             ac = _sum0(a, _cross0(dw, c), _cross0(w, _cross0(w, c)))
             forces.append(_scale0(m, ac))
-            moments.append(_sum0(_m0(I, dw), _cross0(w, _m0(I, w))))
+            moments.append(_sum0(_mv0(inertia, dw), _cross0(w, _mv0(inertia, w))))
+            local.append((R, p))
         f = nm = None
         tau = [None] * n
         for i in reversed(range(n)):
             R_child, p_child = local[i + 1] if i + 1 < n else (None, None)
-            f_child, n_child = (_m0(R_child, f), _m0(R_child, nm)) if i + 1 < n else (None, None)
+            f_child, n_child = (_mv0(R_child, f), _mv0(R_child, nm)) if i + 1 < n else (None, None)
             f = _sum0(forces[i], f_child)
-            nm = _sum0(moments[i], n_child, _cross0(com[i], forces[i]), _cross0(p_child, f_child))
+            nm = _sum0(moments[i], n_child, _cross0(self.com[i], forces[i]), _cross0(p_child, f_child))
             v = nm if self.joints[i] == "revolute" else f
-            tau[i] = jnp.zeros((), dtype) if v is None else _dot(v, ax[i])
+            tau[i] = jnp.zeros((), dtype) if v is None else _dot(v, self.axis[i])
         return jnp.stack(tau).astype(dtype)
 
     def _armature(self, dtype):
         return jnp.broadcast_to(jnp.asarray(self.armature, dtype), (self.n_joints,))
 
-    def _mass_entries(self, q):
-        """M(q) as entries (rows of n 0-d arrays): the composite-rigid-body algorithm, plus the armature."""
+    def mass_matrix(self, q):
+        """M(q) by the composite-rigid-body algorithm, plus the armature on the diagonal."""
         n = self.n_joints
         dtype = jnp.result_type(q, self.mass)
-        ax, com, mass, inertia = _entries(self.axis), _entries(self.com), _entries(self.mass), _entries(self.inertia)
-        local = self._local(q)
-
-        def eye_minus(d, A):  # d I - A
-            return tuple(tuple(d - A[r][s] if r == s else -A[r][s] for s in range(3)) for r in range(3))
-
-        def outer(a, b):
-            return tuple(tuple(a[r] * b[s] for s in range(3)) for r in range(3))
-
-        def madd(*Ms):
-            out = Ms[0]
-            for B in Ms[1:]:
-                out = tuple(_add(x, y) for x, y in zip(out, B))
-            return out
-
+        eye = jnp.eye(3, dtype=dtype)
+        local = [self._local(i, q[i]) for i in range(n)]
         # composite body of links i..n-1 about the origin of frame i: mass m, first moment h = m c, inertia I
         m = h = I = None
         M = [[None] * n for _ in range(n)]
         for i in reversed(range(n)):
-            c, mi = com[i], mass[i]
-            Ii = madd(inertia[i], tuple(_scale(mi, r) for r in eye_minus(_dot(c, c), outer(c, c))))
+            c, mi = self.com[i], self.mass[i]
+            Ii = self.inertia[i] + mi * (_dot(c, c) * eye - _outer(c, c))
             if m is None:
-                m, h, I = mi, _scale(mi, c), Ii
+                m, h, I = mi, mi * c, Ii
             else:  # the composite of links i+1.. moved from frame i+1 into frame i
                 R, p = local[i + 1]
                 hr = _mv(R, h)
-                shifted = madd(Ii, _mmt(_mm(R, I), R))
-                d2 = 2 * _dot(p, hr)
-                shifted = tuple(tuple(x + d2 if r == s else x for s, x in enumerate(row)) for r, row in enumerate(shifted))
-                shifted = tuple(tuple(x - hp - ph for x, hp, ph in zip(row, hrow, prow))
-                                for row, hrow, prow in zip(shifted, outer(hr, p), outer(p, hr)))
-                I = madd(shifted, tuple(_scale(m, r) for r in eye_minus(_dot(p, p), outer(p, p))))
-                h = _add(_add(_scale(mi, c), hr), _scale(m, p))
+                I = Ii + _mm(_mm(R, I), R.T) + 2 * _dot(p, hr) * eye - _outer(hr, p) - _outer(p, hr) \
+                    + m * (_dot(p, p) * eye - _outer(p, p))
+                h = mi * c + hr + m * p
                 m = mi + m
-            z = ax[i]
+            z = self.axis[i]
             if self.joints[i] == "revolute":  # force (f, moment about the origin) for a unit rotation rate of i
                 f, nm = _cross(z, h), _mv(I, z)
             else:
-                f, nm = _scale(m, z), _cross(h, z)
+                f, nm = m * z, _cross(h, z)
             for j in range(i, -1, -1):
                 if j < i:  # carry the force into frame j
                     R, p = local[j + 1]
                     f = _mv(R, f)
-                    nm = _add(_mv(R, nm), _cross(p, f))
-                M[i][j] = _dot(nm if self.joints[j] == "revolute" else f, ax[j])
-        arm = _entries(self._armature(dtype))
-        return tuple(tuple(M[max(i, j)][min(i, j)] + arm[i] if i == j else M[max(i, j)][min(i, j)]
-                           for j in range(n)) for i in range(n))
-
-    def mass_matrix(self, q):
-        """M(q) by the composite-rigid-body algorithm, plus the armature on the diagonal."""
-        return _stack(self._mass_entries(q))
+                    nm = _mv(R, nm) + _cross(p, f)
+                M[i][j] = _dot(nm if self.joints[j] == "revolute" else f, self.axis[j])
+        M = jnp.stack([jnp.stack([M[max(i, j)][min(i, j)] for j in range(n)]) for i in range(n)])
+        return M + jnp.diag(self._armature(dtype))
 
     def mass_matrix_rnea(self, q):
         """M(q) column by column by Newton-Euler (Walker & Orin method 1): a slower cross-check."""
@@ -342,7 +296,7 @@ class SerialArm(RigidArm):
     def forward_dynamics(self, q, qdot, u, tau_d=0.0):
         """q'' = M^-1 (u - N - tau_d), M by its Cholesky factor."""
         rhs = self.input_gain() * u - self.nonlinear(q, qdot) - tau_d
-        return cholesky_solve(self._mass_entries(q), rhs)
+        return cholesky_solve(self.mass_matrix(q), rhs)
 
     def inverse_dynamics(self, q, qdot, qddot, tau_d=0.0):
         dtype = jnp.result_type(q, qddot, self.mass)
