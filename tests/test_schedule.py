@@ -241,6 +241,18 @@ def test_the_tuner_space_takes_a_schedules_weights():
     assert back.kp_weights.shape == (2, 4)
 
 
+def test_a_pd_schedules_result_lists_only_the_weights_its_law_reads():
+    """A PD law never reads ki, so its schedule's ki weights (zeros the tuner never moves) stay out of the
+    result's law_params and the report's gains line; a PID schedule lists all three."""
+    from tuning.params import law_params
+
+    params = ja.Schedule(GAINS, *_weights(9))
+    assert set(law_params(params, integrating=False)) == {"kp_weights", "kv_weights"}
+    full = law_params(params)
+    assert set(full) == {"kp_weights", "kv_weights", "ki_weights"}
+    np.testing.assert_allclose(full["ki_weights"], np.asarray(params.ki_weights), rtol=0)
+
+
 def test_the_rollout_cost_gradient_in_the_weights_equals_central_differences():
     sched = ja.scheduled(ja.classical_pd, ja.FourierBasis(1), 2)
     sim = _sim(sched, duration=0.3)
@@ -276,6 +288,7 @@ def test_a_tuned_schedule_beats_the_best_per_joint_gains_where_the_inertia_varie
     flat = tune(TuneConfig(out=str(tmp_path / "flat"), **VARYING), log=quiet)
     sched = tune(TuneConfig(out=str(tmp_path / "sched"), gain_schedule=1, **VARYING), log=quiet)
     assert flat["constraints"]["met"] and sched["constraints"]["met"]
+    assert set(sched["tuned"]["law_params"]) == {"kp_weights", "kv_weights"}  # pd_gravity reads no ki
     # both meet the same constraints (gain margin 2, delay margin 1, the noise step) on the hard-limit model
     assert sched["tuned"]["margins"]["gain_margin"] >= 2.0 - 1e-3
     assert sched["tuned"]["cost"] < 0.75 * flat["tuned"]["cost"]

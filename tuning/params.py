@@ -178,11 +178,13 @@ def as_dict(gains: Gains) -> dict:
     return {k: np.asarray(getattr(gains, k), float).tolist() for k in NAMES}
 
 
-def law_params(params) -> dict:
-    """The law's parameters other than the gains (a wrapper's tracking time, pole, ...), for JSON."""
+def law_params(params, integrating: bool = True) -> dict:
+    """The law's parameters other than the gains (a wrapper's tracking time, pole, a schedule's weights, ...),
+    for JSON.  With ``integrating`` false (a PD law) a schedule's ki weights, which such a law never reads
+    and the tuner never moves, are left out."""
     out = {}
     for path, leaf in jax.tree_util.tree_flatten_with_path(params)[0]:
         name = _name(path)
-        if name not in NAMES:
+        if name not in NAMES and (integrating or name != "ki_weights"):
             out[name] = np.asarray(leaf, float).tolist()
     return out

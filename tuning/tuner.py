@@ -448,6 +448,7 @@ class _Run:
         polished = h["polish"] and h["polish"]["evaluations"]
         evaluations = h["polish"]["evaluations"][-1] if polished else h["rollouts"][-1]
         c = problem.constraints
+        integrating = problem.final.controller.integrating
         return {
             "config": {**cfg.to_dict(), "grad_mode": state.mode},  # the mode that ran
             "versions": versions(),
@@ -465,9 +466,10 @@ class _Run:
                             "max_chatter": c.max_chatter, "margins_enforced": c.arms is not None,
                             "met": after["constraints_met"]},
             "grad_mode_timings_s": state.timings,
-            "initial": {"gains": as_dict(init_gains), "law_params": law_params(init_gains),
+            "initial": {"gains": as_dict(init_gains), "law_params": law_params(init_gains, integrating),
                         "cost": float(h["initial"][0]), **before},
-            "tuned": {"gains": as_dict(best_gains), "law_params": law_params(best_gains), "cost": state.best.cost,
+            "tuned": {"gains": as_dict(best_gains), "law_params": law_params(best_gains, integrating),
+                      "cost": state.best.cost,
                       "start": state.best.start, "iteration": state.best.iteration, **after},
             "aggregate": cfg.aggregate,
             "history": h,
