@@ -102,7 +102,7 @@ def _scale0(s, v):
 
 
 def _mv0(A, v):
-    return None if A is None or v is None else _mv(A, v)
+    return None if v is None else _mv(A, v)
 
 
 def _mtv0(A, v):
@@ -224,8 +224,11 @@ class SerialArm(RigidArm):
         f = nm = None
         tau = [None] * n
         for i in reversed(range(n)):
-            R_child, p_child = local[i + 1] if i + 1 < n else (None, None)
-            f_child, n_child = (_mv0(R_child, f), _mv0(R_child, nm)) if i + 1 < n else (None, None)
+            if i + 1 < n:
+                R_child, p_child = local[i + 1]
+                f_child, n_child = _mv0(R_child, f), _mv0(R_child, nm)
+            else:  # the last link has no child
+                p_child = f_child = n_child = None
             f = _sum0(forces[i], f_child)
             nm = _sum0(moments[i], n_child, _cross0(self.com[i], forces[i]), _cross0(p_child, f_child))
             v = nm if self.joints[i] == "revolute" else f
