@@ -187,6 +187,17 @@ def test_levenberg_marquardt_stalls_on_a_crease_where_the_polish_descends(f64):
     assert list(hist["best_cost"]) == sorted(hist["best_cost"], reverse=True)  # best so far never rises
 
 
+def test_polish_ranks_by_the_first_cost_and_reports_the_third():
+    """The tuner's polish ranks by the objective (aggregate plus penalty) and reports the aggregate: with
+    (x0 - 1)^2 + x1^2 to rank by and x0^2 + x1^2 to report, it ends near (1, 0) and reports about 1."""
+    def judge(x):
+        x = np.asarray(x, float)
+        return (x[:, 0] - 1.0) ** 2 + x[:, 1] ** 2, np.ones(len(x), bool), x[:, 0] ** 2 + x[:, 1] ** 2
+    (best, cost, ok), hist = lm.polish(judge, np.zeros(2), 640, 0.3, batch=4, seed=0)
+    assert ok and np.allclose(best, [1.0, 0.0], atol=0.05)
+    assert cost == pytest.approx(best[0] ** 2 + best[1] ** 2) and cost == pytest.approx(1.0, abs=0.1)
+
+
 def test_polish_ranks_constraints_first_and_rounds_the_budget_down():
     def judge(x):  # cost falls to the right, but only x[0] < 0 meets the constraints
         x = np.asarray(x)

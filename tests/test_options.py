@@ -137,10 +137,12 @@ def test_config_and_checkpoint_of_the_former_version_are_read():
         0.2, 1e-5, 0.002, [0.5, 0.0], [0.05, 0.2])
     assert cfg.scenarios[1] == {"name": "noisy", "noise_std": 2e-5, "rate_noise_std": 1e-3, "noise_seed": 3}
     meta, _ = io.read_checkpoint(os.path.join(V0, "checkpoint.npz"))
-    from tuning.tuner import _resume_key
+    from tuning.tuner import _checkpoint_key, _resume_key
 
-    assert meta["config_hash"] == io.config_hash(_resume_key(cfg))  # the renamed fields map to the old key
-    assert meta["config_hash"] != io.config_hash(_resume_key(dataclasses.replace(cfg, duration=0.3)))
+    # the renamed fields map to the old key; polish_share 'auto' is 0 at its 6 parameters, what that run did
+    assert meta["config_hash"] == _checkpoint_key(cfg, 6)
+    assert meta["config_hash"] != _checkpoint_key(cfg, 12)  # where 'auto' hands half the steps to the polish
+    assert meta["config_hash"] != _checkpoint_key(dataclasses.replace(cfg, duration=0.3), 6)
     # an option added since is out of the key at its default, in it otherwise
     other = dataclasses.replace(cfg, law="ros2_pid", i_clamp=5.0)
     assert "i_clamp" in _resume_key(other) and "i_clamp" not in _resume_key(cfg)

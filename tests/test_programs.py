@@ -24,10 +24,10 @@ def test_a_scenario_set_whose_plants_differ_is_one_program_equal_to_per_scenario
     problem = build_problem(TuneConfig(**SHORT))
     judge = batched_judge(problem)
     theta = np.repeat(np.asarray(problem.theta0, np.float32)[None], 2, 0)
-    theta[1] += 0.2
+    theta[1] += 3.0
     x = jnp.asarray(theta)
     with CompileCounter() as c:
-        agg, ok, per, summaries = judge(x)
+        agg, ok, per, summaries, objective = judge(x)
         per.block_until_ready()
     assert c.requests == 1, c.requests  # the whole set, 4 plants, in one program
     cfg = TuneConfig(**SHORT)
@@ -37,6 +37,12 @@ def test_a_scenario_set_whose_plants_differ_is_one_program_equal_to_per_scenario
             gains = to_params(jnp.asarray(theta[j]), problem.space)
             cost = scenario_costs(alone, gains, problem.spec)[0][0]
             np.testing.assert_allclose(float(per[j, i]), float(cost), rtol=2e-6)
+    # the objective the polish ranks by: the aggregate plus the constraint penalty, where the steps' objective
+    # puts it; the second gain set, 20x the first's, is past the gain margin, so its penalty is not zero
+    from tuning.problem import penalty
+    pens = [float(penalty(problem.constraints, to_params(jnp.asarray(theta[j]), problem.space))) for j in range(2)]
+    assert pens[0] == 0.0 and pens[1] > 0.0, pens
+    np.testing.assert_allclose(np.asarray(objective), np.asarray(agg) + np.asarray(pens), rtol=1e-6)
 
 
 def test_the_no_limit_check_reuses_the_nominal_program_and_margins_compile_once_per_structure():

@@ -308,6 +308,35 @@ def test_stalled_steps_leave_their_budget_to_the_polish(tmp_path, monkeypatch):
     # no polish: every step runs
     r0 = tune(TuneConfig(out=str(tmp_path / "none"), **{**SHORT, "polish": 0}), log=quiet)
     assert r0["stalled_at"] is None and r0["history"]["polish"] is None and r0["history"]["iteration"][-1] == 8
+    assert r0["polish_share"] == 0.0  # 'auto' at 6 parameters: every step, no polish
+
+
+def test_a_polish_share_ends_the_steps_early_and_gives_the_polish_their_evaluations(tmp_path, monkeypatch):
+    """polish_share 0.5 of 8 steps: 4 run, the polish gets the evaluations the other 4 would have used (their
+    judging included), and the whole search stays within the budget of the 8 steps; 'auto' is that share for
+    Levenberg-Marquardt from AUTO_POLISH_PARAMS parameters on, and 0 below or for the optax methods."""
+    from tuning import lm
+    from tuning.options import AUTO_POLISH_PARAMS, AUTO_POLISH_SHARE
+    from tuning.tuner import polish_share
+    monkeypatch.setattr(lm, "stalled", lambda train_cost: False)
+    cfg = TuneConfig(out=str(tmp_path), **{**SHORT, "eval_every": 3, "polish_share": 0.5})
+    lines = []
+    r = tune(cfg, log=lines.append)
+    h = r["history"]
+    assert h["iteration"] == [1, 2, 3, 4] and h["eval_iteration"][-1] == 4 and r["stalled_at"] is None
+    assert any("steps end at iteration 4 of 8" in s for s in lines) and r["polish_share"] == 0.5
+    per_step = 1 + 6 + len(lm.DAMPING_FACTORS)
+    judged = lambda i: int(i % 3 == 0 or i == 8)  # noqa: E731  (the schedule of the 8 steps)
+    configured = cfg.explore + sum(cfg.starts * (per_step + judged(i)) for i in range(1, 9))
+    # step 4 was judged for the hand-off (the schedule would not have): the polish pays for it
+    assert h["polish"]["budget"] == sum(cfg.starts * (per_step + judged(i)) for i in range(5, 9)) - cfg.starts
+    assert h["rollouts"][-1] + h["polish"]["budget"] == configured
+    assert configured - lm.POLISH_POPSIZE < r["evaluations"] <= configured
+    assert r["tuned"]["cost"] <= min(min(c) for c in h["eval_cost"])
+    assert polish_share(TuneConfig(), AUTO_POLISH_PARAMS - 1) == 0.0
+    assert polish_share(TuneConfig(), AUTO_POLISH_PARAMS) == AUTO_POLISH_SHARE
+    assert polish_share(TuneConfig(optimizer="adam"), 100) == 0.0
+    assert polish_share(TuneConfig(polish_share=0.25), 3) == 0.25
 
 
 def test_the_noise_step_bound_is_kept_and_is_the_linear_loop_s(tmp_path):

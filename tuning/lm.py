@@ -176,23 +176,23 @@ def explore(judge: Callable, theta0: np.ndarray, n: int, span: float, keep: int,
     """
     theta0 = np.asarray(theta0, float)
     pts = np.concatenate([theta0[None], latin_hypercube(max(n - 1, 0), theta0 - span, theta0 + span, seed)])
-    c, ok = judge_in_chunks(judge, pts, batch)
+    c, ok = judge_in_chunks(judge, pts, batch)[:2]
     order = feasible_first(c, ok)[:keep]
     return pts[order], c[order], ok[order], (float(c[0]), bool(ok[0]))
 
 
 def judge_in_chunks(judge: Callable, pts: np.ndarray, batch: int):
-    """(costs, feasible) of every row of ``pts`` by ``judge`` in chunks of ``batch`` (the last padded, so
-    one compiled size serves); a cost that is not finite becomes inf."""
-    cs, oks = [], []
+    """(costs, feasible, ...) of every row of ``pts`` by ``judge`` in chunks of ``batch`` (the last padded,
+    so one compiled size serves); a cost that is not finite becomes inf.  Outputs after the first two (as
+    floats) are passed through."""
+    outs = []
     for i in range(0, len(pts), batch):
         chunk = pts[i:i + batch]
         pad = np.repeat(chunk[-1:], batch - len(chunk), 0)
-        c, ok = judge(np.concatenate([chunk, pad]))
-        cs.append(np.asarray(c, float)[:len(chunk)])
-        oks.append(np.asarray(ok, bool)[:len(chunk)])
-    c, ok = np.concatenate(cs), np.concatenate(oks)
-    return np.where(np.isfinite(c), c, np.inf), ok
+        outs.append([np.asarray(x)[:len(chunk)] for x in judge(np.concatenate([chunk, pad]))])
+    c, ok, *rest = (np.concatenate(x) for x in zip(*outs))
+    c = np.asarray(c, float)
+    return (np.where(np.isfinite(c), c, np.inf), np.asarray(ok, bool), *(np.asarray(x, float) for x in rest))
 
 
 def feasible_first(c: np.ndarray, ok: np.ndarray) -> list:
@@ -226,11 +226,12 @@ def polish(judge: Callable, theta: np.ndarray, budget: int, sigma: float, batch:
     leaves saturation, and the minimum of the best basin often lies along such
     corners (a V in every coordinate, descending only along the crease).  A
     search that ranks samples needs no derivative there.  ``judge``: thetas
-    (batch, P) -> (costs, feasible), as for :func:`explore`; samples are ranked
-    with the constraints met first, then by cost.  Whole generations only (the
+    (batch, P) -> (costs, feasible), as for :func:`explore`, or (costs, feasible,
+    reported costs); samples are ranked with the constraints met first, then by
+    the first, and the best is returned with the last.  Whole generations only (the
     budget is rounded down to a multiple of the population).  Returns (best
     (theta, cost, feasible) of the best sample, history dict of cumulative evaluations,
-    best cost so far and step size after each generation), or (None, history) when the budget
+    the best sample's (reported) cost so far and step size after each generation), or (None, history) when the budget
     is less than one generation.  ``theta`` itself is not re-evaluated: the caller
     compares the best sample with it.
     """
@@ -240,17 +241,18 @@ def polish(judge: Callable, theta: np.ndarray, budget: int, sigma: float, batch:
     hist = {"evaluations": [], "best_cost": [], "sigma": []}
     for g in range(budget // popsize):
         x = es.ask()
-        c, ok = judge_in_chunks(judge, x, batch)
+        c, ok, *rest = judge_in_chunks(judge, x, batch)
+        reported = rest[0] if rest else c
         rank = np.empty(popsize)
         rank[feasible_first(c, ok)] = np.arange(popsize)
         es.tell(x, rank)  # CMA-ES uses only the ranks
         j = int(np.argmin(rank))
-        if best is None or (not best[2], best[1]) > (not ok[j], c[j]):
-            best = (x[j].copy(), float(c[j]), bool(ok[j]))
+        if best is None or (not best[2], best[3]) > (not ok[j], c[j]):
+            best = (x[j].copy(), float(reported[j]), bool(ok[j]), float(c[j]))
         hist["evaluations"].append((g + 1) * popsize)
         hist["best_cost"].append(best[1])
         hist["sigma"].append(es.sigma)
-    return best, hist
+    return (None if best is None else best[:3]), hist
 
 
 def restarts(cfg, h: dict, it: int, thetas: np.ndarray):

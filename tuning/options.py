@@ -133,6 +133,11 @@ AUTO = "auto"  # the value of the word "auto" where an option has it (no number 
 # max_noise_step "auto": erfc(0.5 / (sqrt(2) r)) = 1 % at r = 0.194, so a Gaussian torque step of RMS r times the
 # limit jumps by more than half the limit in 1 % of samples; rounded down
 AUTO_NOISE_STEP = 0.19
+# polish_share "auto": Levenberg-Marquardt's forward-mode step costs 1 + P rollouts, so at 18 parameters (the PUMA
+# 560's per-joint PID) twenty steps of four starts are the whole budget while the cost is still falling; half of
+# them and a local CMA-ES with the other half's evaluations ended lower than either alone (docs/tuning.md)
+AUTO_POLISH_PARAMS = 12
+AUTO_POLISH_SHARE = 0.5
 OPTIONS = (
     # loop
     _o("law", "loop", "str", "classical_pid", "control law (Table 3.4-1 and the digital laws)", choices=lambda: LAWS),
@@ -297,6 +302,10 @@ OPTIONS = (
     _o("polish", "optimizer", "int", 0, "evaluations of a local CMA-ES from the best gains after the steps, "
        "which then stop early and leave it their budget once they stall", check=Range(0, MAX_EXPLORE),
        words={"off": 0}),
+    _o("polish_share", "optimizer", "float", AUTO, "lm: share of the steps' budget handed to the polish: the steps "
+       "end that much early (or once they stall) and the polish gets their evaluations; 'auto' = "
+       f"{AUTO_POLISH_SHARE:g} for {AUTO_POLISH_PARAMS} or more tuned parameters, 0 below", check=Range(0, 0.9),
+       words={"off": 0.0, "auto": AUTO}, since=1, absent=0.0),
     _o("polish_sigma", "optimizer", "float", 0.3, "its initial step, log-gain units",
        check=Range(0, SPREAD_MAX, True)),
     _o("restart_sigma", "optimizer", "float", 0.0, "lm: a start that has stalled more than 1 % above the best "

@@ -300,13 +300,18 @@ def batched_cost(sim: ja.Simulation, space: ParamSpace, spec: costs.CostSpec) ->
 
 
 def batched_judge(problem: Problem) -> Callable:
-    """thetas -> (aggregate cost, feasible, per-scenario costs, per-scenario Summaries) on the hard-limit
-    scenario set: how results are chosen (and what the report shows of them)."""
+    """thetas -> (aggregate cost, feasible, per-scenario costs, per-scenario Summaries, objective) on the
+    hard-limit scenario set: how results are chosen (and what the report shows of them); the objective is
+    the aggregate plus the constraint penalty, the function the steps minimise (with train_saturation
+    "hard") and the polish ranks by."""
     def one(theta):
         gains = to_params(theta, problem.space)
         c, s = scenario_costs(problem.final_set, gains, problem.spec)
         agg = scenarios.aggregate(c, problem.final_set)
-        return jnp.where(jnp.isfinite(agg), agg, costs.DIVERGED_COST), feasible(problem, gains, s), c, s
+        agg = jnp.where(jnp.isfinite(agg), agg, costs.DIVERGED_COST)
+        pen = 0.0 if problem.constraints is None else penalty(problem.constraints, gains)
+        obj = agg + jnp.asarray(pen, agg.dtype)
+        return agg, feasible(problem, gains, s), c, s, jnp.where(jnp.isfinite(obj), obj, costs.DIVERGED_COST)
 
     return jax.jit(jax.vmap(one))
 

@@ -31,7 +31,7 @@ from jaxarm.distributed import global_array, is_multiprocess, is_writer, to_host
 from jaxarm.parallel import batch_sharding
 from tuning import costs, io, lm
 from tuning.config import TuneConfig
-from tuning.options import OPTIONS, to_word
+from tuning.options import AUTO, AUTO_POLISH_PARAMS, AUTO_POLISH_SHARE, OPTIONS, to_word
 from tuning.lm import restarts
 from tuning import state as state_io
 from tuning.state import Best, RunState
@@ -103,22 +103,32 @@ def _resume_key(cfg: TuneConfig) -> dict:
     return d
 
 
-def _checkpoint_key(cfg: TuneConfig) -> str:
-    return io.config_hash(_resume_key(cfg))
+def _resolved(cfg: TuneConfig, parameters: int) -> TuneConfig:
+    """``cfg`` with its 'auto' polish share resolved for a problem of ``parameters`` tuned parameters: the
+    resume key holds what the run does (below AUTO_POLISH_PARAMS 'auto' is 0, what runs before it did)."""
+    return dataclasses.replace(cfg, polish_share=polish_share(cfg, parameters)) if cfg.polish_share == AUTO else cfg
 
 
-def _load_checkpoint(cfg: TuneConfig, opt_state_like) -> Optional[RunState]:
-    """The saved state of a run of ``cfg`` in ``cfg.out``, or None; ValueError if it is damaged or foreign."""
+def _checkpoint_key(cfg: TuneConfig, parameters: int) -> str:
+    return io.config_hash(_resume_key(_resolved(cfg, parameters)))
+
+
+def _load_checkpoint(cfg: TuneConfig, opt_state_like, parameters: int) -> Optional[RunState]:
+    """The saved state of a run of ``cfg`` (``parameters`` tuned) in ``cfg.out``, or None; ValueError if it is
+    damaged or foreign."""
     path = os.path.join(cfg.out, CHECKPOINT)
     if not os.path.exists(path):
         return None
     try:
-        return state_io.load(path, _checkpoint_key(cfg), opt_state_like, what=f"out: {cfg.out!r}")
+        return state_io.load(path, _checkpoint_key(cfg, parameters), opt_state_like, what=f"out: {cfg.out!r}")
     except ValueError:
-        # a run started under a former default: say which option to set to resume it
-        changed = [o for o in OPTIONS if o.absent is not None and getattr(cfg, o.name) == o.default]
+        # a run started under a former default: say which option to set to resume it (those whose former
+        # default would change what this run does)
+        key = _resume_key(_resolved(cfg, parameters))
+        changed = [o for o in OPTIONS if o.absent is not None and getattr(cfg, o.name) == o.default
+                   and _resume_key(_resolved(dataclasses.replace(cfg, **{o.name: o.absent}), parameters)) != key]
         former = dataclasses.replace(cfg, **{o.name: o.absent for o in changed})
-        if changed and io.read_checkpoint(path)[0].get("config_hash") == _checkpoint_key(former):
+        if changed and io.read_checkpoint(path)[0].get("config_hash") == _checkpoint_key(former, parameters):
             flags = " ".join(f"{o.flag} {to_word(o, o.absent)}" for o in changed)
             was = ", ".join(f"{o.name} {to_word(o, o.absent)!r}" for o in changed)
             raise ValueError(f"out: {cfg.out!r} holds a checkpoint of a run started under a former default "
@@ -198,6 +208,15 @@ def _tune(cfg, *, fresh, log, notice, stop_after):
     return result
 
 
+def polish_share(cfg: TuneConfig, parameters: int) -> float:
+    """The share of the steps' budget the run hands to the polish (``polish_share``, 'auto' resolved for a
+    problem of ``parameters`` tuned parameters: AUTO_POLISH_SHARE for Levenberg-Marquardt on
+    AUTO_POLISH_PARAMS or more, else 0)."""
+    if cfg.polish_share != AUTO:
+        return float(cfg.polish_share)
+    return AUTO_POLISH_SHARE if cfg.optimizer == "lm" and parameters >= AUTO_POLISH_PARAMS else 0.0
+
+
 RESTORE_ROUNDS = 3  # rounds of the bracketing in _Run.restore: the boundary to 1/(starts + 1)^3 of the segment
 
 
@@ -218,6 +237,11 @@ class _Run:
         self.judge_all = batched_judge(problem)  # on the hard-limit scenario set
         self.sharding = batch_sharding(cfg.starts)  # the starts split over all devices (cores; of every process)
         self.multi = is_multiprocess()
+        self.share = polish_share(cfg, problem.space.size)
+        # the last step the loop runs: the steps after it hand their evaluations to the polish
+        self.last_step = cfg.iterations - int(round(self.share * cfg.iterations)) if self.share else cfg.iterations
+        self.last_step = max(self.last_step, 1)
+        self.polishing = bool(cfg.polish) or self.last_step < cfg.iterations
 
     def feasibility(self) -> dict:
         """The torque the trajectory needs against the limits, of the configured loop and every scenario."""
@@ -237,6 +261,10 @@ class _Run:
     def judge_host(self, thetas):
         return self.judge(self.place(jnp.asarray(thetas, self.dtype)))
 
+    def judge_objective_host(self, thetas):  # (objective, constraints met, aggregate cost): what the polish ranks by
+        agg, ok, _, _, obj = to_host(self.judge_all(self.place(jnp.asarray(thetas, self.dtype))))
+        return obj, ok, agg
+
     def place(self, tree):
         if self.sharding is None:
             return tree
@@ -255,7 +283,7 @@ class _Run:
         """(state, compiled step, rollouts per start and step): from the checkpoint, or afresh."""
         cfg, problem = self.cfg, self.problem
         thetas = self.place(jnp.asarray(initial_thetas(problem, cfg), self.dtype))
-        ck = None if fresh else _load_checkpoint(cfg, make_step(problem, cfg, "forward")[0](thetas))
+        ck = None if fresh else _load_checkpoint(cfg, make_step(problem, cfg, "forward")[0](thetas), problem.space.size)
         if self.multi:  # every process must resume from the same state, or all start afresh (also a barrier)
             seen = to_host(global_array(np.full(len(jax.devices()), -1 if ck is None else ck.iteration),
                                         batch_sharding(len(jax.devices()))))
@@ -301,10 +329,10 @@ class _Run:
         return state, step, per_start
 
     def save(self, state: RunState) -> None:
-        state_io.save(os.path.join(self.cfg.out, CHECKPOINT), state, _checkpoint_key(self.cfg))
+        state_io.save(os.path.join(self.cfg.out, CHECKPOINT), state, _checkpoint_key(self.cfg, self.problem.space.size))
 
     def judged_at(self, i) -> bool:  # the steps after which the starts are judged on the hard-limit model
-        return i % self.cfg.eval_every == 0 or i == self.cfg.iterations
+        return i % self.cfg.eval_every == 0 or i == self.cfg.iterations or i == self.last_step
 
     def rollouts_of_step(self, per_start, judged) -> int:
         """Rollouts of one step: value, Jacobian and trials per start, and the judging.  A forward-mode
@@ -318,7 +346,7 @@ class _Run:
         cfg, h = self.cfg, state.history
         t_run = time.perf_counter()
         elapsed0 = state.elapsed
-        while state.iteration < cfg.iterations and not state.stalled_at:
+        while state.iteration < self.last_step and not state.stalled_at:
             it = state.iteration + 1
             thetas, opt_state, values, gnorm = step(state.thetas, state.opt_state)
             state.thetas, state.opt_state, state.iteration = thetas, opt_state, it
@@ -326,7 +354,8 @@ class _Run:
             h["iteration"].append(it)
             h["train_cost"].append(values.tolist())
             # with a polishing phase, the steps stop once they stall and leave it their budget
-            stop = bool(cfg.polish) and it < cfg.iterations and lm.stalled(h["train_cost"])
+            stop = self.polishing and it < self.last_step and lm.stalled(h["train_cost"])
+            handoff = it == self.last_step < cfg.iterations
             evaluate_now = self.judged_at(it) or stop
             h["rollouts"].append(h["rollouts"][-1] + self.rollouts_of_step(per_start, evaluate_now))
             if evaluate_now:
@@ -336,7 +365,7 @@ class _Run:
                 h.setdefault("eval_feasible", []).append(ok.tolist())
                 state.best = _pick(state.best, c, ok, to_host(thetas), it)
                 h["rollouts"][-1] += self.restore(state, c, ok, to_host(thetas), it)
-            if cfg.restart_sigma and cfg.optimizer == "lm" and it < cfg.iterations and not stop:
+            if cfg.restart_sigma and cfg.optimizer == "lm" and it < self.last_step and not stop:
                 moved = restarts(cfg, h, it, to_host(thetas))
                 if moved is not None:
                     chosen, th = moved
@@ -352,9 +381,12 @@ class _Run:
                 state.stalled_at = it
                 self.log(f"steps stalled at iteration {it} (no start improved by more than {lm.STALL_RTOL:g} in "
                          f"{lm.STALL_STEPS} steps); their remaining budget goes to polishing")
-            if it % cfg.checkpoint_every == 0 or it == cfg.iterations or stop:
+            if handoff:
+                self.log(f"steps end at iteration {it} of {cfg.iterations}: the evaluations of the other "
+                         f"{cfg.iterations - it} go to polishing (polish_share {self.share:g})")
+            if it % cfg.checkpoint_every == 0 or it == cfg.iterations or stop or handoff:
                 self.save(state)
-            if stop_after is not None and it >= stop_after and it < cfg.iterations:
+            if stop_after is not None and it >= stop_after and it < self.last_step:
                 self.save(state)
                 raise Interrupted(f"stopped after iteration {it}")
 
@@ -396,14 +428,16 @@ class _Run:
         """The local CMA-ES from the best gains (``polish``), with the budget the steps left; its seconds."""
         cfg, h = self.cfg, state.history
         h["polish"] = None
-        if not cfg.polish:
+        if not self.polishing:
             return 0.0
         # the evaluations of the steps the loop did not run, then the configured polishing budget
         left = sum(self.rollouts_of_step(per_start, self.judged_at(i))
                    for i in range(state.iteration + 1, cfg.iterations + 1))
+        if self.last_step < cfg.iterations and self.last_step % cfg.eval_every:
+            left -= cfg.starts  # the hand-off step was judged where the configured schedule would not have
         budget = cfg.polish + left
         t_polish = time.perf_counter()
-        found, ph = lm.polish(self.judge_host, state.best.theta, budget, cfg.polish_sigma, cfg.starts, cfg.seed)
+        found, ph = lm.polish(self.judge_objective_host, state.best.theta, budget, cfg.polish_sigma, cfg.starts, cfg.seed)
         polish_s = time.perf_counter() - t_polish
         if found is not None:
             theta, c, ok = found
@@ -424,7 +458,7 @@ class _Run:
         gains = to_params(jnp.asarray(theta, self.dtype), problem.space)
         report, trace = trace_report(problem.final, gains)
         # per-scenario numbers from the judge's own program (batches of `starts`: no new compilation)
-        _, _, pc, ps = to_host(self.judge_all(self.place(np.repeat(np.asarray(theta, self.dtype)[None], cfg.starts,
+        _, _, pc, ps, _ = to_host(self.judge_all(self.place(np.repeat(np.asarray(theta, self.dtype)[None], cfg.starts,
                                                                    0))))
         report["margins"] = margins_report(problem.final, gains)
         if report["margins"] and "not_available" in report["margins"]:
@@ -475,6 +509,7 @@ class _Run:
             "history": h,
             "evaluations": int(evaluations),  # rollouts of the whole search (1 + P per forward-mode gradient)
             "stalled_at": state.stalled_at,
+            "polish_share": self.share,  # polish_share as resolved for this problem ('auto' by its size)
             "_traces": (tr_before, tr_after),
         }
 
