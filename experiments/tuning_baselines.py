@@ -78,8 +78,9 @@ def _theta(result, problem):
     g = result["tuned"]["gains"]
     gains = ja.Gains(*(np.asarray(g[k], float) for k in ("kp", "kv", "ki")))
     lp = result["tuned"].get("law_params", {})
-    if WEIGHTS[0] in lp:  # a gain schedule: its weights too
-        gains = ja.Schedule(gains, *(np.asarray(lp[k], float) for k in WEIGHTS))
+    if WEIGHTS[0] in lp:  # a gain schedule: its weights too (a PD law's result lists no ki weights: zeros)
+        zero = np.zeros_like(np.asarray(lp[WEIGHTS[0]], float))
+        gains = ja.Schedule(gains, *(np.asarray(lp[k], float) if k in lp else zero for k in WEIGHTS))
     return from_params(gains, problem.space)
 
 
@@ -104,14 +105,16 @@ def pycma_es(problem, objective, budget=None, seconds=None, sigma0: float = 0.7,
         c = ev(x, count=count)
         if count < len(x):
             break
-        es.tell(list(x), np.where(np.isfinite(c), c, 1e300).tolist())
+        es.tell(list(x), np.where(np.isfinite(c), np.asarray(c, float), 1e300).tolist())  # float64: 1e300 fits
     return ev.result()
 
 
 def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log, polish: int = 0,
-                train_saturation: str = "hard", seeds=SEEDS, restart_sigma: float = 0.0, cma: str = "internal"):
+                train_saturation: str = "hard", seeds=SEEDS, restart_sigma: float = 0.0, cma: str = "internal",
+                polish_share="auto"):
     seeds = tuple(seeds)[:1] if quick else tuple(seeds)
-    base = dict(HARD, polish=polish, train_saturation=train_saturation, restart_sigma=restart_sigma)
+    base = dict(HARD, polish=polish, train_saturation=train_saturation, restart_sigma=restart_sigma,
+                polish_share=polish_share)
     if quick:
         base.update(duration=1.0, iterations=3, starts=2, explore=8)
     cfg0 = TuneConfig(**{**base, **overrides, "out": f"{scratch}/{name}"})
@@ -239,6 +242,8 @@ def main(argv=None) -> int:
     p.add_argument("--train-saturation", dest="train_saturation", choices=("hard", "surrogate"), default="hard",
                    help="the saturation model the tuner's derivatives see (its values, and everything judged, "
                         "are the hard clip's either way: the objective is the same function)")
+    p.add_argument("--polish-share", dest="polish_share", default="auto",
+                   help="the tuner's --polish-share (auto: 0.5 from 12 parameters on, 0 below; or a share in [0, 0.9])")
     p.add_argument("--restart-sigma", dest="restart_sigma", type=float, default=0.0,
                    help="the tuner's --restart-sigma (restarts of stalled starts that trail the best one; 0 = none, "
                         "the tuner's default)")
@@ -247,13 +252,21 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.polish < 0:
         p.error(f"--polish must be >= 0 (got {args.polish})")
+    if args.polish_share != "auto":
+        try:
+            args.polish_share = float(args.polish_share)
+        except ValueError:
+            p.error(f"--polish-share must be 'auto' or a share in [0, 0.9] (got {args.polish_share!r})")
+        if not 0.0 <= args.polish_share <= 0.9:
+            p.error(f"--polish-share must be 'auto' or a share in [0, 0.9] (got {args.polish_share})")
     if not 1 <= args.seeds <= 50:
         p.error(f"--seeds must be in [1, 50] (got {args.seeds})")
     if not 0.0 <= args.restart_sigma <= 5.0:
         p.error(f"--restart-sigma must be in [0, 5] (got {args.restart_sigma})")
     with tempfile.TemporaryDirectory() as scratch:  # the tuner's own checkpoints and files
         results = [run_problem(n, {**PROBLEMS, **EXTRA}[n], args.quick, scratch, print, args.polish,
-                               args.train_saturation, range(args.seeds), args.restart_sigma, args.cma)
+                               args.train_saturation, range(args.seeds), args.restart_sigma, args.cma,
+                               args.polish_share)
                    for n in args.problems]
     plot(results, args.out)
     save_json(args.out, "results.json", results)

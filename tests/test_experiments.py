@@ -79,7 +79,8 @@ def test_tuning_baselines_pair_statistic_and_bad_seeds(tmp_path):
     beats = tuning_baselines.beats
     assert beats([1.0, 2.0], [3.0]) == 1.0 and beats([3.0], [1.0, 2.0]) == 0.0
     assert beats([1.0], [1.0]) == 0.5 and beats([3.0, 1.0], [2.0, 2.0]) == 0.5
-    for bad in (["--seeds", "0"], ["--seeds", "51"], ["--restart-sigma", "-1"]):
+    for bad in (["--seeds", "0"], ["--seeds", "51"], ["--restart-sigma", "-1"], ["--polish-share", "0.95"],
+                ["--polish-share", "half"]):
         with pytest.raises(SystemExit):
             tuning_baselines.main([*bad, "--out", str(tmp_path / "out")])
     assert not (tmp_path / "out").exists()
