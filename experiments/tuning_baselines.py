@@ -28,6 +28,7 @@ seeded with the run's seed; the default ``internal`` is the project's own (tunin
 
 from __future__ import annotations
 
+import argparse
 import math
 import tempfile
 
@@ -39,6 +40,8 @@ from experiments._common import parser, plt, report, save_figure, save_json
 from jaxarm.schedule import WEIGHTS
 from tuning import baselines
 from tuning.config import PLAIN, TuneConfig
+from tuning.optimize import _parse
+from tuning.options import BY_NAME, check_value
 from tuning.params import from_params
 from tuning.problem import build_problem
 from tuning.tuner import tune
@@ -82,6 +85,24 @@ def _theta(result, problem):
         zero = np.zeros_like(np.asarray(lp[WEIGHTS[0]], float))
         gains = ja.Schedule(gains, *(np.asarray(lp[k], float) if k in lp else zero for k in WEIGHTS))
     return from_params(gains, problem.space)
+
+
+def add_polish_share(p) -> None:
+    """``--polish-share`` as the tuner declares it (its words and range, its errors), for the experiments that
+    pass it on to the tuner."""
+    o = BY_NAME["polish_share"]
+    words = _parse(o)
+
+    def parse(text):
+        v = words(text)
+        try:
+            check_value(o, v)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+        return v
+
+    p.add_argument("--polish-share", dest="polish_share", type=parse, default=o.default,
+                   help=f"the tuner's --polish-share: {o.help}")
 
 
 def _median(xs):
@@ -242,8 +263,7 @@ def main(argv=None) -> int:
     p.add_argument("--train-saturation", dest="train_saturation", choices=("hard", "surrogate"), default="hard",
                    help="the saturation model the tuner's derivatives see (its values, and everything judged, "
                         "are the hard clip's either way: the objective is the same function)")
-    p.add_argument("--polish-share", dest="polish_share", default="auto",
-                   help="the tuner's --polish-share (auto: 0.5 from 12 parameters on, 0 below; or a share in [0, 0.9])")
+    add_polish_share(p)
     p.add_argument("--restart-sigma", dest="restart_sigma", type=float, default=0.0,
                    help="the tuner's --restart-sigma (restarts of stalled starts that trail the best one; 0 = none, "
                         "the tuner's default)")
@@ -252,13 +272,6 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.polish < 0:
         p.error(f"--polish must be >= 0 (got {args.polish})")
-    if args.polish_share != "auto":
-        try:
-            args.polish_share = float(args.polish_share)
-        except ValueError:
-            p.error(f"--polish-share must be 'auto' or a share in [0, 0.9] (got {args.polish_share!r})")
-        if not 0.0 <= args.polish_share <= 0.9:
-            p.error(f"--polish-share must be 'auto' or a share in [0, 0.9] (got {args.polish_share})")
     if not 1 <= args.seeds <= 50:
         p.error(f"--seeds must be in [1, 50] (got {args.seeds})")
     if not 0.0 <= args.restart_sigma <= 5.0:

@@ -22,7 +22,7 @@ import tempfile
 import numpy as np
 
 from experiments._common import parser, report, save_json
-from experiments.tuning_baselines import _median, _theta, pycma_es
+from experiments.tuning_baselines import _median, _theta, add_polish_share, pycma_es
 from tuning import baselines
 from tuning.config import TuneConfig
 from tuning.problem import build_problem
@@ -39,12 +39,11 @@ METHODS = (("tuner", "tuner"), ("pycma", "CMA-ES (pycma)"), ("cma_es", "CMA-ES (
 
 def main(argv=None) -> int:
     p = parser("tuning_puma", __doc__)
-    p.add_argument("--polish-share", default="auto", help="the tuner's polish_share (default auto)")
+    add_polish_share(p)
     p.add_argument("--arm", choices=tuple(PROBLEMS), default="puma560",
                    help="the arm (panda: write to another --out, e.g. experiments/output/tuning_panda)")
     args = p.parse_args(argv)
-    share = args.polish_share if args.polish_share == "auto" else float(args.polish_share)
-    over = dict(PROBLEMS[args.arm], polish_share=share)
+    over = dict(PROBLEMS[args.arm], polish_share=args.polish_share)
     if args.quick:
         over.update(duration=0.1, iterations=2, starts=2, explore=4)
     seeds = (0,) if args.quick else (0, 1, 2)

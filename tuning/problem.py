@@ -219,9 +219,13 @@ def penalty_residuals(c: Constraints, gains):
     r = constraint_radii(c, gains)
     if r is None or not c.weight:
         return None
+    return _residuals_of(c, r, goal_ratios(c, gains))
+
+
+def _residuals_of(c: Constraints, r, ratios):
+    """:func:`penalty_residuals` from the radii ``r`` (not None) and the goal ratios (or None)."""
     r = jnp.where(jnp.isfinite(r), r, 10.0)
     out = jnp.sqrt(c.weight) * jnp.maximum(r - (1 - c.delta - c.cushion), 0.0)
-    ratios = goal_ratios(c, gains)
     if ratios is None:
         return out
     return jnp.concatenate([out, jnp.sqrt(c.weight) * jnp.maximum(ratios.astype(out.dtype) - (1 - c.cushion), 0.0)])
@@ -261,10 +265,13 @@ def feasible(problem: Problem, gains, summaries) -> jnp.ndarray:
     """True where the constraints hold on the hard-limit model: every scenario's loop within its
     margins, none diverged, chatter at most max_chatter."""
     c = problem.constraints
+    return _feasible_of(c, summaries, constraint_radii(c, gains), goal_ratios(c, gains))
+
+
+def _feasible_of(c: Constraints, summaries, r, ratios):
+    """:func:`feasible` from the radii ``r`` and the goal ratios (either None where none apply)."""
     ok = ~jnp.any(summaries.diverged) & (jnp.max(summaries.chatter) <= c.max_chatter)
-    r = constraint_radii(c, gains)
     ok = ok if r is None else ok & jnp.all(r < 1 - c.delta)
-    ratios = goal_ratios(c, gains)
     return ok if ratios is None else ok & jnp.all(ratios < 1)
 
 
@@ -304,14 +311,19 @@ def batched_judge(problem: Problem) -> Callable:
     hard-limit scenario set: how results are chosen (and what the report shows of them); the objective is
     the aggregate plus the constraint penalty, the function the steps minimise (with train_saturation
     "hard") and the polish ranks by."""
+    con = problem.constraints
+
     def one(theta):
         gains = to_params(theta, problem.space)
         c, s = scenario_costs(problem.final_set, gains, problem.spec)
         agg = scenarios.aggregate(c, problem.final_set)
         agg = jnp.where(jnp.isfinite(agg), agg, costs.DIVERGED_COST)
-        pen = 0.0 if problem.constraints is None else penalty(problem.constraints, gains)
+        # the loops' radii and goal ratios once, for the feasibility and the penalty alike
+        r, ratios = constraint_radii(con, gains), goal_ratios(con, gains)
+        pen = 0.0 if r is None or not con.weight else jnp.sum(_residuals_of(con, r, ratios) ** 2)
         obj = agg + jnp.asarray(pen, agg.dtype)
-        return agg, feasible(problem, gains, s), c, s, jnp.where(jnp.isfinite(obj), obj, costs.DIVERGED_COST)
+        ok = _feasible_of(con, s, r, ratios)
+        return agg, ok, c, s, jnp.where(jnp.isfinite(obj), obj, costs.DIVERGED_COST)
 
     return jax.jit(jax.vmap(one))
 

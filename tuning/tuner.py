@@ -239,8 +239,7 @@ class _Run:
         self.multi = is_multiprocess()
         self.share = polish_share(cfg, problem.space.size)
         # the last step the loop runs: the steps after it hand their evaluations to the polish
-        self.last_step = cfg.iterations - int(round(self.share * cfg.iterations)) if self.share else cfg.iterations
-        self.last_step = max(self.last_step, 1)
+        self.last_step = max(cfg.iterations - round(self.share * cfg.iterations), 1)
         self.polishing = bool(cfg.polish) or self.last_step < cfg.iterations
 
     def feasibility(self) -> dict:
@@ -262,8 +261,8 @@ class _Run:
         return self.judge(self.place(jnp.asarray(thetas, self.dtype)))
 
     def judge_objective_host(self, thetas):  # (objective, constraints met, aggregate cost): what the polish ranks by
-        agg, ok, _, _, obj = to_host(self.judge_all(self.place(jnp.asarray(thetas, self.dtype))))
-        return obj, ok, agg
+        agg, ok, _, _, obj = self.judge_all(self.place(jnp.asarray(thetas, self.dtype)))
+        return to_host((obj, ok, agg))  # not the per-scenario summaries
 
     def place(self, tree):
         if self.sharding is None:
@@ -437,7 +436,8 @@ class _Run:
             left -= cfg.starts  # the hand-off step was judged where the configured schedule would not have
         budget = cfg.polish + left
         t_polish = time.perf_counter()
-        found, ph = lm.polish(self.judge_objective_host, state.best.theta, budget, cfg.polish_sigma, cfg.starts, cfg.seed)
+        found, ph = lm.polish(self.judge_objective_host, state.best.theta, budget, cfg.polish_sigma, cfg.starts,
+                              cfg.seed)
         polish_s = time.perf_counter() - t_polish
         if found is not None:
             theta, c, ok = found
