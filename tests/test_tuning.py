@@ -501,6 +501,9 @@ def test_a_start_that_ends_past_a_binding_constraint_is_brought_back_to_its_boun
     assert spent == tuner.RESTORE_ROUNDS * 4
     assert state.best.feasible and state.best.iteration == 5
     np.testing.assert_allclose(state.best.theta, [0.992, 0.0], atol=1e-12)  # t = 0.496 of the way to (2, 0)
+    # the history keeps what the restoration found, for the cost plot's best-so-far curve
+    assert len(state.history["restored"]) == 1 and state.history["restored"][0][0] == 5
+    np.testing.assert_allclose(state.history["restored"][0][1], -0.992, atol=1e-12)
     # nothing to restore: no start outside is cheaper than the best feasible one
     before = state.best
     assert tuner._Run.restore(run, state, np.array([5.0, -0.1]), np.array([False, True]), state.thetas, 6) == 0
@@ -516,6 +519,11 @@ def test_the_cost_history_shows_the_best_result_as_the_tuner_ranks_it():
          "eval_feasible": [[False, False], [False, True], [False, True]]}
     best, met = best_so_far(h)
     np.testing.assert_array_equal(best, [8e-5, 4e-3, 2e-4])
+    np.testing.assert_array_equal(met, [False, True, True])
+    # a point the restoration brought back at iteration 5 lowers the curve from that judgement on
+    h.update(eval_iteration=[0, 5, 10], restored=[[5, 1e-4]])
+    best, met = best_so_far(h)
+    np.testing.assert_array_equal(best, [8e-5, 1e-4, 1e-4])
     np.testing.assert_array_equal(met, [False, True, True])
     best, met = best_so_far({"eval_cost": [[3.0, 2.0], [1.0, 4.0]]})  # a history from before eval_feasible
     np.testing.assert_array_equal(best, [2.0, 1.0])

@@ -23,10 +23,17 @@ def _save(fig, path):
 
 def best_so_far(history: dict):
     """The best hard-limit cost after each judgement as the tuner ranks results (a result that meets the
-    constraints before any that does not, then the lowest cost), and whether it meets them."""
+    constraints before any that does not, then the lowest cost), and whether it meets them.  The points the
+    restoration brought back to a constraint's boundary (``history["restored"]``: iteration, cost; they meet
+    the constraints) count at the judgement of their iteration."""
     ev = np.asarray(history["eval_cost"], float)
     ok = np.asarray(history.get("eval_feasible", np.ones_like(ev, bool)), bool)
-    met = np.minimum.accumulate(np.where(ok, ev, np.inf).min(axis=1))
+    met = np.where(ok, ev, np.inf).min(axis=1)
+    at = {int(i): k for k, i in enumerate(history.get("eval_iteration", range(len(ev))))}
+    for it, c in history.get("restored", []):
+        if int(it) in at:
+            met[at[int(it)]] = min(met[at[int(it)]], float(c))
+    met = np.minimum.accumulate(met)
     return np.where(np.isfinite(met), met, np.minimum.accumulate(ev.min(axis=1))), np.isfinite(met)
 
 

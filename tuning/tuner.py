@@ -421,6 +421,8 @@ class _Run:
             lo = t[inside[-1]] if inside.size else lo
             above = np.flatnonzero(~ok2 & (t > lo))
             hi = t[above[0]] if above.size else hi
+        if state.best is not best:  # the plot's best-so-far curve must show what the restoration found
+            state.history.setdefault("restored", []).append([it, float(state.best.cost)])
         return RESTORE_ROUNDS * k
 
     def polish(self, state: RunState, per_start) -> float:
