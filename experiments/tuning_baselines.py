@@ -23,7 +23,9 @@ With ``--cma pycma`` the CMA-ES is the external one (pycma, ``pip install -e ".[
 log-gain units, the library's default population 4 + floor(3 ln P), its own bound handling in the box,
 seeded with the run's seed; the default ``internal`` is the project's own (tuning/cma.py, population 16).
 ``varying_inertia_*`` are the gain-schedule problem of docs/tuning.md (an arm whose joint-1 inertia varies
-17-fold over the motion), per joint and with a K = 1 schedule.
+17-fold over the motion), per joint and with a K = 1 schedule.  ``--reference N`` also runs pycma for N
+evaluations a seed from the initial gains: the lowest cost a long search finds, against which a target
+such as "2x lower than CMA-ES at equal evaluations" can be judged reachable or not.
 """
 
 from __future__ import annotations
@@ -87,22 +89,33 @@ def _theta(result, problem):
     return from_params(gains, problem.space)
 
 
+def add_tuner_option(p, flag: str, default=None) -> None:
+    """The tuner's option ``flag`` ("--polish-share": spelled out, so that the docs' commands can be checked
+    against this source) as it declares it (its words and range, its errors), for the experiments that pass it
+    on to the tuner; ``default`` None leaves the option at the tuner's own default (no attribute unless given)."""
+    name = flag[2:].replace("-", "_")
+    o = BY_NAME[name]
+    if o.kind == "str":
+        kw = dict(choices=sorted(o.allowed()))
+    else:
+        words = _parse(o)
+
+        def parse(text):
+            v = words(text)
+            try:
+                check_value(o, v)
+            except ValueError as e:
+                raise argparse.ArgumentTypeError(str(e)) from None
+            return v
+
+        kw = dict(type=parse)
+    text = f"the tuner's {o.flag}: {o.help}" + ("" if default is not None else " (default: the tuner's)")
+    p.add_argument(o.flag, dest=name, default=argparse.SUPPRESS if default is None else default,
+                   help=text.replace("%", "%%"), **kw)
+
+
 def add_polish_share(p) -> None:
-    """``--polish-share`` as the tuner declares it (its words and range, its errors), for the experiments that
-    pass it on to the tuner."""
-    o = BY_NAME["polish_share"]
-    words = _parse(o)
-
-    def parse(text):
-        v = words(text)
-        try:
-            check_value(o, v)
-        except ValueError as e:
-            raise argparse.ArgumentTypeError(str(e)) from None
-        return v
-
-    p.add_argument("--polish-share", dest="polish_share", type=parse, default=o.default,
-                   help=f"the tuner's --polish-share: {o.help}")
+    add_tuner_option(p, "--polish-share", BY_NAME["polish_share"].default)
 
 
 def _median(xs):
@@ -130,9 +143,19 @@ def pycma_es(problem, objective, budget=None, seconds=None, sigma0: float = 0.7,
     return ev.result()
 
 
+def reference(problem, objective, budget: int, span: float, seeds) -> dict:
+    """The lowest objective a long search finds: pycma with ``budget`` evaluations from theta0, one run per seed,
+    in the benchmark's box.  Where half a baseline's cost lies below it, no method is known to reach 2x lower
+    (a basin none of these runs found could still hold one)."""
+    runs = [pycma_es(problem, objective, budget=budget, span=span, seed=seed) for seed in seeds]
+    return {"budget": budget, "seeds": list(seeds), "costs": [x.cost for x in runs],
+            "seconds": [x.seconds[-1] for x in runs], "best": min(x.cost for x in runs),
+            "theta": np.asarray(min(runs, key=lambda x: x.cost).theta).tolist()}
+
+
 def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log, polish: int = 0,
                 train_saturation: str = "hard", seeds=SEEDS, restart_sigma: float = 0.0, cma: str = "internal",
-                polish_share="auto"):
+                polish_share="auto", reference_budget: int = 0):
     seeds = tuple(seeds)[:1] if quick else tuple(seeds)
     base = dict(HARD, polish=polish, train_saturation=train_saturation, restart_sigma=restart_sigma,
                 polish_share=polish_share)
@@ -194,9 +217,15 @@ def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log, poli
     runs["adam (previous default)"] = [dict(cost=evaluate(_theta(a, problem)), evals=int(a["history"]["rollouts"][-1]),
                                             seconds=float(a["time_s"]["optimisation"]))]
     med = {m: _median([x["cost"] for x in v]) for m, v in runs.items()}
+    ref = None
+    if reference_budget:
+        log(f"[{name}] reference: pycma, {reference_budget} evaluations a seed")
+        ref = reference(problem, fn, reference_budget, span, seeds)
+        ref["best_any"] = min([ref["best"]] + [x["cost"] for v in runs.values() for x in v])
     return dict(name=name, cma=cma, config=cfg0.to_dict(), parameters=P, initial_cost=evaluate(problem.theta0), span=span,
                 runs=runs, median=med, wins={"evals": med["lm"] <= med["cma-es@evals"],
-                                             "time": med["lm"] <= med["cma-es@time"]}, curves=curves)
+                                             "time": med["lm"] <= med["cma-es@time"]}, curves=curves,
+                reference=ref)
 
 
 def beats(a, b) -> float:
@@ -225,6 +254,15 @@ def table(results) -> str:
             f"{_median([x['evals'] for x in r['lm']]):.0f} | {_median([x['seconds'] for x in r['lm']]):.1f} | "
             f"{res['span']:g} | {p:.2f} |")
     won = sum(res["wins"]["evals"] and res["wins"]["time"] for res in results)
+    refs = [res for res in results if res.get("reference")]
+    if refs:
+        lines += ["", "| problem | reference: pycma, evaluations a seed (seeds) | its costs | lowest of any run | "
+                  "half CMA-ES's median, equal evaluations | tuner median / lowest |", "| --- | ---: | ---: | ---: | ---: | ---: |"]
+        for res in refs:
+            ref, m = res["reference"], res["median"]
+            lines.append(f"| {res['name']} | {ref['budget']} ({len(ref['seeds'])}) | "
+                         f"{', '.join(f'{c:.4e}' for c in ref['costs'])} | {ref['best_any']:.4e} | "
+                         f"{m['cma-es@evals'] / 2:.4e} | {m['lm'] / ref['best_any']:.3f} |")
     lines.append("")
     lines.append(f"The tuner's median is at most CMA-ES's at equal evaluations and at equal time on {won} of "
                  f"{len(results)} problems.  P(tuner < CMA-ES): the fraction of pairs of runs (one of each, equal "
@@ -267,6 +305,9 @@ def main(argv=None) -> int:
     p.add_argument("--restart-sigma", dest="restart_sigma", type=float, default=0.0,
                    help="the tuner's --restart-sigma (restarts of stalled starts that trail the best one; 0 = none, "
                         "the tuner's default)")
+    p.add_argument("--reference", type=int, default=0, metavar="N",
+                   help="also run pycma for N evaluations a seed from the initial gains: the lowest cost a long "
+                        "search finds, against which '2x lower than CMA-ES' can be judged reachable; 0 = none")
     p.add_argument("--seeds", type=int, default=len(SEEDS),
                    help="seeds 0 .. N-1 for the tuner and for every baseline (medians over them); 1 to 50")
     args = p.parse_args(argv)
@@ -274,12 +315,14 @@ def main(argv=None) -> int:
         p.error(f"--polish must be >= 0 (got {args.polish})")
     if not 1 <= args.seeds <= 50:
         p.error(f"--seeds must be in [1, 50] (got {args.seeds})")
+    if not 0 <= args.reference <= 10**6:
+        p.error(f"--reference must be in [0, 1000000] (got {args.reference})")
     if not 0.0 <= args.restart_sigma <= 5.0:
         p.error(f"--restart-sigma must be in [0, 5] (got {args.restart_sigma})")
     with tempfile.TemporaryDirectory() as scratch:  # the tuner's own checkpoints and files
         results = [run_problem(n, {**PROBLEMS, **EXTRA}[n], args.quick, scratch, print, args.polish,
                                args.train_saturation, range(args.seeds), args.restart_sigma, args.cma,
-                               args.polish_share)
+                               args.polish_share, args.reference)
                    for n in args.problems]
     plot(results, args.out)
     save_json(args.out, "results.json", results)

@@ -80,10 +80,17 @@ def test_tuning_baselines_pair_statistic_and_bad_seeds(tmp_path):
     assert beats([1.0, 2.0], [3.0]) == 1.0 and beats([3.0], [1.0, 2.0]) == 0.0
     assert beats([1.0], [1.0]) == 0.5 and beats([3.0, 1.0], [2.0, 2.0]) == 0.5
     for bad in (["--seeds", "0"], ["--seeds", "51"], ["--restart-sigma", "-1"], ["--polish-share", "0.95"],
-                ["--polish-share", "half"]):
+                ["--polish-share", "half"], ["--reference", "-1"]):
         with pytest.raises(SystemExit):
             tuning_baselines.main([*bad, "--out", str(tmp_path / "out")])
     assert not (tmp_path / "out").exists()
+    from experiments import tuning_puma
+
+    # the tuner's options it passes on are checked by the tuner's own declarations, before anything runs
+    for bad in (["--lr", "-1"], ["--optimizer", "newton"], ["--gain-schedule", "9"], ["--seeds", "4"]):
+        with pytest.raises(SystemExit):
+            tuning_puma.main([*bad, "--out", str(tmp_path / "puma")])
+    assert not (tmp_path / "puma").exists()
 
 
 def test_the_external_cma_es_minimises_in_its_box_at_its_budget():
@@ -107,6 +114,25 @@ def test_the_external_cma_es_minimises_in_its_box_at_its_budget():
     assert all(np.all(np.abs(x) <= 1.0 + 1e-12) for x in seen)
     timed = tuning_baselines.pycma_es(problem, sphere, seconds=0.05, seed=3)
     assert timed.seconds[-1] >= 0.05 and np.isfinite(timed.cost)
+    ref = tuning_baselines.reference(problem, sphere, 400, 1.0, (0, 1))  # one long run a seed, the lowest kept
+    assert ref["budget"] == 400 and len(ref["costs"]) == 2 and ref["best"] == min(ref["costs"]) < 1e-3
+    np.testing.assert_allclose(ref["theta"], 0.5, atol=0.05)
+
+
+def test_the_project_cma_es_keeps_its_budget_to_the_rollout():
+    """tuning.baselines.cma_es cuts its last generation to the evaluations left (it ran whole generations, up to
+    a population past the budget), and still finds a shifted sphere's minimum inside the box."""
+    import types
+
+    import jax.numpy as jnp
+
+    from tuning import baselines
+
+    problem = types.SimpleNamespace(theta0=np.zeros(4), final=types.SimpleNamespace(dtype="float64"))
+    sphere = lambda thetas: jnp.sum((thetas - 0.5) ** 2, axis=1)  # noqa: E731
+    r = baselines.cma_es(problem, budget=1203, span=1.0, seed=3, objective=sphere)  # 1203 = 75 * 16 + 3
+    assert r.rollouts[-1] == 1203 and r.cost < 1e-6
+    np.testing.assert_allclose(r.theta, 0.5, atol=1e-3)
 
 
 @pytest.mark.slow

@@ -113,7 +113,9 @@ def random_search(problem: Problem, budget: Optional[int] = None, seconds: Optio
 def cma_es(problem: Problem, budget: Optional[int] = None, seconds: Optional[float] = None,
            popsize: int = 16, sigma0: float = 0.7, span: float = 3.0, seed: int = 0,
            objective: Optional[Callable] = None) -> SearchResult:
-    """(mu/mu_w, lambda)-CMA-ES (Hansen's standard settings) from theta0, clipped to the box."""
+    """(mu/mu_w, lambda)-CMA-ES (Hansen's standard settings) from theta0, clipped to the box.  With ``budget``
+    the last generation is cut to the evaluations left (only those count, and the best is taken among them), so
+    the budget is kept to the rollout."""
     if (budget is None) == (seconds is None):
         raise ValueError("give exactly one of budget or seconds")
     lo, hi = _box(problem, span)
@@ -121,5 +123,9 @@ def cma_es(problem: Problem, budget: Optional[int] = None, seconds: Optional[flo
     ev = _Evaluator(problem, objective)
     while (budget is not None and ev.n < budget) or (seconds is not None and ev.elapsed < seconds):
         x = es.ask()
-        es.tell(x, ev(x))
+        count = len(x) if budget is None else min(len(x), budget - ev.n)
+        c = ev(x, count=count)
+        if count < len(x):
+            break
+        es.tell(x, c)
     return ev.result()
