@@ -132,24 +132,22 @@ def pycma_es(problem, objective, budget=None, seconds=None, sigma0: float = 0.7,
     es = cma.CMAEvolutionStrategy(np.asarray(problem.theta0, float), sigma0,
                                   {"bounds": [lo.tolist(), hi.tolist()], "seed": seed + 1, "verbose": -9,
                                    "tolfun": 0, "tolx": 0, "tolfunhist": 0, "tolstagnation": 10**9})
-    ev = baselines._Evaluator(problem, objective)
-    while (budget is not None and ev.n < budget) or (seconds is not None and ev.elapsed < seconds):
-        x = np.asarray(es.ask())
-        count = len(x) if budget is None else min(len(x), budget - ev.n)
-        c = ev(x, count=count)
-        if count < len(x):
-            break
-        es.tell(list(x), np.where(np.isfinite(c), np.asarray(c, float), 1e300).tolist())  # float64: 1e300 fits
-    return ev.result()
+
+    def tell(x, c):  # float64 lists: 1e300 fits where a cost is not finite
+        es.tell(list(x), np.where(np.isfinite(c), np.asarray(c, float), 1e300).tolist())
+
+    return baselines.ask_tell(baselines._Evaluator(problem, objective), es.ask, tell, budget, seconds)
 
 
-def reference(problem, objective, budget: int, span: float, seeds) -> dict:
+def reference(problem, objective, budget: int, span: float, seeds, others=()) -> dict:
     """The lowest objective a long search finds: pycma with ``budget`` evaluations from theta0, one run per seed,
-    in the benchmark's box.  Where half a baseline's cost lies below it, no method is known to reach 2x lower
-    (a basin none of these runs found could still hold one)."""
+    in the benchmark's box; ``best_any`` is the lowest of those and of the benchmark's own costs ``others``.
+    Where half a baseline's cost lies below it, no method is known to reach 2x lower (a basin none of these runs
+    found could still hold one)."""
     runs = [pycma_es(problem, objective, budget=budget, span=span, seed=seed) for seed in seeds]
+    best = min(x.cost for x in runs)
     return {"budget": budget, "seeds": list(seeds), "costs": [x.cost for x in runs],
-            "seconds": [x.seconds[-1] for x in runs], "best": min(x.cost for x in runs),
+            "seconds": [x.seconds[-1] for x in runs], "best": best, "best_any": min([best, *others]),
             "theta": np.asarray(min(runs, key=lambda x: x.cost).theta).tolist()}
 
 
@@ -220,8 +218,7 @@ def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log, poli
     ref = None
     if reference_budget:
         log(f"[{name}] reference: pycma, {reference_budget} evaluations a seed")
-        ref = reference(problem, fn, reference_budget, span, seeds)
-        ref["best_any"] = min([ref["best"]] + [x["cost"] for v in runs.values() for x in v])
+        ref = reference(problem, fn, reference_budget, span, seeds, [x["cost"] for v in runs.values() for x in v])
     return dict(name=name, cma=cma, config=cfg0.to_dict(), parameters=P, initial_cost=evaluate(problem.theta0), span=span,
                 runs=runs, median=med, wins={"evals": med["lm"] <= med["cma-es@evals"],
                                              "time": med["lm"] <= med["cma-es@time"]}, curves=curves,
@@ -257,7 +254,8 @@ def table(results) -> str:
     refs = [res for res in results if res.get("reference")]
     if refs:
         lines += ["", "| problem | reference: pycma, evaluations a seed (seeds) | its costs | lowest of any run | "
-                  "half CMA-ES's median, equal evaluations | tuner median / lowest |", "| --- | ---: | ---: | ---: | ---: | ---: |"]
+                  "half CMA-ES's median, equal evaluations | tuner median / lowest |",
+                  "| --- | ---: | ---: | ---: | ---: | ---: |"]
         for res in refs:
             ref, m = res["reference"], res["median"]
             lines.append(f"| {res['name']} | {ref['budget']} ({len(ref['seeds'])}) | "

@@ -103,7 +103,8 @@ def main(argv=None) -> int:
                              "seconds": x.seconds[-1]})
     res["median"] = {key: _median([x["cost"] for x in res[key]]) for key, _ in methods}
     if args.reference:
-        res["reference"] = reference(problem, fn, args.reference, span, (0,))
+        res["reference"] = reference(problem, fn, args.reference, span, (0,),
+                                     [x["cost"] for key, _ in methods for x in res[key]])
     save_json(args.out, "results.json", res)
     tuned = {k: v for k, v in over.items() if k in TUNER_OPTIONS}
     lines = [f"{args.arm}, {res['parameters']} parameters, the tuner's evaluations for every method (seed for seed; "
@@ -121,9 +122,8 @@ def main(argv=None) -> int:
         lines.append(f"tuner median / {name} median: {res['median']['tuner'] / res['median'][key]:.3f}")
     if args.reference:
         ref = res["reference"]
-        lowest = min([ref["best"]] + [x["cost"] for key, _ in methods for x in res[key]])
         lines += ["", f"reference: pycma for {ref['budget']} evaluations (seed 0) reaches {ref['best']:.4e} in "
-                  f"{ref['seconds'][0]:.0f} s; the lowest cost of any run here {lowest:.4e}"]
+                  f"{ref['seconds'][0]:.0f} s; the lowest cost of any run here {ref['best_any']:.4e}"]
     return report(args.out, "table.md", lines)
 
 

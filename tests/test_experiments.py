@@ -114,8 +114,10 @@ def test_the_external_cma_es_minimises_in_its_box_at_its_budget():
     assert all(np.all(np.abs(x) <= 1.0 + 1e-12) for x in seen)
     timed = tuning_baselines.pycma_es(problem, sphere, seconds=0.05, seed=3)
     assert timed.seconds[-1] >= 0.05 and np.isfinite(timed.cost)
-    ref = tuning_baselines.reference(problem, sphere, 400, 1.0, (0, 1))  # one long run a seed, the lowest kept
+    ref = tuning_baselines.reference(problem, sphere, 400, 1.0, (0, 1), [0.5])  # one long run a seed, the lowest kept
     assert ref["budget"] == 400 and len(ref["costs"]) == 2 and ref["best"] == min(ref["costs"]) < 1e-3
+    assert ref["best_any"] == ref["best"] and tuning_baselines.reference(problem, sphere, 40, 1.0, (0,), [0.0])[
+        "best_any"] == 0.0  # the benchmark's own costs count too
     np.testing.assert_allclose(ref["theta"], 0.5, atol=0.05)
 
 

@@ -120,12 +120,19 @@ def cma_es(problem: Problem, budget: Optional[int] = None, seconds: Optional[flo
         raise ValueError("give exactly one of budget or seconds")
     lo, hi = _box(problem, span)
     es = CMA(problem.theta0, sigma0, popsize, seed, lo, hi)
-    ev = _Evaluator(problem, objective)
+    return ask_tell(_Evaluator(problem, objective), es.ask, es.tell, budget, seconds)
+
+
+def ask_tell(ev: _Evaluator, ask: Callable, tell: Callable, budget: Optional[int] = None,
+             seconds: Optional[float] = None) -> SearchResult:
+    """An ask/tell search run through the evaluator ``ev`` until ``budget`` rollouts or ``seconds`` of
+    evaluation: ``ask()`` -> samples (popsize, P), ``tell(samples, costs)``.  With a budget the last generation
+    is cut to the evaluations left (only they count) and not told."""
     while (budget is not None and ev.n < budget) or (seconds is not None and ev.elapsed < seconds):
-        x = es.ask()
+        x = np.asarray(ask())
         count = len(x) if budget is None else min(len(x), budget - ev.n)
         c = ev(x, count=count)
         if count < len(x):
             break
-        es.tell(x, c)
+        tell(x, c)
     return ev.result()
