@@ -45,6 +45,7 @@ from tuning.config import PLAIN, TuneConfig
 from tuning.optimize import _parse
 from tuning.options import BY_NAME, check_value
 from tuning.params import from_params
+from tuning.plots import best_so_far
 from tuning.problem import build_problem
 from tuning.tuner import tune
 
@@ -197,7 +198,7 @@ def run_problem(name: str, overrides: dict, quick: bool, scratch: str, log, poli
         runs["random@evals"].append(dict(cost=rnd.cost, evals=rnd.rollouts[-1], seconds=rnd.seconds[-1]))
         if seed == seeds[0]:
             h = r["history"]
-            best = np.minimum.accumulate([min(c) for c in h["eval_cost"]])
+            best = best_so_far(h)[0]  # as the tuner ranks its results, the restored points included
             x = [h["rollouts"][0]] + [h["rollouts"][i - 1] for i in h["eval_iteration"][1:]]
             if h.get("polish") and h["polish"]["evaluations"]:  # then the polishing generations
                 x += h["polish"]["evaluations"]
