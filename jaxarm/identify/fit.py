@@ -40,10 +40,11 @@ import numpy as np
 from jaxarm.controllers import Controller
 from jaxarm.identify.logs import Log
 from jaxarm.identify.model import (Spec, arm_of, consistent, initial_theta, layout, linear_of, nearest_consistent,
-                                  payload_in_joint_frame, payload_in_tool_frame, regressor, scales, theta_of_linear)
+                                  payload_in_joint_frame, physical, payload_in_tool_frame, regressor, scales, theta_of_linear)
 from jaxarm.plants.serial import SerialArm
 from jaxarm.rollout import rollout
 from jaxarm.simulation import Simulation
+from jaxarm.trajectory import SetPoint
 
 
 def _replay_step(table, state, plant, obs, ref, dt):
@@ -52,6 +53,7 @@ def _replay_step(table, state, plant, obs, ref, dt):
 
 
 REPLAY = Controller(lambda n, dtype: (), _replay_step, "replay")  # the logged torques, held over each sample
+NO_REFERENCE = SetPoint((0.0,), (0.0,))  # the replay reads no reference; one joint's broadcasts to any arm
 
 
 def zero_phase_rate(q, T, cutoff_hz: float = 20.0):
@@ -129,14 +131,15 @@ class Fit(NamedTuple):
     initial: Optional[dict] = None  # the start of the fit at the chosen delay: method, and both candidates' costs
     payload: Optional[dict] = None  # where a payload was fitted: its mass, centre and inertia in the tool frame
     loaded: Optional[SerialArm] = None  # the identified arm carrying it
+    projections: tuple = ()  # the nominal links that were not physical bodies (model.Projection), as the fit took them
 
 
 def _segment(theta, x0, tau, loaded, base, u_max, lay, T, commanded):
     """The identified arm's positions over one segment from ``x0`` under ``tau`` (L, n), and its final state;
     ``loaded``: 1.0 where the segment's log carried the payload."""
     L = tau.shape[0]
-    sim = Simulation(REPLAY, plant=arm_of(theta, base, lay, payload=loaded), x0=x0, dt=T, duration=L * T, control_period=T,
-                     u_max=u_max if commanded else np.inf, dtype="float64")
+    sim = Simulation(REPLAY, plant=arm_of(theta, base, lay, payload=loaded), trajectory=NO_REFERENCE, x0=x0, dt=T,
+                     duration=L * T, control_period=T, u_max=u_max if commanded else np.inf, dtype="float64")
     tr = rollout(sim, tau)
     return tr.q, tr.x_final
 
@@ -157,10 +160,22 @@ def _derivatives(theta, x0s, tau, loaded, base, u_max, lay, T, commanded):
                                                                commanded)
 
 
+class Normal(NamedTuple):
+    """The Gauss-Newton normal equations of the residuals at z: H = J^T J, g = J^T r, and ``prior``, the prior's
+    share of H (its theta block; H - prior is the data's information)."""
+
+    H: np.ndarray
+    g: np.ndarray
+    prior: np.ndarray
+
+
 def _residual_fns(base, lay, seg, u_max, sigma_q, theta_nom, scale, prior):
-    """(residual(z), jacobian(z)) of z = (theta, segment start states): the data residuals (S L n, in units of
-    sigma_q), the continuity residuals ((S - 1) 2n) and the prior (P).  The Jacobian is built per segment
-    (each segment's positions depend on theta and its own start only), so it costs S (P + 2n) tangents."""
+    """(residual(z), normal(z, r)) of z = (theta, segment start states): the data residuals (S L n, in units of
+    sigma_q), the continuity residuals ((S - 1) 2n) and the prior (P); ``normal`` gives the Gauss-Newton normal
+    equations (:class:`Normal`) at z with r = residual(z).  They are built segment by segment: each segment's
+    positions depend on theta and its own start only, and each continuity residual on theta and two
+    neighbouring starts, so the Jacobian costs S (P + 2n) tangents and its rows are never stored together
+    (for S segments of L samples, J would be (S L n) x (P + 2 n S); H is (P + 2 n S) square)."""
     n, P = lay.n, lay.size
     u_max = jnp.broadcast_to(jnp.asarray(u_max, jnp.float64), (n,))
     args = dict(base=base, u_max=u_max, lay=lay, T=float(seg.T), commanded=bool(seg.commanded))
@@ -169,55 +184,72 @@ def _residual_fns(base, lay, seg, u_max, sigma_q, theta_nom, scale, prior):
     link = np.asarray(seg.follows[1:], float)[:, None] * w_cont  # (S - 1, 2n)
     tau = jnp.asarray(seg.tau)
     loaded = jnp.asarray(seg.payload if seg.payload is not None else np.zeros(S))
+    k = 2 * n
 
     def prior_res(theta):
         return prior * (linear_of(theta, lay) - theta_nom) / scale
 
-    def run(theta, x0s):
-        return _run(theta, x0s, tau, loaded, **args)
-
-    def derivatives(theta, x0s):
-        (dq_th, dq_x), (dxf_th, dxf_x) = _derivatives(theta, x0s, tau, loaded, **args)
-        return dq_th, dq_x, dxf_th, dxf_x, jax.jacfwd(prior_res)(theta)
+    dprior = np.diag(prior / np.asarray(scale, float)) if lay.coordinates == "linear" else None  # then constant
 
     def residual(z):
-        theta, x0s = jnp.asarray(z[:P]), jnp.asarray(z[P:].reshape(S, 2 * n))
-        q, xf = run(theta, x0s)
+        theta, x0s = jnp.asarray(z[:P]), jnp.asarray(z[P:].reshape(S, k))
+        q, xf = _run(theta, x0s, tau, loaded, **args)
         data = (np.asarray(q) - seg.q) / sigma_q
         cont = (np.asarray(xf)[:-1] - np.asarray(x0s)[1:]) * link
         return np.concatenate([data.ravel(), cont.ravel(), np.asarray(prior_res(theta))])
 
-    def jacobian(z):
-        theta, x0s = jnp.asarray(z[:P]), jnp.asarray(z[P:].reshape(S, 2 * n))
-        dq_th, dq_x, dxf_th, dxf_x, dprior = (np.asarray(a) for a in derivatives(theta, x0s))
-        nd, nc = S * L * n, (S - 1) * 2 * n
-        J = np.zeros((nd + nc + P, P + S * 2 * n))
-        J[:nd, :P] = dq_th.reshape(nd, P) / sigma_q
+    def normal(z, r) -> Normal:
+        theta, x0s = jnp.asarray(z[:P]), jnp.asarray(z[P:].reshape(S, k))
+        (dq_th, dq_x), (dxf_th, dxf_x) = _derivatives(theta, x0s, tau, loaded, **args)
+        A = np.asarray(dq_th).reshape(S, L * n, P) / sigma_q  # the data rows' theta columns, per segment
+        B = np.asarray(dq_x).reshape(S, L * n, k) / sigma_q  # ... and their own start's
+        rd = r[:S * L * n].reshape(S, L * n)
+        nc = (S - 1) * k
+        rc = r[S * L * n:S * L * n + nc].reshape(S - 1, k)
+        dp = dprior if dprior is not None else np.asarray(jax.jacfwd(prior_res)(theta))
+        H = np.zeros((P + S * k, P + S * k))
+        g = np.zeros(P + S * k)
+        x = lambda s: slice(P + s * k, P + (s + 1) * k)  # noqa: E731  (segment s's start-state columns)
+        H[:P, :P] = np.einsum("slp,slq->pq", A, A) + dp.T @ dp
+        AB = np.einsum("slp,slk->spk", A, B)
+        BB = np.einsum("slj,slk->sjk", B, B)
+        g[:P] = np.einsum("slp,sl->p", A, rd) + dp.T @ r[S * L * n + nc:]
+        gB = np.einsum("slk,sl->sk", B, rd)
         for s in range(S):
-            rows = slice(s * L * n, (s + 1) * L * n)
-            J[rows, P + s * 2 * n:P + (s + 1) * 2 * n] = dq_x[s].reshape(L * n, 2 * n) / sigma_q
-        for s in range(S - 1):
-            rows = slice(nd + s * 2 * n, nd + (s + 1) * 2 * n)
-            J[rows, :P] = dxf_th[s] * link[s][:, None]
-            J[rows, P + s * 2 * n:P + (s + 1) * 2 * n] = dxf_x[s] * link[s][:, None]
-            J[rows, P + (s + 1) * 2 * n:P + (s + 2) * 2 * n] = -np.diag(link[s])
-        J[nd + nc:, :P] = dprior
-        return J
+            H[:P, x(s)] = AB[s]
+            H[x(s), x(s)] = BB[s]
+            g[x(s)] = gB[s]
+        if S > 1:  # continuity: c_s = W (xf_s(theta, x_s) - x_{s+1})
+            C = np.asarray(dxf_th)[:-1] * link[:, :, None]  # (S - 1, k, P)
+            D = np.asarray(dxf_x)[:-1] * link[:, :, None]  # (S - 1, k, k)
+            H[:P, :P] += np.einsum("sip,siq->pq", C, C)
+            g[:P] += np.einsum("sip,si->p", C, rc)
+            for s in range(S - 1):
+                W = link[s]
+                H[:P, x(s)] += C[s].T @ D[s]
+                H[:P, x(s + 1)] -= C[s].T * W
+                H[x(s), x(s)] += D[s].T @ D[s]
+                H[x(s + 1), x(s + 1)] += np.diag(W * W)
+                H[x(s), x(s + 1)] -= D[s].T * W
+                H[x(s + 1), x(s)] = H[x(s), x(s + 1)].T
+                g[x(s)] += D[s].T @ rc[s]
+                g[x(s + 1)] -= W * rc[s]
+        H[P:, :P] = H[:P, P:].T
+        return Normal(H, g, dp.T @ dp)
 
-    return residual, jacobian
+    return residual, normal
 
 
-def _lm(res, jac, z, iterations, log=None, tol=0.0):
-    """Levenberg-Marquardt on |res(z)|^2 from ``z``.  Stops when no step helps, when three steps in a row
-    each lower the cost by less than 1e-9 of it or by less than ``tol``, or after ``iterations``."""
+def _lm(res, normal, z, iterations, log=None, tol=0.0):
+    """Levenberg-Marquardt on |res(z)|^2 from ``z`` (``normal(z, r)``: the normal equations at z).  Stops when no
+    step helps, when three steps in a row each lower the cost by less than 1e-9 of it or by less than ``tol``,
+    or after ``iterations``."""
     r = res(z)
     cost = float(r @ r)
     lam = 1e-3
     it, rel, small = 0, 0.0, 0
     for it in range(1, iterations + 1):
-        J = jac(z)
-        g = J.T @ r
-        H = J.T @ J
+        H, g, _ = normal(z, r)
         improved = False
         for _ in range(12):
             D = np.maximum(np.diag(H), 1e-9 * np.max(np.diag(H)))  # Marquardt's scaling, floored
@@ -270,6 +302,10 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
     logs = list(logs) + list(payload_logs)
     spec = spec._replace(payload=bool(payload_logs))
     n = nominal.n_joints
+    nominal, projections = physical(nominal)  # a published table may hold links no body has: start from the nearest
+    if log:
+        for p in projections:
+            log(f"nominal model: {p.describe()}")
     for lg in logs:
         if lg.q.shape[1] != n:
             raise ValueError(f"{lg.path}: {lg.q.shape[1]} joints, the arm {n}")
@@ -295,23 +331,22 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
         if log:
             log(f"delay {d} samples: residual cost {fits[int(d)][1]:.6e} after {fits[int(d)][2]} iterations")
     best = min(fits, key=lambda d: fits[d][1])
-    z, cost, it, seg, res, jac, start = fits[best]
+    z, cost, it, seg, res, normal, start = fits[best]
     lay = lay._replace(coordinates="linear")
     P = lay.size
     r = np.asarray(res(z))
-    J = np.asarray(jac(z))
+    H, _, H_prior = normal(z, r)
     nd = seg.q.size
     data = r[:nd].reshape(seg.q.shape) * sigma  # rad
     dof = max(nd - P - seg.x0.size, 1)
     s2 = float(np.sum(data ** 2) / dof)
     # covariance of z from the Gauss-Newton Hessian of the weighted residuals; residuals were in units of sigma
-    H = J.T @ J
     cov_pi = (np.linalg.pinv(H) * (s2 / sigma ** 2))[:P, :P]
     estimate = z[:P]
     # what the data determine: the information of the linear parameters, segment states eliminated, no prior
     if P:
-        Jd = J[: nd + (seg.x0.shape[0] - 1) * 2 * n]
-        Hd = Jd.T @ Jd
+        Hd = H.copy()
+        Hd[:P, :P] -= H_prior
         A, B, C = Hd[:P, :P], Hd[:P, P:], Hd[P:, P:]
         F = A - B @ np.linalg.pinv(C) @ B.T
         Fpi = F * np.outer(scale, scale)  # in units of each parameter's scale
@@ -332,7 +367,8 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
     return Fit(arm, lay.names, estimate, stderr,
                pi_nom, identifiable, int(P - null.shape[1]), best,
                np.sqrt(np.mean(data ** 2, axis=(0, 1))), {d: float(f[1]) for d, f in fits.items()}, it,
-               float(np.sqrt(s2)), seg.q, seg.q + data, seg.T, np.sort(w)[::-1], start, payload, loaded)
+               float(np.sqrt(s2)), seg.q, seg.q + data, seg.T, np.sort(w)[::-1], start, payload, loaded,
+               tuple(projections))
 
 
 _regressor = jax.jit(regressor, static_argnums=1)
@@ -417,7 +453,7 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
     model's, else (or with no guess) from the nominal model."""
     P = lay.size
     lin = lay._replace(coordinates="linear")
-    res, jac = _residual_fns(nominal, lin, seg, u_max, sigma, pi_nom, scale, prior)
+    res, normal = _residual_fns(nominal, lin, seg, u_max, sigma, pi_nom, scale, prior)
     x0 = seg.x0.ravel()
     z = np.concatenate([pi_nom, x0])
     origin = {"method": "nominal", "cost_nominal": _cost(res, z)}
@@ -429,13 +465,12 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
     if log:
         log(f"  start: {origin['method'].replace('_', ' ')} ("
             + ", ".join(f"{k[5:].replace('_', ' ')} model cost {v:.6e}" for k, v in origin.items() if k != "method") + ")")
-    z, cost, it = _lm(res, jac, z, iterations, log, tol=1e-3)
+    z, cost, it = _lm(res, normal, z, iterations, log, tol=1e-3)
     if not lay.bodies or (np.isfinite(cost) and consistent(z[:P], lin)):
-        return z, cost, it, seg, res, jac, origin
+        return z, cost, it, seg, res, normal, origin
     if log:
         log("  the linear-coordinate estimate is not physically consistent: its nearest consistent model")
-    J = jac(z)
-    H = J.T @ J
+    H = normal(z, res(z)).H
     K = np.linalg.pinv(H[P:, P:]) @ H[P:, :P]  # the segment states' best shift per unit shift of pi: -K
     F = H[:P, :P] - H[:P, P:] @ K
     target = z[:P]
@@ -444,19 +479,26 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
     pi = nearest_consistent(target, (F + F.T) / 2, lay, start)
     theta = theta_of_linear(pi, lay)
     x = z[P:] - K @ (pi - target)
-    res_pi, jac_pi = res, jac  # the simulation runs on pi; the chain rule maps its Jacobian to theta
+    res_pi, normal_pi = res, normal  # the simulation runs on pi; the chain rule maps its normal equations to theta
+
+    def lin_z(z):
+        return np.concatenate([np.asarray(_linear_of(jnp.asarray(z[:P]), lay)), z[P:]])
 
     def res(z):
-        return res_pi(np.concatenate([np.asarray(_linear_of(jnp.asarray(z[:P]), lay)), z[P:]]))
+        return res_pi(lin_z(z))
 
-    def jac(z):
-        J = jac_pi(np.concatenate([np.asarray(_linear_of(jnp.asarray(z[:P]), lay)), z[P:]]))
-        J[:, :P] = J[:, :P] @ np.asarray(_dlinear_of(jnp.asarray(z[:P]), lay))
-        return J
+    def normal(z, r):
+        H, g, prior_H = normal_pi(lin_z(z), r)
+        D = np.asarray(_dlinear_of(jnp.asarray(z[:P]), lay))  # d pi / d theta
+        H = H.copy()
+        H[:P, :] = D.T @ H[:P, :]
+        H[:, :P] = H[:, :P] @ D
+        g = g.copy()
+        g[:P] = D.T @ g[:P]
+        return Normal(H, g, D.T @ prior_H @ D)
 
-    z, cost, it2 = _lm(res, jac, np.concatenate([theta, x]), iterations, log, tol=1e-3)
-    z_pi = np.concatenate([np.asarray(_linear_of(jnp.asarray(z[:P]), lay)), z[P:]])
-    return z_pi, cost, it + it2, seg, res_pi, jac_pi, origin
+    z, cost, it2 = _lm(res, normal, np.concatenate([theta, x]), iterations, log, tol=1e-3)
+    return lin_z(z), cost, it + it2, seg, res_pi, normal_pi, origin
 
 
 def _cost(res, z) -> float:

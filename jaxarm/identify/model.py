@@ -146,6 +146,62 @@ def payload_in_tool_frame(arm: SerialArm, pi10):
     return float(m), R.T @ (c - p), R.T @ I_c @ R
 
 
+PROJECTION_FLOOR = 1e-4  # a projected link's smallest second moment about its centre, per unit of its largest
+
+
+class Projection(NamedTuple):
+    """A nominal link that was not a physical body, and the physical one the fit starts from instead."""
+
+    link: int  # 0-based
+    what: str  # "mass" or "inertia"
+    before: list  # the mass (kg), or the inertia about the centre (3, 3) in the joint frame (kg m^2)
+    after: list
+
+    def describe(self) -> str:
+        if self.what == "mass":
+            return (f"link {self.link + 1}: mass {self.before:g} kg is not positive; the fit starts from "
+                    f"{self.after:g} kg")
+        b, a = np.linalg.eigvalsh(np.asarray(self.before)), np.linalg.eigvalsh(np.asarray(self.after))
+        change = np.max(np.abs(np.asarray(self.after) - np.asarray(self.before)))
+        return (f"link {self.link + 1}: principal inertias {_fmt(b)} kg m^2 break the triangle inequality (no "
+                f"body has them); projected to the nearest physical inertia about the same centre, principal "
+                f"{_fmt(a)} kg m^2 (largest entry change {change:.3g} kg m^2)")
+
+
+def _fmt(v):
+    return "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
+
+
+def physical(arm: SerialArm):
+    """``arm`` with every link a physical body, and the :class:`Projection` of each link that was not (host).
+
+    A link of mass <= 0 gets 1e-3 kg.  A link whose inertia about its centre breaks the triangle inequality
+    (its second-moment matrix Sigma_c = tr(I_c)/2 1 - I_c has a negative eigenvalue) gets the nearest
+    inertia that keeps it in the Frobenius norm of Sigma_c, mass and centre unchanged: Sigma_c's
+    eigenvalues clipped at :data:`PROJECTION_FLOOR` of its largest, I_c = tr(Sigma_c) 1 - Sigma_c.  A
+    semidefinite inertia (a point mass, a rod) is physical and kept: the fit's coordinates regularise it
+    (:data:`REGULARISE`)."""
+    mass = np.array(arm.mass, float)
+    inertia = np.array(arm.inertia, float)
+    out = []
+    for i in range(arm.n_joints):
+        if mass[i] <= 0:
+            out.append(Projection(i, "mass", float(mass[i]), 1e-3))
+            mass[i] = 1e-3
+        I = 0.5 * (inertia[i] + inertia[i].T)
+        sigma = 0.5 * np.trace(I) * np.eye(3) - I
+        w, V = np.linalg.eigh(sigma)
+        if w[0] < -1e-12 * max(abs(w[-1]), 1e-300):
+            w = np.maximum(w, PROJECTION_FLOOR * max(w[-1], 1e-12))
+            sigma = (V * w) @ V.T
+            new = np.trace(sigma) * np.eye(3) - sigma
+            out.append(Projection(i, "inertia", inertia[i].tolist(), new.tolist()))
+            inertia[i] = new
+    if not out:
+        return arm, []
+    return dataclasses.replace(arm, mass=jnp.asarray(mass), inertia=jnp.asarray(inertia)), out
+
+
 def initial_theta(arm: SerialArm, lay: Layout, payload=None) -> np.ndarray:
     """theta of ``arm`` (a link without a positive-definite pseudo-inertia, a point mass, gets one by
     :data:`REGULARISE`, in either coordinates).  ``payload``: the nominal payload (m, c, I_c) in the last
