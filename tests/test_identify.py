@@ -152,7 +152,7 @@ def _bad(kind, t, q, tau):
     ("uneven", "column 't' row 21: a sampling period"),
     ("nan", "column 'elbow.position' row 8"),
     ("degrees", "column 'shoulder.position' row 13: 57.3 is more than two turns from zero"),
-    ("torque", "column 'elbow.effort' row 6: 100000 is more than 100 times the joint's limit 50"),
+    ("torque", "column 'elbow.effort' row 6: 100000 is more than 3 times the joint's effort limit 50"),
 ])
 def test_bad_logs_get_one_line_naming_file_column_and_row(kind, needle, tmp_path):
     path = _write(tmp_path / f"{kind}.csv", *_bad(kind, *_arrays()))

@@ -167,11 +167,12 @@ def _effort(path: str, tip: str, stamp):
     from jaxarm.plants import urdf_effort_limits
 
     vals = urdf_effort_limits(path, tip=tip or None)
-    return None if any(v is None for v in vals) else tuple(vals)
+    return None if all(v is None for v in vals) else tuple(math.inf if v is None else v for v in vals)
 
 
 def _urdf_effort(path: str, tip: str = ""):
-    """The chain's <limit effort> per joint, or None when any joint has none (cached as :func:`load` is)."""
+    """The chain's <limit effort> per joint, inf for a joint that declares none, or None when no joint declares
+    one (cached as :func:`load` is): a URDF that limits some joints limits those and leaves the rest free."""
     return _effort(path, tip, os.stat(path).st_mtime_ns)
 
 

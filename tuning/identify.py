@@ -38,6 +38,7 @@ import argparse
 import math
 import os
 import sys
+import time
 
 PROG = "python -m tuning.identify"
 OUTPUTS = {"result": "identified.json", "urdf": "identified.urdf", "config": "config.toml", "plot": "fit.png"}
@@ -220,12 +221,15 @@ def _scenarios(fit, names) -> list:
     """Scenario tables from the uncertainty: friction at -2 and +2 standard errors, and one more sample of delay;
     with a payload, the arm without it and, where 2 standard errors are 1 % of its mass or more, its mass at
     -2 and +2 of them."""
-    fv = {n.split(".")[0]: (e, s) for n, e, s in zip(fit.names, fit.estimate, fit.stderr) if n.endswith(".fv")}
+    import numpy as np
+
+    fv = {n.split(".")[0]: (e, s if np.isfinite(s) else 0.0)  # not determined by the data: no spread to take
+          for n, e, s in zip(fit.names, fit.estimate, fit.stderr) if n.endswith(".fv")}
     items = [{"name": "identified"}]
     if fit.payload:
         m, s = fit.payload["mass"], fit.payload["mass_stderr"]
         items.append({"name": "without the payload", "payload": -m})
-        if 2 * s >= 0.01 * m:
+        if s is not None and 2 * s >= 0.01 * m:
             items += [{"name": "payload -2 sigma", "payload": -min(2 * s, 0.99 * m)},
                       {"name": "payload +2 sigma", "payload": 2 * s}]
     if fv:
@@ -233,6 +237,18 @@ def _scenarios(fit, names) -> list:
             items.append({"name": label, "fv": [max(0.0, float(fv[j][0] + sign * 2 * fv[j][1])) for j in names]})
     items.append({"name": "one more sample of delay", "delay": fit.delay + 1})
     return items
+
+
+def _parameter(fit, i) -> dict:
+    """One parameter's entry of identified.json: a standard error only where the data determine it."""
+    ok = bool(fit.identifiable[i])
+    out = {"name": fit.names[i], "estimate": float(fit.estimate[i]), "stderr": float(fit.stderr[i]) if ok else None,
+           "nominal": float(fit.nominal[i]), "identifiable": ok}
+    if not ok:
+        out["stderr_why"] = (f"not determined by the data: {fit.unseen[i]:.0%} of it lies along directions the logs do "
+                             "not excite, so its estimate is the prior's pull toward the nominal model; the "
+                             "combinations it enters carry their own standard errors")
+    return out
 
 
 def _config(fit, urdf_path, names, u_max) -> str:
@@ -323,6 +339,7 @@ def main(argv=None) -> int:
             raise ValueError(f"iterations must be in [1, 100000] (got {args.iterations})")
         from tuning import arms, io
 
+        clock_read = time.perf_counter()
         arms.check_name(args.arm)
         if arms.closed_form(args.arm):
             raise ValueError("arm: identification needs a serial-chain model (a URDF file or a registered "
@@ -334,11 +351,12 @@ def main(argv=None) -> int:
 
         names = joint_names(nominal)
         limits = arms.defaults(args.arm, args.tip)["u_max"]
+        bounds = arms.joint_limits(args.arm, args.tip)
         revolute = [j == "revolute" for j in nominal.joints]
-        logs = [read_log(p, names, torque=args.torque, u_max=limits, revolute=revolute, topic=args.topic,
-                         effort_topic=args.effort_topic) for p in args.logs]
-        payload_logs = [read_log(p, names, torque=args.torque, u_max=limits, revolute=revolute, topic=args.topic,
-                                 effort_topic=args.effort_topic) for p in args.payload_log]
+        read = dict(torque=args.torque, u_max=bounds["effort"], revolute=revolute, topic=args.topic,
+                    effort_topic=args.effort_topic, lower=bounds["lower"], upper=bounds["upper"])
+        logs = [read_log(p, names, **read) for p in args.logs]
+        payload_logs = [read_log(p, names, **read) for p in args.payload_log]
         created = io.prepare_folder(args.out)
     except ValueError as exc:
         sys.stderr.write(f"{PROG}: error: {exc}\n")
@@ -351,6 +369,7 @@ def main(argv=None) -> int:
 
     cache.enable()
     log = (lambda s: None) if args.quiet else (lambda s: print(s, flush=True))
+    clock_fit = time.perf_counter()
     try:
         fit = identify(logs, nominal, u_max=limits, delays=args.delays, segment=args.segment, sigma_q=args.noise,
                        iterations=args.iterations, initial=args.initial.replace("-", "_"), payload_logs=payload_logs,
@@ -359,30 +378,51 @@ def main(argv=None) -> int:
         io.discard_folder(args.out, created)
         sys.stderr.write(f"{PROG}: error: {exc}\n")
         return 2
+    clock_write = time.perf_counter()
     path = {k: os.path.join(args.out, v) for k, v in OUTPUTS.items()}
     urdf_abs = os.path.abspath(path["urdf"])
     arm = fit.arm
+    times = {"read_s": clock_fit - clock_read, **fit.times}
     result = {
+        "status": "failed" if fit.failed else "ok", "failure": fit.failed, "time_s": times,
         "logs": [os.path.abspath(p) for p in args.logs], "payload_logs": [os.path.abspath(p) for p in args.payload_log],
         "payload": fit.payload, "arm": args.arm, "torque": args.torque,
         "delay_samples": fit.delay, "sampling_period_s": fit.T, "residual_rms_rad": fit.rms.tolist(),
         "residual_sigma_rad": fit.sigma, "rss_by_delay": {str(k): v for k, v in fit.rss_by_delay.items()},
         "determined_combinations": fit.rank, "iterations": fit.iterations, "initial": fit.initial,
-        "parameters": [{"name": n, "estimate": float(e), "stderr": float(s), "nominal": float(m),
-                        "identifiable": bool(ok)}
-                       for n, e, s, m, ok in zip(fit.names, fit.estimate, fit.stderr, fit.nominal, fit.identifiable)],
+        "nominal_projected": [p.describe() for p in fit.projections],
+        "parameters": [_parameter(fit, i) for i in range(len(fit.names))],
+        "combinations": [{k: c[k] for k in ("text", "terms", "estimate", "stderr")} for c in fit.combinations],
         "files": dict(OUTPUTS),
     }
+    if fit.failed:  # no model: the report of the attempt only, to look at
+        result["files"] = {k: OUTPUTS[k] for k in ("result", "plot")}
+        _plot(fit, path["plot"])
+        times["write_s"] = time.perf_counter() - clock_write
+        io.write_json(path["result"], result)
+        sys.stderr.write(f"{PROG}: error: {fit.failed}; no model written (see {path['result']} and {path['plot']})\n")
+        return 1
     io.write_text(path["urdf"], to_urdf(arm, name="identified"))
     io.write_text(path["config"], _config(fit, urdf_abs, names, limits))
     _plot(fit, path["plot"])
+    times["write_s"] = time.perf_counter() - clock_write
     io.write_json(path["result"], result)
+    for p in fit.projections:
+        print(f"nominal model: {p.describe()}")
     ident = [n for n, ok in zip(fit.names, fit.identifiable) if ok]
     print(f"delay {fit.delay} samples; residual {', '.join(f'{x:.2e}' for x in fit.rms)} rad RMS per joint; "
           f"{fit.rank} parameter combinations determined by the data")
     print(f"identifiable: {', '.join(ident) if ident else 'none'}")
+    mixed = [c for c in fit.combinations if not c["single"]]
+    if mixed:
+        print(f"determined only in combination ({len(mixed)}; the other parameters have no standard error):")
+        for c in mixed:
+            print(f"  {c['text']} = {c['estimate']:.6g} +- {c['stderr']:.2g}")
+    print("time: " + ", ".join(f"{k[:-2].replace('_', ' ')} {v:.1f} s" for k, v in times.items()))
     if fit.payload:
-        print(f"payload: {fit.payload['mass']:.4g} +- {fit.payload['mass_stderr']:.2g} kg at "
+        se = fit.payload["mass_stderr"]
+        print(f"payload: {fit.payload['mass']:.4g} " + (f"+- {se:.2g}" if se is not None else "(not determined by the "
+                                                        "data: no standard error)") + " kg at "
               f"({', '.join(f'{c:.3g}' for c in fit.payload['com'])}) m in the tool frame")
     print(f"wrote {', '.join(path.values())}")
     return 0

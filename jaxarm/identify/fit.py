@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 from typing import NamedTuple, Optional, Sequence
 
 import jax
@@ -132,6 +133,10 @@ class Fit(NamedTuple):
     payload: Optional[dict] = None  # where a payload was fitted: its mass, centre and inertia in the tool frame
     loaded: Optional[SerialArm] = None  # the identified arm carrying it
     projections: tuple = ()  # the nominal links that were not physical bodies (model.Projection), as the fit took them
+    unseen: Optional[np.ndarray] = None  # per parameter, the norm of its component the data do not see (> 0.1: not identifiable)
+    combinations: tuple = ()  # what the data determine: dicts of terms, text, estimate, stderr (see combinations())
+    failed: Optional[str] = None  # why the fit is not a model of the arm (its residual far above the noise), or None
+    times: Optional[dict] = None  # seconds by stage: delay_search_s (where several delays), fit_s, covariance_s
 
 
 def _segment(theta, x0, tau, loaded, base, u_max, lay, T, commanded):
@@ -160,6 +165,13 @@ def _derivatives(theta, x0s, tau, loaded, base, u_max, lay, T, commanded):
                                                                commanded)
 
 
+CHUNK = 8  # segments per call of the compiled segment programs
+
+
+def _chunks(S):
+    return [(a, min(a + CHUNK, S)) for a in range(0, S, CHUNK)]
+
+
 class Normal(NamedTuple):
     """The Gauss-Newton normal equations of the residuals at z: H = J^T J, g = J^T r, and ``prior``, the prior's
     share of H (its theta block; H - prior is the data's information)."""
@@ -182,9 +194,21 @@ def _residual_fns(base, lay, seg, u_max, sigma_q, theta_nom, scale, prior):
     S, L = seg.tau.shape[:2]
     w_cont = np.concatenate([np.full(n, 1.0 / sigma_q), np.full(n, seg.T / sigma_q)])
     link = np.asarray(seg.follows[1:], float)[:, None] * w_cont  # (S - 1, 2n)
-    tau = jnp.asarray(seg.tau)
-    loaded = jnp.asarray(seg.payload if seg.payload is not None else np.zeros(S))
+    tau = seg.tau
+    loaded = seg.payload if seg.payload is not None else np.zeros(S)
     k = 2 * n
+    chunks = _chunks(S)
+
+    def per_chunk(fn, theta, x0s):
+        """``fn`` over the segments CHUNK at a time (one compiled program whatever S; the last chunk padded by
+        repeating its final segment), the outputs joined along the segments."""
+        outs = []
+        for a, b in chunks:
+            pad = CHUNK - (b - a)
+            idx = np.concatenate([np.arange(a, b), np.full(pad, b - 1)])
+            out = fn(theta, x0s[idx], jnp.asarray(tau[idx]), jnp.asarray(loaded[idx]), **args)
+            outs.append(jax.tree.map(lambda v: np.asarray(v)[:b - a], out))
+        return jax.tree.map(lambda *v: np.concatenate(v), *outs)
 
     def prior_res(theta):
         return prior * (linear_of(theta, lay) - theta_nom) / scale
@@ -192,15 +216,15 @@ def _residual_fns(base, lay, seg, u_max, sigma_q, theta_nom, scale, prior):
     dprior = np.diag(prior / np.asarray(scale, float)) if lay.coordinates == "linear" else None  # then constant
 
     def residual(z):
-        theta, x0s = jnp.asarray(z[:P]), jnp.asarray(z[P:].reshape(S, k))
-        q, xf = _run(theta, x0s, tau, loaded, **args)
-        data = (np.asarray(q) - seg.q) / sigma_q
-        cont = (np.asarray(xf)[:-1] - np.asarray(x0s)[1:]) * link
+        theta, x0s = jnp.asarray(z[:P]), np.asarray(z[P:]).reshape(S, k)
+        q, xf = per_chunk(_run, theta, x0s)
+        data = (q - seg.q) / sigma_q
+        cont = (xf[:-1] - x0s[1:]) * link
         return np.concatenate([data.ravel(), cont.ravel(), np.asarray(prior_res(theta))])
 
     def normal(z, r) -> Normal:
-        theta, x0s = jnp.asarray(z[:P]), jnp.asarray(z[P:].reshape(S, k))
-        (dq_th, dq_x), (dxf_th, dxf_x) = _derivatives(theta, x0s, tau, loaded, **args)
+        theta, x0s = jnp.asarray(z[:P]), np.asarray(z[P:]).reshape(S, k)
+        (dq_th, dq_x), (dxf_th, dxf_x) = per_chunk(_derivatives, theta, x0s)
         A = np.asarray(dq_th).reshape(S, L * n, P) / sigma_q  # the data rows' theta columns, per segment
         B = np.asarray(dq_x).reshape(S, L * n, k) / sigma_q  # ... and their own start's
         rd = r[:S * L * n].reshape(S, L * n)
@@ -322,15 +346,44 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
     scale = scales(nominal, lay, pi_nom)
     L = max(2, int(round(segment / logs[0].T)))
     sigma = float(sigma_q) if sigma_q else 1e-3
-    fits = {}
-    for d in delays:
-        seg = cut(logs, L, int(d), carried)
-        guess = (inverse_dynamics_guess(logs, nominal, lay._replace(coordinates="linear"), int(d), pi_nom, scale,
-                                        u_max, carried=carried) if initial == "inverse_dynamics" else None)
-        fits[int(d)] = _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log, guess)
+    times = {}
+    clock = time.perf_counter()
+    lin = lay._replace(coordinates="linear")
+    delays = [int(d) for d in delays]
+
+    def guess_at(d, lgs):
+        return (inverse_dynamics_guess(lgs, nominal, lin, d, pi_nom, scale, u_max, carried=carried)
+                if initial == "inverse_dynamics" else None)
+
+    fits, screen = {}, {}
+    short = _prefix(logs, L, max(delays), DELAY_SEGMENTS)
+    if len(delays) > 1 and short is not None:
+        # the delay from short fits on the logs' first DELAY_SEGMENTS segments, then one full fit at it
+        for d in delays:
+            f = _fit(nominal, lay, cut(short, L, d, carried), u_max, sigma, pi_nom, scale, prior,
+                     min(iterations, DELAY_ITERATIONS), None, guess_at(d, short))
+            screen[d] = float(f[1])
+            if log:
+                log(f"delay {d} samples, on the first {DELAY_SEGMENTS} segments: residual cost {f[1]:.6e} after "
+                    f"{f[2]} iterations")
+            if min(screen, key=screen.get) == d:
+                start_pi = f[0][:lay.size]
+        times["delay_search_s"] = time.perf_counter() - clock
+        clock = time.perf_counter()
+        delays_full = [min(screen, key=screen.get)]
+    else:
+        start_pi, delays_full = None, delays
+    for d in delays_full:
+        seg = cut(logs, L, d, carried)
+        guess = start_pi if start_pi is not None else guess_at(d, logs)
+        fits[d] = _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log, guess,
+                       "delay_search" if start_pi is not None else "inverse_dynamics")
         if log:
-            log(f"delay {d} samples: residual cost {fits[int(d)][1]:.6e} after {fits[int(d)][2]} iterations")
+            log(f"delay {d} samples: residual cost {fits[d][1]:.6e} after {fits[d][2]} iterations")
+    times["fit_s"] = time.perf_counter() - clock
+    clock = time.perf_counter()
     best = min(fits, key=lambda d: fits[d][1])
+    rss = screen or {d: float(f[1]) for d, f in fits.items()}
     z, cost, it, seg, res, normal, start = fits[best]
     lay = lay._replace(coordinates="linear")
     P = lay.size
@@ -351,24 +404,124 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
         F = A - B @ np.linalg.pinv(C) @ B.T
         Fpi = F * np.outer(scale, scale)  # in units of each parameter's scale
         w, V = np.linalg.eigh((Fpi + Fpi.T) / 2)
-        null = V[:, w < rank_rtol * max(w.max(), 1e-300)]
+        seen = w >= rank_rtol * max(w.max(), 1e-300)
+        null = V[:, ~seen]
     else:
-        w, null = np.zeros(0), np.zeros((0, 0))
+        w, V, seen, null = np.zeros(0), np.zeros((0, 0)), np.zeros(0, bool), np.zeros((0, 0))
     identifiable = np.linalg.norm(null, axis=1) < 0.1 if null.size else np.ones(P, bool)
     arm = arm_of(jnp.asarray(z[:P]), nominal, lay, nonnegative=True)
-    stderr = np.sqrt(np.maximum(np.diag(cov_pi), 0))
+    # a parameter the data do not determine has no standard error: its spread is the prior's, not the data's
+    stderr = np.where(identifiable, np.sqrt(np.maximum(np.diag(cov_pi), 0)), np.nan)
+    combos = combinations(V[:, seen], w[seen], scale, lay.names, estimate, s2 / sigma ** 2, identifiable)
     payload, loaded = None, None
     if lay.spec.payload:
         k = 10 * (lay.bodies - 1)
         m, c, I = payload_in_tool_frame(nominal, estimate[k:k + 10])
-        payload = {"mass": m, "com": c.tolist(), "inertia": I.tolist(), "mass_stderr": float(stderr[k]),
+        payload = {"mass": m, "com": c.tolist(), "inertia": I.tolist(),
+                   "mass_stderr": float(stderr[k]) if identifiable[k] else None,
                    "mass_identifiable": bool(identifiable[k])}
         loaded = arm_of(jnp.asarray(z[:P]), nominal, lay, nonnegative=True, payload=1.0)
+    rms = np.sqrt(np.mean(data ** 2, axis=(0, 1)))
+    noise = np.maximum(float(sigma_q) if sigma_q else position_noise(logs), NOISE_FLOOR)
+    failed = None
+    if np.any(rms > FAIL_RATIO * noise):
+        j = int(np.argmax(rms / noise))
+        failed = (f"the fit does not reach the noise: joint {j + 1}'s residual is {rms[j]:.3g} rad RMS, "
+                  f"{rms[j] / noise[j]:.3g} times the position noise {noise[j]:.3g} rad"
+                  + (" (given)" if sigma_q else " (estimated from the logs' third differences)")
+                  + f". Likely causes: units (positions not in radians, torques not in N m, or motor-side); the "
+                  f"delay (tried {', '.join(map(str, delays))} samples: the true one may lie outside); the arm "
+                  "(another model than the robot's, joints in another order or sign, a payload not declared); "
+                  "friction or compliance the model does not have")
+    times["covariance_s"] = time.perf_counter() - clock
     return Fit(arm, lay.names, estimate, stderr,
                pi_nom, identifiable, int(P - null.shape[1]), best,
-               np.sqrt(np.mean(data ** 2, axis=(0, 1))), {d: float(f[1]) for d, f in fits.items()}, it,
+               rms, rss, it,
                float(np.sqrt(s2)), seg.q, seg.q + data, seg.T, np.sort(w)[::-1], start, payload, loaded,
-               tuple(projections))
+               tuple(projections), np.linalg.norm(null, axis=1) if null.size else np.zeros(P), tuple(combos),
+               failed, times)
+
+
+DELAY_SEGMENTS = 8  # the delay is chosen by fits on this many segments at the logs' start (where there are more)
+DELAY_ITERATIONS = 8  # Levenberg-Marquardt iterations per stage of those fits, at most: they rank the delays only
+FAIL_RATIO = 5.0  # a fit whose residual RMS on some joint exceeds this many times the noise has failed
+NOISE_FLOOR = 1e-7  # rad: the noise taken as at least this (a noiseless log still fits to rounding and model error)
+
+
+def position_noise(logs) -> np.ndarray:
+    """Per joint, the positions' white-noise std estimated from the logs: the third differences' robust spread
+    (1.4826 x the median absolute deviation) over sqrt(20), the std of a third difference of white noise.
+    A smooth motion's third difference at the sampling rate is its third derivative times T^3, far below
+    any encoder's noise."""
+    d = np.concatenate([np.diff(lg.q, 3, axis=0) for lg in logs])
+    mad = np.median(np.abs(d - np.median(d, axis=0)), axis=0)
+    return 1.4826 * mad / np.sqrt(20.0)
+
+
+def _prefix(logs, L, delay, segments):
+    """The logs cut to their first ``segments`` segments of L samples in all (delay samples more), or None where
+    they hold no more than that."""
+    total = sum((lg.samples - delay) // L for lg in logs)
+    if total <= segments:
+        return None
+    out, left = [], segments
+    for lg in logs:
+        k = min(left, (lg.samples - delay) // L)
+        if k > 0:
+            N = k * L + delay
+            out.append(lg._replace(t=lg.t[:N], q=lg.q[:N], qdot=None if lg.qdot is None else lg.qdot[:N],
+                                   tau=lg.tau[:N]))
+            left -= k
+    return out
+
+
+COEFFICIENT_RTOL = 1e-6  # a combination's terms smaller than this (relative, in units of each parameter's scale) are dropped
+
+
+def combinations(V, w, scale, names, estimate, variance, identifiable) -> list:
+    """What the data determine, as combinations of the linear parameters with their standard errors.
+
+    ``V`` (P, r), ``w`` (r,): the eigenvectors and eigenvalues of the scaled information matrix that the
+    data determine; ``variance``: the residual variance in units of the residuals' (sigma^2 / sigma_q^2).
+    The scaled information is R^T R with R = diag(sqrt(w)) V^T; greedy column pivoting of R (the largest
+    remaining column, orthogonalised against those taken) picks r base parameters b, and each of the others
+    d is R_b K's column: base combination i is beta_i = pi_b_i + sum_d K_id (scale_b_i / scale_d) pi_d, in
+    pi_b_i's units (Gautier's base parameters, from the data's information instead of the regressor).  Its
+    standard error is sqrt(c^T Cov c), Cov the data's covariance (the scaled pseudo-inverse on those r
+    directions, no prior).  A combination of one term is an identifiable parameter of its own; one per
+    base parameter is listed, those of one term included."""
+    P, r = V.shape
+    if r == 0:
+        return []
+    R = np.sqrt(w)[:, None] * V.T  # (r, P)
+    Q = R.copy()
+    base = []
+    for _ in range(r):
+        norms = np.linalg.norm(Q, axis=0)
+        norms[base] = -1.0
+        j = int(np.argmax(norms))
+        base.append(j)
+        u = Q[:, j] / norms[j]
+        Q = Q - np.outer(u, u @ Q)
+    rest = [j for j in range(P) if j not in base]
+    K = np.linalg.solve(R[:, base], R[:, rest]) if rest else np.zeros((r, 0))  # (r, P - r)
+    cov_scaled = (V / w) @ V.T * variance  # the data's covariance of pi / scale
+    out = []
+    for i, b in enumerate(base):
+        c = np.zeros(P)
+        c[b] = 1.0
+        for col, d in enumerate(rest):
+            if abs(K[i, col]) > COEFFICIENT_RTOL:
+                c[d] = K[i, col] * scale[b] / scale[d]
+        cs = c * scale  # the combination of the scaled parameters
+        se = float(np.sqrt(max(cs @ cov_scaled @ cs, 0.0)))
+        terms = {names[j]: float(c[j]) for j in np.flatnonzero(c)}
+        text = " ".join((f"{'+' if v >= 0 else '-'} " if k else ("-" if v < 0 else "")) +
+                        (f"{abs(v):.4g} " if abs(abs(v) - 1) > 1e-12 else "") + n
+                        for k, (n, v) in enumerate(sorted(terms.items(), key=lambda t: names.index(t[0]))))
+        out.append({"terms": terms, "text": text, "estimate": float(c @ estimate), "stderr": se,
+                    "single": len(terms) == 1 and bool(identifiable[b])})
+    return out
 
 
 _regressor = jax.jit(regressor, static_argnums=1)
@@ -440,7 +593,8 @@ _linear_of = jax.jit(linear_of, static_argnums=1)
 _dlinear_of = jax.jit(jax.jacfwd(linear_of), static_argnums=1)
 
 
-def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log, guess=None):
+def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log, guess=None,
+         guess_name="inverse_dynamics"):
     """The fit at one delay, in three stages.  (1) LM in linear coordinates from the initial guess: a few
     steps, since the directions the data do not see are flat there.  If that estimate is a physical arm,
     it is the answer.  Else (2) the physical arm nearest it in the metric of the cost's quadratic model
@@ -459,9 +613,9 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
     origin = {"method": "nominal", "cost_nominal": _cost(res, z)}
     if guess is not None:
         z_guess = np.concatenate([guess, x0])
-        origin["cost_inverse_dynamics"] = _cost(res, z_guess)
-        if origin["cost_inverse_dynamics"] < origin["cost_nominal"]:
-            z, origin["method"] = z_guess, "inverse_dynamics"
+        origin["cost_" + guess_name] = _cost(res, z_guess)
+        if origin["cost_" + guess_name] < origin["cost_nominal"]:
+            z, origin["method"] = z_guess, guess_name
     if log:
         log(f"  start: {origin['method'].replace('_', ' ')} ("
             + ", ".join(f"{k[5:].replace('_', ' ')} model cost {v:.6e}" for k, v in origin.items() if k != "method") + ")")

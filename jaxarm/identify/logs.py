@@ -17,7 +17,8 @@ Every log is read whole and checked before anything is fitted; a bad one gets a 
 ValueError naming the file, the column and the row (1 = the first data row): time stamps that
 repeat, go back or leave a gap, sampling that is not uniform, a value that is not a finite
 number, joints the arm does not have or columns missing, positions that cannot be radians, and
-torques a hundred times the arm's limits.
+torques several times the arm's effort limits, positions past its joint limits, and velocities that
+are not the positions' rate.
 """
 
 from __future__ import annotations
@@ -34,6 +35,10 @@ KINDS = ("position", "velocity", "effort")
 MIN_SAMPLES = 20
 UNIFORM_RTOL = 0.01  # sampling periods may differ from the median by 1 %
 MAX_REVOLUTE = 4 * math.pi  # |q| beyond two turns is not a joint angle in radians
+EFFORT_FACTOR = 3.0  # a torque beyond this many times the joint's effort limit is a unit error, not a peak
+LIMIT_SLACK = 0.05  # positions may pass a joint limit by this share of its range (at least 0.05 rad or m)
+RATE_RATIO = (0.8, 1.25)  # a logged velocity's least-squares ratio to the positions' rate must lie within this
+MOVING_RATE = 0.05  # rad/s (or m/s) RMS: a joint slower than this has no rate to compare
 
 
 class Log(NamedTuple):
@@ -222,14 +227,17 @@ def _columns(path: str, joints=(), topic=None, effort_topic=None) -> dict:
 
 def read_log(path: str, joints: Sequence[str], *, torque: str = "applied", u_max=None,
              revolute: Optional[Sequence[bool]] = None, topic: Optional[str] = None,
-             effort_topic: Optional[str] = None) -> Log:
+             effort_topic: Optional[str] = None, lower=None, upper=None) -> Log:
     """Read and check the log at ``path`` for an arm with ``joints`` (names, in order).
 
     ``topic``, ``effort_topic``: for a ROS 2 bag, the JointState topic (needed only where the bag has
     several) and the topic of the efforts (default: the JointState's own).
-    ``u_max``: the arm's torque limits (per joint; inf or None: unknown), against which torques are
-    checked for plausibility; ``revolute``: which joints are revolute (their positions are checked to be
-    radians; default all)."""
+    ``u_max``: the arm's torque (effort) limits (per joint; inf or None: unknown): a torque more than
+    :data:`EFFORT_FACTOR` times its joint's is refused as a unit error; ``revolute``: which joints are revolute
+    (their positions are checked to be radians; default all); ``lower``, ``upper``: the joints' position
+    limits (per joint, -inf/inf or None: unknown), which the positions may pass by :data:`LIMIT_SLACK` of the
+    range at most.  Logged velocities must be the positions' rate: their least-squares ratio to the
+    differenced positions within :data:`RATE_RATIO` on every joint that moves."""
     if torque not in TORQUE_CHANNELS:
         raise ValueError(f"torque must be one of {list(TORQUE_CHANNELS)} (got {torque!r})")
     joints = tuple(joints)
@@ -293,12 +301,44 @@ def read_log(path: str, joints: Sequence[str], *, torque: str = "applied", u_max
             r = int(np.argmax(np.abs(q[:, j])))
             raise ValueError(f"{path}: column {name + '.position'!r} row {r + 1}: {float(q[r, j]):.9g} is more than "
                              "two turns from zero; positions must be in radians (were they logged in degrees?)")
+    for bound, side in ((lower, "lower"), (upper, "upper")):
+        if bound is None:
+            continue
+        b = np.broadcast_to(np.asarray(bound, float), (n,))
+        other = np.broadcast_to(np.asarray(upper if side == "lower" else lower, float) if (
+            upper if side == "lower" else lower) is not None else np.full(n, np.nan), (n,))
+        for j, name in enumerate(joints):
+            if not math.isfinite(b[j]):
+                continue
+            span = abs(other[j] - b[j]) if math.isfinite(other[j]) else 0.0
+            slack = max(LIMIT_SLACK * span, 0.05)
+            past = (b[j] - q[:, j]) if side == "lower" else (q[:, j] - b[j])
+            r = int(np.argmax(past))
+            if past[r] > slack:
+                unit = "rad" if revolute[j] else "m"
+                raise ValueError(f"{path}: column {name + '.position'!r} row {r + 1}: {float(q[r, j]):.9g} is "
+                                 f"{float(past[r]):.3g} {unit} past the joint's {side} limit {b[j]:g} {unit} "
+                                 f"(positions in {'radians' if revolute[j] else 'metres'}, about the arm's zero: "
+                                 "were they logged in degrees, or with another zero?)")
     if u_max is not None:
         lim = np.broadcast_to(np.asarray(u_max, float), (n,))
         for j, name in enumerate(joints):
-            if math.isfinite(lim[j]) and np.max(np.abs(tau[:, j])) > 100 * lim[j]:
+            if math.isfinite(lim[j]) and np.max(np.abs(tau[:, j])) > EFFORT_FACTOR * lim[j]:
                 r = int(np.argmax(np.abs(tau[:, j])))
                 raise ValueError(f"{path}: column {name + '.effort'!r} row {r + 1}: {float(tau[r, j]):.9g} is more "
-                                 f"than 100 times the joint's limit {lim[j]:g} (wrong unit, or a current without its "
-                                 "torque constant?)")
+                                 f"than {EFFORT_FACTOR:g} times the joint's effort limit {lim[j]:g} (wrong unit, a "
+                                 "motor-side torque, or a current without its torque constant?)")
+    if qdot is not None:
+        rate = np.gradient(q, T, axis=0)
+        k = 5  # a centred moving mean over five samples: the ratio is of the motion, not of the noise
+        rate = np.stack([np.convolve(rate[:, j], np.ones(k) / k, mode="same") for j in range(n)], 1)[k:-k]
+        v = qdot[k:-k]
+        for j, name in enumerate(joints):
+            if v.shape[0] < 3 or np.sqrt(np.mean(rate[:, j] ** 2)) < MOVING_RATE:
+                continue
+            ratio = float(v[:, j] @ rate[:, j]) / max(float(v[:, j] @ v[:, j]), 1e-300)
+            if not RATE_RATIO[0] <= ratio <= RATE_RATIO[1]:
+                raise ValueError(f"{path}: column {name + '.velocity'!r}: the positions' rate is {ratio:.4g} times "
+                                 f"the logged velocity (accepted {RATE_RATIO[0]:g} to {RATE_RATIO[1]:g}); the two "
+                                 "are in different units (degrees/s against rad? rpm? a motor-side velocity?)")
     return Log(path, t - t[0], q, qdot, tau, joints, torque)

@@ -1,0 +1,164 @@
+"""Identification on the arms users own: the PUMA 560 (6 joints) and the Panda (7), their logs made by MuJoCo.
+
+The fast tests check the pieces (MuJoCo's model of a SerialArm, the projection of a non-physical nominal,
+what the data determine and its standard errors, the unit checks of a log); the slow ones fit MuJoCo logs
+of a true arm with a payload, viscous and Coulomb friction (MuJoCo's frictionloss), armature, a delay and
+noise, and check the fit against the truth."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from jaxarm import models
+from jaxarm.identify import read_log
+from jaxarm.identify.fit import combinations
+from jaxarm.identify.model import physical, pseudo_inertia
+from jaxarm.plants import joint_names
+
+from experiments import arm_logs
+
+T = 1e-3
+HOME = {"puma560": (0.0, 0.785, 3.14, 0.0, 0.785, 0.0), "panda": (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)}
+
+
+def _nominal(name):
+    return models.bundled(name, **({"quiet": True} if name == "puma560" else {}))
+
+
+@pytest.mark.parametrize("name", ["puma560", "panda"])
+def test_mujoco_runs_the_arm_as_the_rollout_does(name):
+    """to_mjcf's model, run by MuJoCo's RK4 under held torques, is jaxarm's rollout of the same arm to rounding."""
+    mujoco = pytest.importorskip("mujoco")
+    import jax
+    import jax.numpy as jnp
+
+    import jaxarm as ja
+    from jaxarm.identify.fit import NO_REFERENCE, REPLAY
+
+    jax.config.update("jax_enable_x64", True)
+    truth = arm_logs.true_arm(_nominal(name), seed=3)
+    n = truth.arm.n_joints
+    q_d, qd_d = arm_logs.reference(n, HOME[name], 0.3, T, seed=3, amplitude=0.3)
+    q, tau = arm_logs.run(truth, q_d, qd_d, T, carried=False)
+    assert mujoco.MjModel.from_xml_string(__import__("jaxarm").plants.to_mjcf(truth.arm)).nv == n
+    sim = ja.Simulation(REPLAY, plant=truth.arm, trajectory=NO_REFERENCE, x0=np.concatenate([q_d[0], qd_d[0]]),
+                        dt=T, duration=len(q) * T, control_period=T, dtype="float64")
+    gap = np.max(np.abs(np.asarray(ja.rollout(sim, jnp.asarray(tau)).q) - q))
+    assert gap < 1e-11, gap  # measured: below 1e-15 rad (PUMA) and 4e-16 rad (Panda) over 0.3-0.5 s
+    assert np.max(np.ptp(q, axis=0)) > 0.01  # it moved
+
+
+def test_a_nominal_that_is_not_physical_is_projected_and_named():
+    """The PUMA table's link 1 (massless, one principal inertia only) and link 3 (principal inertias that break the
+    triangle inequality) become the nearest physical links, each named; mass and centre stay; the Panda's are
+    physical and kept."""
+    puma = _nominal("puma560")
+    arm, changes = physical(puma)
+    assert [(c.link, c.what) for c in changes] == [(0, "mass"), (0, "inertia"), (2, "inertia")]
+    assert all(f"link {c.link + 1}:" in c.describe() for c in changes)
+    assert "triangle inequality" in changes[2].describe()
+    for i in range(arm.n_joints):
+        J = np.asarray(pseudo_inertia(arm.mass[i], arm.com[i], arm.inertia[i]), float)
+        assert np.linalg.eigvalsh(J)[0] > 0, i
+        I = np.linalg.eigvalsh(np.asarray(arm.inertia[i], float))
+        assert I[2] <= I[0] + I[1] + 1e-12  # the triangle inequality
+    np.testing.assert_array_equal(np.asarray(arm.com), np.asarray(puma.com))
+    # the largest principal inertia is kept (link 1's about its joint axis, the one its dynamics see)
+    for i in (0, 2):
+        assert np.max(np.linalg.eigvalsh(np.asarray(arm.inertia[i]))) == pytest.approx(
+            np.max(np.linalg.eigvalsh(np.asarray(puma.inertia[i]))), rel=1e-9)
+    # the nearest: link 3's inertia changes by under 4e-3 kg m^2 (its triangle inequality was off by 7.5e-3)
+    assert np.max(np.abs(np.asarray(arm.inertia[2]) - np.asarray(puma.inertia[2]))) < 4e-3
+    same, none = physical(_nominal("panda"))
+    assert none == []
+
+
+def test_what_the_data_determine_carries_its_own_standard_errors():
+    """A scaled information matrix that sees x0 alone and x1 + 2 x2 together (x3 not at all): two combinations,
+    one per base parameter, each with the standard error sqrt(c^T Cov c) of the data's covariance."""
+    names = ("a", "b", "c", "d")
+    scale = np.array([1.0, 2.0, 4.0, 1.0])
+    R = np.array([[3.0, 0.0, 0.0, 0.0], [0.0, 1.0, 2.0, 0.0]])  # rows of sqrt(F) in scaled coordinates
+    F = R.T @ R
+    w, V = np.linalg.eigh(F)
+    keep = w > 1e-9 * w.max()
+    xi = np.array([0.5, 1.0, -0.25, 7.0])
+    pi = xi * scale
+    out = combinations(V[:, keep], w[keep], scale, names, pi, variance=4.0, identifiable=np.array([1, 0, 0, 0], bool))
+    assert len(out) == 2
+    single = [c for c in out if c["single"]]
+    assert len(single) == 1 and single[0]["terms"] == {"a": 1.0}
+    assert single[0]["stderr"] == pytest.approx(2.0 / 3.0)  # sqrt(variance / 9) in a's units (scale 1)
+    pair = [c for c in out if not c["single"]][0]
+    c = np.array([pair["terms"].get(k, 0.0) for k in names])
+    cs = c * scale  # the combination of the scaled parameters: proportional to x1 + 2 x2
+    assert cs[0] == 0 and cs[3] == 0 and cs[2] == pytest.approx(2 * cs[1])
+    k = cs[1]
+    assert pair["estimate"] == pytest.approx(k * (xi[1] + 2 * xi[2]))
+    # var(x1 + 2 x2) = variance |(1, 2)|^2 / 5 (the information along (1, 2)/sqrt(5) is 5) = 4
+    assert pair["stderr"] == pytest.approx(abs(k) * 2.0)
+    assert "b" in pair["text"] and "c" in pair["text"]
+
+
+def _panda_log(tmp_path, q, tau, qdot=None, name="log.csv"):
+    names = joint_names(_nominal("panda"))
+    cols = ["t"] + [f"{j}.{k}" for j in names for k in ("position", "effort")] + (
+        [f"{j}.velocity" for j in names] if qdot is not None else [])
+    rows = [",".join(cols)]
+    for k in range(len(q)):
+        vals = [k * T] + [x for j in range(7) for x in (q[k, j], tau[k, j])] + (list(qdot[k]) if qdot is not None else [])
+        rows.append(",".join(repr(float(v)) for v in vals))
+    path = tmp_path / name
+    path.write_text("\n".join(rows) + "\n")
+    return str(path)
+
+
+def test_the_units_of_a_log_are_checked_against_the_arms_limits(tmp_path):
+    """A Panda log in degrees (within two turns, so only the joint limits catch it), torques far past the effort
+    limits, and velocities in degrees/s against positions in radians: each refused with one line naming the
+    file, the column and the row; the same log in the right units is read."""
+    from tuning import arms
+
+    names = joint_names(_nominal("panda"))
+    lim = arms.joint_limits("panda")
+    t = np.arange(200) * T
+    q = np.asarray(HOME["panda"]) + 0.1 * np.sin(2 * np.pi * 2 * t)[:, None]
+    qd = 0.1 * 2 * np.pi * 2 * np.cos(2 * np.pi * 2 * t)[:, None] * np.ones(7)
+    tau = np.tile(np.array([10.0, 20, 5, 10, 1, 1, 0.5]), (200, 1))
+    read = dict(u_max=lim["effort"], lower=lim["lower"], upper=lim["upper"])
+    good = read_log(_panda_log(tmp_path, q, tau, qd), names, **read)
+    assert good.q.shape == (200, 7)
+    # a pose near zero logged in degrees: every value within two turns, joint 4 past its lower limit
+    small = np.array([0.0, 0.0, 0.0, -0.1, 0.0, 0.1, 0.0]) + 0.1 * np.sin(2 * np.pi * 2 * t)[:, None]
+    assert np.max(np.abs(np.degrees(small))) < 4 * np.pi
+    with pytest.raises(ValueError) as exc:
+        read_log(_panda_log(tmp_path, np.degrees(small), tau, name="deg.csv"), names, **read)
+    msg = str(exc.value)
+    assert msg.startswith(str(tmp_path / "deg.csv") + ": column 'joint4.position' row ")
+    assert "past the joint's" in msg and "degrees" in msg and "\n" not in msg and " row " in msg
+    big = tau.copy()
+    big[50, 4] = 12.0 * 10  # ten times joint 5's 12 N m
+    with pytest.raises(ValueError, match=r"row 51: 120 is more than 3 times the joint's effort limit 12") as exc:
+        read_log(_panda_log(tmp_path, q, big, name="big.csv"), names, **read)
+    assert "\n" not in str(exc.value)
+    with pytest.raises(ValueError, match=r"velocity'?: the positions' rate is 0.01745 times the logged velocity"):
+        read_log(_panda_log(tmp_path, q, tau, np.degrees(qd), name="vel.csv"), names, **read)
+
+
+def test_a_urdf_with_some_effort_limits_limits_those_joints_only(tmp_path):
+    """The planar URDF limits the elbow (50 N m) and not the continuous shoulder: the elbow is limited, the shoulder
+    free; a URDF that limits no joint is unlimited."""
+    import re
+
+    from tuning import arms
+
+    planar = os.path.join(os.path.dirname(__file__), "data", "planar_two_link.urdf")
+    assert arms.defaults(planar)["u_max"] == [np.inf, 50.0]
+    assert list(arms.joint_limits(planar)["effort"]) == [np.inf, 50.0]
+    path = tmp_path / "none.urdf"
+    path.write_text(re.sub(r'\seffort="[^"]*"', "", open(planar).read()))
+    assert arms.defaults(str(path))["u_max"] == [np.inf]
