@@ -41,10 +41,15 @@ def _arrays(N=50, T=1e-3):
     return t, q, tau
 
 
+def _rate(t):
+    """The rate of _arrays' positions (a logged velocity is checked to be it)."""
+    return np.stack([0.5 * np.cos(5 * t), -0.6 * np.sin(3 * t)], 1)
+
+
 def test_csv_and_npz_give_the_same_arrays(tmp_path):
     t, q, tau = _arrays()
-    a = read_log(_write(tmp_path / "a.csv", t, q, tau, qdot=q * 2), JOINTS)
-    b = read_log(_write(tmp_path / "a.npz", t, q, tau, qdot=q * 2), JOINTS)
+    a = read_log(_write(tmp_path / "a.csv", t, q, tau, qdot=_rate(t)), JOINTS)
+    b = read_log(_write(tmp_path / "a.npz", t, q, tau, qdot=_rate(t)), JOINTS)
     for x, y in ((a.t, b.t), (a.q, b.q), (a.tau, b.tau), (a.qdot, b.qdot)):
         np.testing.assert_array_equal(x, y)
     assert a.T == pytest.approx(1e-3) and a.joints == JOINTS and a.torque == "applied"
@@ -89,9 +94,9 @@ def _bag(path, t, q, tau, qdot=None, storage="mcap", effort_topic=False, extra_t
 def test_ros2_bags_give_the_arrays_of_the_npz(tmp_path):
     pytest.importorskip("rosbags")
     t, q, tau = _arrays()
-    ref = read_log(_write(tmp_path / "a.npz", t, q, tau, qdot=q * 2), JOINTS)
+    ref = read_log(_write(tmp_path / "a.npz", t, q, tau, qdot=_rate(t)), JOINTS)
     for storage in ("mcap", "sqlite3"):
-        bag = _bag(tmp_path / f"bag_{storage}", t, q, tau, qdot=q * 2, storage=storage)
+        bag = _bag(tmp_path / f"bag_{storage}", t, q, tau, qdot=_rate(t), storage=storage)
         got = read_log(bag, JOINTS)
         for x, y in ((got.q, ref.q), (got.qdot, ref.qdot), (got.tau, ref.tau)):
             np.testing.assert_array_equal(x, y)

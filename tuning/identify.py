@@ -7,7 +7,10 @@ masses, first moments and inertias (physically consistent), viscous and Coulomb 
 armature per joint, and the measurement delay (a whole number of samples), by multiple shooting
 through the rollout (jaxarm.identify), and writes to --out:
 
-  identified.json  estimates with standard errors, which the data determine, residuals, delay
+  identified.json  estimates with standard errors (null where the data do not determine a
+                   parameter, with why), the combinations the data determine with theirs,
+                   residuals, delay, the nominal links projected to physical ones, and the
+                   stages' times (time_s: read, delay search, fit, covariance, write)
   identified.urdf  the identified arm (without the payload, where one was fitted)
   config.toml      the tuner's configuration of it: the URDF, Coulomb friction, armature and
                    delay, the payload, and a scenario set from the uncertainty (friction +-2
@@ -19,7 +22,16 @@ A payload on the last link cannot be told from the link in logs that all carried
 logs taken with it as --payload-log and the others as LOG: its ten inertial parameters are then
 fitted besides the arm's, added to the last link's in the logs that carried it.
 
-Nothing is written until every log has been read whole and checked.
+Every arm works, the 6- and 7-joint ones included; a nominal link that is not a physical body (the
+PUMA table's links 1 and 3) is projected to the nearest physical one, and each projection is named.
+Logs are checked against the arm's joint and effort limits before anything is fitted. With several
+--delays, each is fitted on the logs' first 2 s and only the best on the whole log. Nothing is written
+until every log has been read whole and checked. A fit whose residual stays above 5 times the noise
+is reported as failed, with the likely causes: identified.json and fit.png are written to look at,
+no model, and the exit status is 1.
+
+On the 2-core machine a PUMA 560's 4 s log at 1 kHz (delays 0-2, cache warm) took 98.7 s: read 3.2,
+delay search 51.5, fit 34.3, covariance 2.0, write 4.2.
 
 With --design (and no LOG) it writes instead an excitation trajectory to run on the arm and log:
 a finite Fourier series per joint from rest at the arm's home pose, keeping its position, speed and
