@@ -308,6 +308,31 @@ def test_the_delay_is_found_and_the_command_line_feeds_the_tuner(tmp_path):
         assert (out / name).stat().st_size > 0
 
 
+@pytest.mark.slow
+def test_a_fit_that_stays_far_above_the_noise_is_reported_as_failed_and_writes_no_model(tmp_path, capsys):
+    """A log ten samples late, fitted with no delay allowed: the residual cannot reach the noise (measured: 6.4 times
+    it on joint 1), so the command line says why (the delay among the likely causes), writes identified.json
+    (status failed) and fit.png to look at, no URDF and no configuration, and exits with 1.  (Three samples late,
+    the segments' free starts and the parameters absorb most of it: 1.2 and 1.5 times the noise, which passes.)"""
+    from tuning.identify import main
+
+    t, q, tau = _excitation(duration=1.0, delay=10)
+    rng = np.random.default_rng(2)
+    path = _write(tmp_path / "late.npz", t, q + 1e-4 * rng.normal(size=q.shape), tau)
+    out = tmp_path / "id"
+    assert main([path, "--arm", PLANAR, "--out", str(out), "--delays", "0", "--quiet"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the fit does not reach the noise" in err[0] and "delay (tried 0 samples" in err[0]
+    assert "no model written" in err[0]
+    r = json.load(open(out / "identified.json"))
+    assert r["status"] == "failed" and "times the position noise" in r["failure"]
+    assert sorted(os.listdir(out)) == ["fit.png", "identified.json"]
+    # the noise it was judged against is the log's own, estimated: 1e-4 rad to 10 %
+    from jaxarm.identify.uncertainty import position_noise
+
+    assert position_noise([read_log(path, JOINTS)]) == pytest.approx([1e-4, 1e-4], rel=0.1)
+
+
 def test_the_nearest_physical_arm_solves_its_convex_problem():
     """nearest_consistent against scipy's SLSQP on the same problem (a quadratic over positive-semidefinite
     pseudo-inertias and non-negative joint parameters), from a target that violates both."""

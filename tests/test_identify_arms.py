@@ -15,7 +15,7 @@ import pytest
 
 from jaxarm import models
 from jaxarm.identify import read_log
-from jaxarm.identify.fit import combinations
+from jaxarm.identify.uncertainty import combinations
 from jaxarm.identify.model import physical, pseudo_inertia
 from jaxarm.plants import joint_names
 
