@@ -10,6 +10,7 @@ from experiments import (
     digital_control,
     example_3_4_4,
     gain_grids,
+    identify_speed,
     noise_to_torque,
     real_loop,
     steady_state,
@@ -210,6 +211,22 @@ def test_worked_example(tmp_path):
     # the identified model predicts what its gains do on the robot; the nominal one much less well (measured
     # at this size: 1.8e-4 against 2.6e-3 rad at most)
     assert ident["gap_max"] < 5e-4 and ident["gap_max"] < nom["gap_max"] / 3
+
+
+@pytest.mark.slow
+def test_identify_speed(tmp_path):
+    """The identification benchmark at a small size: a 2.5 s PUMA log from MuJoCo, identified cold and warm by the
+    command line, the stages timed, the delay found and the fit checked against the truth."""
+    pytest.importorskip("mujoco")
+    files = run(identify_speed, tmp_path)
+    assert {"results.json", "table.md", "log.csv"} <= files
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert [r["kind"] for r in res["runs"]] == ["cold", "warm"]
+    for r in res["runs"]:
+        assert r["delay"] == 1 and max(r["residual_rms_rad"]) < 2e-5
+        assert {"read_s", "delay_search_s", "fit_s", "covariance_s", "write_s"} <= set(r["stages_s"])
+        assert r["combinations"] >= 30 and r["combinations_within_3_stderr"] >= 0.9
+    assert "median cold" in (tmp_path / "table.md").read_text()
 
 
 @pytest.mark.slow

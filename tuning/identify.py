@@ -30,8 +30,9 @@ until every log has been read whole and checked. A fit whose residual stays abov
 is reported as failed, with the likely causes: identified.json and fit.png are written to look at,
 no model, and the exit status is 1.
 
-On the 2-core machine a PUMA 560's 4 s log at 1 kHz (delays 0-2, cache warm) took 98.7 s: read 3.2,
-delay search 51.5, fit 34.3, covariance 2.0, write 4.2.
+On the 2-core machine a PUMA 560's 20 s log at 1 kHz (delays 0-2; medians of 3,
+python -m experiments.identify_speed) took 137.9 s cold and 94.8 s warm; warm: read 2.6 s, delay
+search 27.4 s, fit 57.5 s, covariance 1.0 s, write 3.0 s.
 
 With --design (and no LOG) it writes instead an excitation trajectory to run on the arm and log:
 a finite Fourier series per joint from rest at the arm's home pose, keeping its position, speed and
@@ -255,7 +256,8 @@ def _parameter(fit, i) -> dict:
     """One parameter's entry of identified.json: a standard error only where the data determine it."""
     ok = bool(fit.identifiable[i])
     out = {"name": fit.names[i], "estimate": float(fit.estimate[i]), "stderr": float(fit.stderr[i]) if ok else None,
-           "nominal": float(fit.nominal[i]), "identifiable": ok}
+           "stderr_data": float(fit.stderr_data[i]) if ok else None, "nominal": float(fit.nominal[i]),
+           "identifiable": ok}
     if not ok:
         out["stderr_why"] = (f"not determined by the data: {fit.unseen[i]:.0%} of it lies along directions the logs do "
                              "not excite, so its estimate is the prior's pull toward the nominal model; the "

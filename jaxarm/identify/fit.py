@@ -138,6 +138,8 @@ class Fit(NamedTuple):
     combinations: tuple = ()  # what the data determine: dicts of terms, text, estimate, stderr (see combinations())
     failed: Optional[str] = None  # why the fit is not a model of the arm (its residual far above the noise), or None
     times: Optional[dict] = None  # seconds by stage: delay_search_s (where several delays), fit_s, covariance_s
+    stderr_data: Optional[np.ndarray] = None  # the data's share of stderr alone (stderr adds the prior's), NaN where
+    # not identifiable
 
 
 def _segment(theta, x0, tau, loaded, base, u_max, lay, T, commanded):
@@ -224,6 +226,8 @@ def _residual_fns(base, lay, seg, u_max, sigma_q, theta_nom, scale, prior):
         return np.concatenate([data.ravel(), cont.ravel(), np.asarray(prior_res(theta))])
 
     def normal(z, r) -> Normal:
+        if normal.last is not None and np.array_equal(normal.last[0], z):
+            return normal.last[1]
         theta, x0s = jnp.asarray(z[:P]), np.asarray(z[P:]).reshape(S, k)
         (dq_th, dq_x), (dxf_th, dxf_x) = per_chunk(_derivatives, theta, x0s)
         A = np.asarray(dq_th).reshape(S, L * n, P) / sigma_q  # the data rows' theta columns, per segment
@@ -260,15 +264,18 @@ def _residual_fns(base, lay, seg, u_max, sigma_q, theta_nom, scale, prior):
                 g[x(s)] += D[s].T @ rc[s]
                 g[x(s + 1)] -= W * rc[s]
         H[P:, :P] = H[:P, P:].T
-        return Normal(H, g, dp.T @ dp)
+        normal.last = (np.array(z, copy=True), Normal(H, g, dp.T @ dp))
+        return normal.last[1]
 
+    normal.last = None  # (z, Normal): the latest normal equations, which a converged fit's statistics reuse
     return residual, normal
 
 
 def _lm(res, normal, z, iterations, log=None, tol=0.0):
     """Levenberg-Marquardt on |res(z)|^2 from ``z`` (``normal(z, r)``: the normal equations at z).  Stops when no
-    step helps, when three steps in a row each lower the cost by less than 1e-9 of it or by less than ``tol``,
-    or after ``iterations``."""
+    step helps, when two steps in a row each lower the cost by less than 1e-9 of it or by less than ``tol``,
+    or after ``iterations``.  Returns z, the cost, the iterations and whether it converged (stopped before
+    ``iterations``): then z is at most one such step from where the normal equations were last built."""
     r = res(z)
     cost = float(r @ r)
     lam = 1e-3
@@ -293,9 +300,9 @@ def _lm(res, normal, z, iterations, log=None, tol=0.0):
         if log:
             log(f"  iteration {it}: cost {cost:.6e}, damping {lam:.1e}")
         small = small + 1 if improved and (rel < 1e-9 or rel * cost < tol) else 0
-        if not improved or small >= 3:  # no step helps, or three in a row changed the cost by < 1e-9
-            break
-    return z, cost, it
+        if not improved or small >= 2:  # no step helps, or two in a row changed the cost by < 1e-9 or tol
+            return z, cost, it, True
+    return z, cost, it, False
 
 
 def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_max=np.inf,
@@ -362,7 +369,7 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
         # the delay from short fits on the logs' first DELAY_SEGMENTS segments, then one full fit at it
         for d in delays:
             f = _fit(nominal, lay, cut(short, L, d, carried), u_max, sigma, pi_nom, scale, prior,
-                     min(iterations, DELAY_ITERATIONS), None, guess_at(d, short))
+                     min(iterations, DELAY_ITERATIONS), None, guess_at(d, short), physical=False)
             screen[d] = float(f[1])
             if log:
                 log(f"delay {d} samples, on the first {DELAY_SEGMENTS} segments: residual cost {f[1]:.6e} after "
@@ -389,31 +396,41 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
     lay = lay._replace(coordinates="linear")
     P = lay.size
     r = np.asarray(res(z))
-    H, _, H_prior = normal(z, r)
+    H, _, H_prior = normal.last[1] if normal.last is not None else normal(z, r)  # a converged fit's latest
     nd = seg.q.size
     data = r[:nd].reshape(seg.q.shape) * sigma  # rad
     dof = max(nd - P - seg.x0.size, 1)
     s2 = float(np.sum(data ** 2) / dof)
-    # covariance of z from the Gauss-Newton Hessian of the weighted residuals; residuals were in units of sigma
-    cov_pi = (np.linalg.pinv(H) * (s2 / sigma ** 2))[:P, :P]
     estimate = z[:P]
-    # what the data determine: the information of the linear parameters, segment states eliminated, no prior
+    # What the data determine: the information of the linear parameters with the segment states eliminated (their
+    # Schur complement), without the prior, in units of each parameter's scale; its eigenvalues below rank_rtol
+    # of the largest are directions the data do not see.  The covariance is the data's on the directions they
+    # see, plus the prior's on the others (variance 1 / prior^2 in those units): inverting the whole information
+    # instead would mix eigenvalues 1e15 apart, below double precision's reach.  A parameter is identifiable where
+    # its component along the unseen directions is below 0.1; its standard error then holds both shares (the
+    # prior's is what the estimate may be off by where the nominal model is: on the PUMA it is the larger one for
+    # most parameters).
+    variance = s2 / sigma ** 2
     if P:
-        Hd = H.copy()
-        Hd[:P, :P] -= H_prior
-        A, B, C = Hd[:P, :P], Hd[:P, P:], Hd[P:, P:]
-        F = A - B @ np.linalg.pinv(C) @ B.T
-        Fpi = F * np.outer(scale, scale)  # in units of each parameter's scale
-        w, V = np.linalg.eigh((Fpi + Fpi.T) / 2)
+        A, B, C = H[:P, :P] - H_prior, H[:P, P:], H[P:, P:]
+        F = A - B @ _solve_spd(C, B.T)
+        Fpi = (F + F.T) / 2 * np.outer(scale, scale)
+        w, V = np.linalg.eigh(Fpi)
         seen = w >= rank_rtol * max(w.max(), 1e-300)
         null = V[:, ~seen]
+        cov_seen = (V[:, seen] / w[seen]) @ V[:, seen].T * variance  # scaled units
+        data_sd = np.sqrt(np.maximum(np.diag(cov_seen), 0.0))
+        prior_sd = np.linalg.norm(null, axis=1) * np.sqrt(variance) / max(prior, 1e-300)
+        unseen = np.linalg.norm(null, axis=1)
     else:
         w, V, seen, null = np.zeros(0), np.zeros((0, 0)), np.zeros(0, bool), np.zeros((0, 0))
-    identifiable = np.linalg.norm(null, axis=1) < 0.1 if null.size else np.ones(P, bool)
+        data_sd = prior_sd = unseen = np.zeros(0)
+    identifiable = unseen < 0.1
     arm = arm_of(jnp.asarray(z[:P]), nominal, lay, nonnegative=True)
     # a parameter the data do not determine has no standard error: its spread is the prior's, not the data's
-    stderr = np.where(identifiable, np.sqrt(np.maximum(np.diag(cov_pi), 0)), np.nan)
-    combos = combinations(V[:, seen], w[seen], scale, lay.names, estimate, s2 / sigma ** 2, identifiable)
+    stderr = np.where(identifiable, np.hypot(data_sd, prior_sd) * scale, np.nan)
+    stderr_data = np.where(identifiable, data_sd * scale, np.nan)
+    combos = combinations(V[:, seen], w[seen], scale, lay.names, estimate, variance, identifiable)
     payload, loaded = None, None
     if lay.spec.payload:
         k = 10 * (lay.bodies - 1)
@@ -429,12 +446,13 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
                pi_nom, identifiable, int(P - null.shape[1]), best,
                rms, rss, it,
                float(np.sqrt(s2)), seg.q, seg.q + data, seg.T, np.sort(w)[::-1], start, payload, loaded,
-               tuple(projections), np.linalg.norm(null, axis=1) if null.size else np.zeros(P), tuple(combos),
-               failed, times)
+               tuple(projections), unseen, tuple(combos),
+               failed, times, stderr_data)
 
 
 DELAY_SEGMENTS = 8  # the delay is chosen by fits on this many segments at the logs' start (where there are more)
-DELAY_ITERATIONS = 8  # Levenberg-Marquardt iterations per stage of those fits, at most: they rank the delays only
+DELAY_ITERATIONS = 6  # Levenberg-Marquardt iterations of those fits, at most, in linear coordinates: they rank the
+# delays only
 def _prefix(logs, L, delay, segments):
     """The logs cut to their first ``segments`` segments of L samples in all (delay samples more), or None where
     they hold no more than that."""
@@ -517,12 +535,13 @@ def inverse_dynamics_guess(logs: Sequence[Log], nominal: SerialArm, lay, delay: 
     return np.asarray(pi_nom, float) + scale * x
 
 
+CHI2_TOL = 1e-2  # a step lowering the cost (a chi-square: residuals in units of the noise) by less is small
 _linear_of = jax.jit(linear_of, static_argnums=1)
 _dlinear_of = jax.jit(jax.jacfwd(linear_of), static_argnums=1)
 
 
 def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log, guess=None,
-         guess_name="inverse_dynamics"):
+         guess_name="inverse_dynamics", physical=True):
     """The fit at one delay, in three stages.  (1) LM in linear coordinates from the initial guess: a few
     steps, since the directions the data do not see are flat there.  If that estimate is a physical arm,
     it is the answer.  Else (2) the physical arm nearest it in the metric of the cost's quadratic model
@@ -532,7 +551,9 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
     crawling down it.  Returns the estimate in linear coordinates, the cost, the iterations, the
     segments, the residual and Jacobian functions of linear coordinates, and where stage 1 started.
     Stage 1 starts from ``guess`` (the inverse-dynamics estimate) where its cost is below the nominal
-    model's, else (or with no guess) from the nominal model."""
+    model's, else (or with no guess) from the nominal model.  ``physical=False``: stage 1 only (the delay
+    search ranks candidates by it).  Where the last stage converged, ``normal.last`` holds its latest
+    normal equations, in linear coordinates, for the statistics."""
     P = lay.size
     lin = lay._replace(coordinates="linear")
     res, normal = _residual_fns(nominal, lin, seg, u_max, sigma, pi_nom, scale, prior)
@@ -547,13 +568,15 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
     if log:
         log(f"  start: {origin['method'].replace('_', ' ')} ("
             + ", ".join(f"{k[5:].replace('_', ' ')} model cost {v:.6e}" for k, v in origin.items() if k != "method") + ")")
-    z, cost, it = _lm(res, normal, z, iterations, log, tol=1e-3)
-    if not lay.bodies or (np.isfinite(cost) and consistent(z[:P], lin)):
+    z, cost, it, converged = _lm(res, normal, z, iterations, log, tol=CHI2_TOL)
+    if not converged:
+        normal.last = None
+    if not physical or not lay.bodies or (np.isfinite(cost) and consistent(z[:P], lin)):
         return z, cost, it, seg, res, normal, origin
     if log:
         log("  the linear-coordinate estimate is not physically consistent: its nearest consistent model")
-    H = normal(z, res(z)).H
-    K = np.linalg.pinv(H[P:, P:]) @ H[P:, :P]  # the segment states' best shift per unit shift of pi: -K
+    H = (normal.last[1] if normal.last is not None else normal(z, res(z))).H  # the converged iterate's
+    K = _solve_spd(H[P:, P:], H[P:, :P])  # the segment states' best shift per unit shift of pi: -K
     F = H[:P, :P] - H[:P, P:] @ K
     target = z[:P]
     k = 10 * lay.bodies
@@ -579,8 +602,21 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
         g[:P] = D.T @ g[:P]
         return Normal(H, g, D.T @ prior_H @ D)
 
-    z, cost, it2 = _lm(res, normal, np.concatenate([theta, x]), iterations, log, tol=1e-3)
+    normal_pi.last = None
+    z, cost, it2, converged = _lm(res, normal, np.concatenate([theta, x]), iterations, log, tol=CHI2_TOL)
+    if not converged:
+        normal_pi.last = None
     return lin_z(z), cost, it + it2, seg, res_pi, normal_pi, origin
+
+
+def _solve_spd(C, B):
+    """C^-1 B for the segment states' block of H (positive definite: each start state moves its own segment's
+    positions), by Cholesky; least squares where it is not."""
+    try:
+        L = np.linalg.cholesky(C)
+        return np.linalg.solve(L.T, np.linalg.solve(L, B))
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(C, B, rcond=None)[0]
 
 
 def _cost(res, z) -> float:

@@ -1,0 +1,121 @@
+"""Identification on a 6- or 7-joint arm: time to a model, cold and warm, and how close it is to the truth.
+
+MuJoCo runs a true arm that differs from the bundled nominal model in every inertial parameter, with
+viscous friction and armature the nominal model does not declare (experiments.arm_logs), in closed
+loop for --duration seconds at 1 kHz; the logger reads the joints one sample late with 1e-5 rad of
+noise.  ``python -m tuning.identify LOG --arm ARM --delays 0,1,2 --noise 1e-5`` then runs as a user
+would run it, in a process of its own: first with an empty compilation cache (cold), then again with
+the cache it filled (warm), --repeats times each.  Reported: the wall time of each run, the stages'
+times from identified.json (read, delay search, fit, covariance, write), the delay found, the
+residual, and the share of the combinations the data determine (and of the parameters identifiable
+on their own) that fall within 3 standard errors of the truth.
+
+The target (issue: a 6-joint arm, one 20 s log at 1 kHz, delays 0-2): <= 180 s cold, <= 90 s warm,
+on the 2-core machine.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from experiments._common import parser, report, save_json
+from experiments.arm_logs import measured, reference, run, true_arm, write_csv
+
+HOME = {"puma560": (0.0, 0.785, 3.14, 0.0, 0.785, 0.0), "panda": (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)}
+T, DELAY, NOISE = 1e-3, 1, 1e-5
+
+
+def _accuracy(result: dict, truth_arm) -> dict:
+    """The share of combinations and of identifiable parameters within 3 standard errors of the truth."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from jaxarm.identify import Spec
+    from jaxarm.identify.model import initial_theta, layout
+
+    arm = dataclasses.replace(truth_arm, fc=jnp.zeros(truth_arm.n_joints))  # the fit has Coulomb terms; the truth 0
+    lay = layout(arm, Spec(), "linear")
+    true = dict(zip(lay.names, initial_theta(arm, lay)))
+    zc = [abs(c["estimate"] - sum(v * true[k] for k, v in c["terms"].items())) / c["stderr"]
+          for c in result["combinations"]]
+    zp = [abs(p["estimate"] - true[p["name"]]) / p["stderr"] for p in result["parameters"] if p["identifiable"]]
+    return {"combinations": len(zc), "combinations_within_3_stderr": float(np.mean(np.array(zc) < 3)),
+            "identifiable": len(zp), "identifiable_within_3_stderr": float(np.mean(np.array(zp) < 3)),
+            "worst_combination_z": float(max(zc)), "worst_parameter_z": float(max(zp))}
+
+
+def main(argv=None) -> int:
+    p = parser("identify_speed", __doc__)
+    p.add_argument("--arm", choices=sorted(HOME), default="puma560", help="the bundled arm")
+    p.add_argument("--duration", type=float, default=20.0, help="the log's length, s")
+    p.add_argument("--repeats", type=int, default=3, help="cold and warm runs each (medians are reported)")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.duration, args.repeats = 2.5, 1
+    if not 2.0 <= args.duration <= 600.0:
+        p.error(f"argument --duration: must be in [2, 600] s (got {args.duration:g})")
+    if not 1 <= args.repeats <= 20:
+        p.error(f"argument --repeats: must be in [1, 20] (got {args.repeats})")
+    from jaxarm import models
+    from jaxarm.plants import joint_names
+
+    os.makedirs(args.out, exist_ok=True)
+    nominal = models.bundled(args.arm, **({"quiet": True} if args.arm == "puma560" else {}))
+    truth = true_arm(nominal, seed=0)
+    q_d, qd_d = reference(nominal.n_joints, HOME[args.arm], args.duration, T, seed=0,
+                          amplitude=0.3 if args.arm == "panda" else 0.5)
+    q, tau = run(truth, q_d, qd_d, T, carried=False)
+    log = write_csv(os.path.join(args.out, "log.csv"), T, measured(q, DELAY, NOISE, 0.0, np.random.default_rng(0)),
+                    tau, joint_names(nominal))
+    runs = []
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, JAXARM_CACHE=cache)
+        for kind in ["cold"] * args.repeats + ["warm"] * args.repeats:
+            if kind == "cold":  # an empty cache each time
+                for f in os.listdir(cache):
+                    path = os.path.join(cache, f)
+                    if os.path.isfile(path):
+                        os.remove(path)
+            out = os.path.join(args.out, f"run_{len(runs)}")
+            t0 = time.perf_counter()
+            done = subprocess.run([sys.executable, "-m", "tuning.identify", log, "--arm", args.arm, "--out", out,
+                                   "--delays", "0,1,2", "--noise", str(NOISE), "--quiet"], env=env,
+                                  capture_output=True, text=True)
+            wall = time.perf_counter() - t0
+            if done.returncode != 0:
+                sys.stderr.write(done.stdout + done.stderr)
+                return 1
+            result = json.load(open(os.path.join(out, "identified.json")))
+            runs.append({"kind": kind, "wall_s": wall, "stages_s": result["time_s"],
+                         "delay": result["delay_samples"], "residual_rms_rad": result["residual_rms_rad"],
+                         **_accuracy(result, truth.arm)})
+            print(f"{kind}: {wall:.1f} s, delay {result['delay_samples']}", flush=True)
+    med = {k: statistics.median(r["wall_s"] for r in runs if r["kind"] == k) for k in ("cold", "warm")}
+    last = runs[-1]
+    lines = [f"# {args.arm}, one {args.duration:g} s log at 1 kHz, delays 0-2, {args.repeats} runs each",
+             "", "| run | wall s | read | delay search | fit | covariance | write | delay |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in runs:
+        s = r["stages_s"]
+        lines.append(f"| {r['kind']} | {r['wall_s']:.1f} | {s['read_s']:.1f} | {s.get('delay_search_s', 0):.1f} | "
+                     f"{s['fit_s']:.1f} | {s['covariance_s']:.1f} | {s['write_s']:.1f} | {r['delay']} |")
+    lines += ["", f"median cold {med['cold']:.1f} s (target 180), warm {med['warm']:.1f} s (target 90)",
+              f"residual {', '.join(f'{x:.2e}' for x in last['residual_rms_rad'])} rad RMS (noise {NOISE:g})",
+              f"{last['combinations_within_3_stderr']:.0%} of {last['combinations']} combinations and "
+              f"{last['identifiable_within_3_stderr']:.0%} of {last['identifiable']} identifiable parameters within 3 "
+              f"standard errors of the truth (worst {last['worst_combination_z']:.2f} and {last['worst_parameter_z']:.1f})"]
+    save_json(args.out, "results.json", {"arm": args.arm, "duration_s": args.duration, "runs": runs,
+                                         "median_wall_s": med, "targets_s": {"cold": 180, "warm": 90}})
+    return report(args.out, "table.md", lines)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
