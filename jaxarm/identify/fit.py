@@ -85,10 +85,13 @@ class Segments(NamedTuple):
     payload: Optional[np.ndarray] = None  # (S,) 1.0 where the segment's log carried the payload, else 0.0
 
 
-def cut(logs: Sequence[Log], L: int, delay: int, carried: Optional[Sequence[bool]] = None) -> Segments:
+def cut(logs: Sequence[Log], L: int, delay: int, carried: Optional[Sequence[bool]] = None,
+        T: Optional[float] = None) -> Segments:
     """Segments of ``L`` samples; the position measured at sample k + delay is the arm's at k.  ``carried``:
-    per log, whether it was taken with the payload."""
-    T = logs[0].T
+    per log, whether it was taken with the payload; ``T``: the sampling period (default the first log's).  The
+    period is a static argument of the compiled segment programs, so a part of a log is cut with the whole
+    log's period (a median over fewer samples can differ in its last bit, and would trace them again)."""
+    T = logs[0].T if T is None else float(T)
     taus, qs, x0s, follows, flags = [], [], [], [], []
     carried = [False] * len(logs) if carried is None else list(carried)
     for log, loaded in zip(logs, carried):
@@ -352,7 +355,8 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
     lay = layout(nominal, spec)
     pi_nom = initial_theta(nominal, lay._replace(coordinates="linear"), nominal_payload)
     scale = scales(nominal, lay, pi_nom)
-    L = max(2, int(round(segment / logs[0].T)))
+    period = logs[0].T
+    L = max(2, int(round(segment / period)))
     sigma = float(sigma_q) if sigma_q else 1e-3
     times = {}
     clock = time.perf_counter()
@@ -360,7 +364,8 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
     delays = [int(d) for d in delays]
 
     def guess_at(d, lgs):
-        return (inverse_dynamics_guess(lgs, nominal, lin, d, pi_nom, scale, u_max, carried=carried)
+        return (inverse_dynamics_guess(lgs, nominal, lin, d, pi_nom, scale, u_max, carried=carried,
+                                       trim=max(delays))
                 if initial == "inverse_dynamics" else None)
 
     fits, screen = {}, {}
@@ -368,7 +373,7 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
     if len(delays) > 1 and short is not None:
         # the delay from short fits on the logs' first DELAY_SEGMENTS segments, then one full fit at it
         for d in delays:
-            f = _fit(nominal, lay, cut(short, L, d, carried), u_max, sigma, pi_nom, scale, prior,
+            f = _fit(nominal, lay, cut(short, L, d, carried, T=period), u_max, sigma, pi_nom, scale, prior,
                      min(iterations, DELAY_ITERATIONS), None, guess_at(d, short), physical=False)
             screen[d] = float(f[1])
             if log:
@@ -382,7 +387,7 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
     else:
         start_pi, delays_full = None, delays
     for d in delays_full:
-        seg = cut(logs, L, d, carried)
+        seg = cut(logs, L, d, carried, T=period)
         guess = start_pi if start_pi is not None else guess_at(d, logs)
         fits[d] = _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log, guess,
                        "delay_search" if start_pi is not None else "inverse_dynamics")
@@ -477,7 +482,7 @@ GUESS_ROWS = 20000  # rows of the inverse-dynamics regressor, at most (the logs 
 
 def inverse_dynamics_guess(logs: Sequence[Log], nominal: SerialArm, lay, delay: int, pi_nom, scale, u_max=np.inf,
                            cutoff_hz: float = 20.0, rtol: float = 1e-8,
-                           carried: Optional[Sequence[bool]] = None) -> Optional[np.ndarray]:
+                           carried: Optional[Sequence[bool]] = None, trim: Optional[int] = None) -> Optional[np.ndarray]:
     """Linear parameters pi from inverse-dynamics least squares, tau = Y(q, q', q'') pi: the fast initial guess.
 
     Rates are the logged ones or zero-phase filtered differences of the positions, accelerations the
@@ -489,7 +494,8 @@ def inverse_dynamics_guess(logs: Sequence[Log], nominal: SerialArm, lay, delay: 
     magnitudes ``scale``, and a ridge of ``rtol`` of the largest eigenvalue keeps the directions the
     data do not see at the nominal ``pi_nom``.  None where the logs are too short to leave a row per
     parameter once the filters' start-up is dropped.  ``carried``: per log, whether the layout's payload
-    rode on the last link.
+    rode on the last link; ``trim``: leave out this many samples at each log's end (at least ``delay``), so
+    that the guesses at every candidate delay take one shape, and one compiled regressor.
 
     The estimate is biased: the filtered accelerations lag and smooth the true ones, and on
     closed-loop data the torque is computed from the same noisy positions that enter the regressor,
@@ -503,7 +509,7 @@ def inverse_dynamics_guess(logs: Sequence[Log], nominal: SerialArm, lay, delay: 
     carried = [False] * len(logs) if carried is None else list(carried)
     for lg, loaded in zip(logs, carried):
         T = lg.T
-        N = lg.samples - delay
+        N = lg.samples - (delay if trim is None else max(int(trim), delay))
         q = lg.q[delay:delay + N]
         qd = lg.qdot[delay:delay + N] if lg.qdot is not None else zero_phase_rate(q, T, cutoff_hz)
         qdd = zero_phase_rate(qd, T, cutoff_hz)
