@@ -372,7 +372,7 @@ def test_the_inverse_dynamics_guess_is_the_least_squares_fit_of_the_filtered_tor
     leaves the parameters the motion does not reach at their nominal values."""
     import jax.numpy as jnp
 
-    from jaxarm.identify.fit import _regressor, inverse_dynamics_guess, zero_phase_rate
+    from jaxarm.identify.guess import _regressor, inverse_dynamics_guess, zero_phase_rate
     from jaxarm.identify.model import Spec, initial_theta, layout, scales
 
     t, q, tau = _excitation(duration=1.5)

@@ -7,7 +7,6 @@ noise, and check the fit against the truth."""
 
 from __future__ import annotations
 
-import json
 import os
 
 import numpy as np

@@ -39,9 +39,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxarm.controllers import Controller
+from jaxarm.identify.guess import inverse_dynamics_guess, zero_phase_rate
 from jaxarm.identify.logs import Log
 from jaxarm.identify.model import (Spec, arm_of, consistent, initial_theta, layout, linear_of, nearest_consistent,
-                                  payload_in_joint_frame, physical, payload_in_tool_frame, regressor, scales, theta_of_linear)
+                                  payload_in_joint_frame, physical, payload_in_tool_frame, scales, theta_of_linear)
 from jaxarm.identify.uncertainty import combinations, failure
 from jaxarm.plants.serial import SerialArm
 from jaxarm.rollout import rollout
@@ -56,20 +57,6 @@ def _replay_step(table, state, plant, obs, ref, dt):
 
 REPLAY = Controller(lambda n, dtype: (), _replay_step, "replay")  # the logged torques, held over each sample
 NO_REFERENCE = SetPoint((0.0,), (0.0,))  # the replay reads no reference; one joint's broadcasts to any arm
-
-
-def zero_phase_rate(q, T, cutoff_hz: float = 20.0):
-    """Joint rates from positions: central differences, then a forward-backward first-order low-pass
-    (zero phase) at ``cutoff_hz``."""
-    v = np.gradient(np.asarray(q, float), T, axis=0)
-    a = np.exp(-2 * np.pi * cutoff_hz * T)
-    for _ in range(2):  # forward, then backward: no phase lag
-        out = np.empty_like(v)
-        out[0] = v[0]
-        for k in range(1, len(v)):
-            out[k] = a * out[k - 1] + (1 - a) * v[k]
-        v = out[::-1]
-    return v
 
 
 class Segments(NamedTuple):
@@ -475,70 +462,7 @@ def _prefix(logs, L, delay, segments):
     return out
 
 
-_regressor = jax.jit(regressor, static_argnums=1)
 INITIAL = ("inverse_dynamics", "nominal")  # where the fit starts
-GUESS_ROWS = 20000  # rows of the inverse-dynamics regressor, at most (the logs are subsampled to it)
-
-
-def inverse_dynamics_guess(logs: Sequence[Log], nominal: SerialArm, lay, delay: int, pi_nom, scale, u_max=np.inf,
-                           cutoff_hz: float = 20.0, rtol: float = 1e-8,
-                           carried: Optional[Sequence[bool]] = None, trim: Optional[int] = None) -> Optional[np.ndarray]:
-    """Linear parameters pi from inverse-dynamics least squares, tau = Y(q, q', q'') pi: the fast initial guess.
-
-    Rates are the logged ones or zero-phase filtered differences of the positions, accelerations the
-    zero-phase filtered differences of the rates (:func:`zero_phase_rate`, ``cutoff_hz``); the samples
-    the filters' start-up touches are left out, the measured positions are shifted back by ``delay``
-    samples, and the torque at a sample is the mean of the two held over the intervals on either side
-    of it (the central difference's span).  Commanded torques are clipped at ``u_max`` first.  Each
-    joint's rows are weighted by one over its torque's spread, the columns scaled by the parameters'
-    magnitudes ``scale``, and a ridge of ``rtol`` of the largest eigenvalue keeps the directions the
-    data do not see at the nominal ``pi_nom``.  None where the logs are too short to leave a row per
-    parameter once the filters' start-up is dropped.  ``carried``: per log, whether the layout's payload
-    rode on the last link; ``trim``: leave out this many samples at each log's end (at least ``delay``), so
-    that the guesses at every candidate delay take one shape, and one compiled regressor.
-
-    The estimate is biased: the filtered accelerations lag and smooth the true ones, and on
-    closed-loop data the torque is computed from the same noisy positions that enter the regressor,
-    so regressor and equation error are correlated.  It is therefore a starting point only; the
-    estimate is the output-error fit through the simulation, which has neither bias.
-    """
-    n = nominal.n_joints
-    if lay.size == 0:  # nothing to fit (the delay and the segment states only)
-        return np.asarray(pi_nom, float)
-    rows = []
-    carried = [False] * len(logs) if carried is None else list(carried)
-    for lg, loaded in zip(logs, carried):
-        T = lg.T
-        N = lg.samples - (delay if trim is None else max(int(trim), delay))
-        q = lg.q[delay:delay + N]
-        qd = lg.qdot[delay:delay + N] if lg.qdot is not None else zero_phase_rate(q, T, cutoff_hz)
-        qdd = zero_phase_rate(qd, T, cutoff_hz)
-        tau = np.asarray(lg.tau[:N], float)
-        if lg.torque == "commanded":
-            lim = np.broadcast_to(np.asarray(u_max, float), (n,))
-            tau = np.clip(tau, -lim, lim)
-        tau = 0.5 * (tau + np.concatenate([tau[:1], tau[:-1]]))  # held over [k-1, k) and [k, k+1)
-        edge = int(np.ceil(3.0 / (2 * np.pi * cutoff_hz * T)))  # three of the filter's time constants
-        keep = np.arange(edge, N - edge)
-        rows.append((q[keep], qd[keep], qdd[keep], tau[keep], float(loaded)))
-    total = sum(r[0].shape[0] for r in rows)
-    if total * n < lay.size:  # the filters' start-up takes (nearly) every sample: no guess
-        return None
-    stride = max(1, int(np.ceil(total * n / GUESS_ROWS)))
-    Ys = []
-    for r in rows:
-        q, qd, qdd = (jnp.asarray(x[::stride]) for x in r[:3])
-        Ys.append(np.asarray(_regressor(nominal, lay, jnp.asarray(pi_nom), q, qd, qdd, r[4])))  # (N n, P), joint fastest
-    Y = np.concatenate(Ys)
-    tau = np.concatenate([r[3][::stride] for r in rows])
-    w = 1.0 / np.maximum(np.std(tau, axis=0), 1e-12)  # per joint
-    W = np.tile(w, tau.shape[0])
-    A = Y * W[:, None] * scale[None, :]
-    b = (tau.ravel() - Y @ pi_nom) * W
-    H = A.T @ A
-    lam = rtol * max(float(np.max(np.linalg.eigvalsh((H + H.T) / 2))), 1e-300)
-    x = np.linalg.solve(H + lam * np.eye(H.shape[0]), A.T @ b)
-    return np.asarray(pi_nom, float) + scale * x
 
 
 CHI2_TOL = 1e-2  # a step lowering the cost (a chi-square: residuals in units of the noise) by less is small
