@@ -31,8 +31,8 @@ is reported as failed, with the likely causes: identified.json and fit.png are w
 no model, and the exit status is 1.
 
 On the 2-core machine a PUMA 560's 20 s log at 1 kHz (delays 0-2; medians of 3,
-python -m experiments.identify_speed) took 137.9 s cold and 94.8 s warm; warm: read 2.6 s, delay
-search 27.4 s, fit 57.5 s, covariance 1.0 s, write 3.0 s.
+python -m experiments.identify_speed) took 94.1 s cold and 81.4 s warm; warm: read 2.4 s, delay
+search 26.3 s, fit 48.1 s, covariance 0.7 s, write 2.2 s.
 
 With --design (and no LOG) it writes instead an excitation trajectory to run on the arm and log:
 a finite Fourier series per joint from rest at the arm's home pose, keeping its position, speed and
