@@ -18,6 +18,11 @@ from typing import NamedTuple, Optional
 import numpy as np
 
 
+# the poses the test and benchmark motions are centred on: tuning.arms.HOME to three digits (the measured
+# numbers in the docs were taken about these)
+HOME = {"puma560": (0.0, 0.785, 3.14, 0.0, 0.785, 0.0), "panda": (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)}
+
+
 class Truth(NamedTuple):
     arm: object  # the true SerialArm, without the payload (its fc the MuJoCo frictionloss)
     payload: Optional[dict]  # mass, com, inertia (3, 3) about the centre, in the tool frame
@@ -54,6 +59,20 @@ def true_arm(nominal, seed: int = 0, payload_mass: float = 0.0, coulomb: float =
         load = {"mass": float(payload_mass), "com": [0.05, -0.03, 0.04],
                 "inertia": np.diag([2e-3, 3e-3, 1.5e-3]) * payload_mass}
     return Truth(true, load)
+
+
+def true_linear(arm) -> dict:
+    """The true arm's linear parameters by the names a fit with the default layout gives them (Coulomb friction 0
+    where the arm has none: the fit has those terms)."""
+    import jax.numpy as jnp
+
+    from jaxarm.identify import Spec
+    from jaxarm.identify.model import initial_theta, layout
+
+    if arm.fc is None:
+        arm = dataclasses.replace(arm, fc=jnp.zeros(arm.n_joints))
+    lay = layout(arm, Spec(), "linear")
+    return dict(zip(lay.names, initial_theta(arm, lay)))
 
 
 def reference(n: int, home, duration: float, T: float, seed: int = 0, amplitude: float = 0.5,

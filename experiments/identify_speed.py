@@ -27,24 +27,14 @@ import time
 import numpy as np
 
 from experiments._common import parser, report, save_json
-from experiments.arm_logs import measured, reference, run, true_arm, write_csv
+from experiments.arm_logs import HOME, measured, reference, run, true_arm, true_linear, write_csv
 
-HOME = {"puma560": (0.0, 0.785, 3.14, 0.0, 0.785, 0.0), "panda": (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)}
 T, DELAY, NOISE = 1e-3, 1, 1e-5
 
 
 def _accuracy(result: dict, truth_arm) -> dict:
     """The share of combinations and of identifiable parameters within 3 standard errors of the truth."""
-    import dataclasses
-
-    import jax.numpy as jnp
-
-    from jaxarm.identify import Spec
-    from jaxarm.identify.model import initial_theta, layout
-
-    arm = dataclasses.replace(truth_arm, fc=jnp.zeros(truth_arm.n_joints))  # the fit has Coulomb terms; the truth 0
-    lay = layout(arm, Spec(), "linear")
-    true = dict(zip(lay.names, initial_theta(arm, lay)))
+    true = true_linear(truth_arm)
     zc = [abs(c["estimate"] - sum(v * true[k] for k, v in c["terms"].items())) / c["stderr"]
           for c in result["combinations"]]
     zp = [abs(p["estimate"] - true[p["name"]]) / p["stderr"] for p in result["parameters"] if p["identifiable"]]

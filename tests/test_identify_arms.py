@@ -21,7 +21,7 @@ from jaxarm.plants import joint_names
 from experiments import arm_logs
 
 T = 1e-3
-HOME = {"puma560": (0.0, 0.785, 3.14, 0.0, 0.785, 0.0), "panda": (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)}
+HOME = arm_logs.HOME
 
 
 def _nominal(name):
@@ -176,8 +176,7 @@ def test_a_6_and_a_7_joint_arm_are_identified_from_mujoco_logs(name):
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from jaxarm.identify import Log, Spec, identify
-    from jaxarm.identify.model import initial_theta, layout
+    from jaxarm.identify import Log, identify
 
     nominal = _nominal(name)
     truth = arm_logs.true_arm(nominal, seed=0)
@@ -191,12 +190,7 @@ def test_a_6_and_a_7_joint_arm_are_identified_from_mujoco_logs(name):
     assert [p.link for p in fit.projections] == ([0, 0, 2] if name == "puma560" else [])
     assert np.all(fit.rms < 2e-5), fit.rms
     assert np.all(np.isnan(fit.stderr[~fit.identifiable])) and np.all(np.isfinite(fit.stderr[fit.identifiable]))
-    import dataclasses
-    import jax.numpy as jnp
-
-    arm = dataclasses.replace(truth.arm, fc=jnp.zeros(n))  # the fitted layout has Coulomb terms; the truth's are 0
-    lay = layout(arm, Spec(), "linear")
-    true = dict(zip(lay.names, initial_theta(arm, lay)))
+    true = arm_logs.true_linear(truth.arm)
     z = np.array([abs(c["estimate"] - sum(v * true[k] for k, v in c["terms"].items())) / c["stderr"]
                   for c in fit.combinations])
     assert len(z) >= 30 and np.mean(z < 3) >= 0.9, sorted(zip(z, [c["text"] for c in fit.combinations]))[-5:]
