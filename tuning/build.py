@@ -71,6 +71,8 @@ def build_plant(cfg: TuneConfig) -> ja.RigidArm:
         return arms.ARMS[cfg.arm].configured(cfg)
     arm = arms.scaled(arms.load(cfg.arm, cfg.tip), cfg.mass_scale)
     change = {k: _joints(cfg, getattr(cfg, k)) for k in ("fv", "fc", "armature") if getattr(cfg, k)}
+    if cfg.coulomb_model != arm.fc_model:
+        change["fc_model"] = cfg.coulomb_model
     if change:
         arm = dataclasses.replace(arm, **change)
     if not cfg.payload:

@@ -112,6 +112,9 @@ class _Config:
             if w[0] < -tol or w[0] + w[1] < w[2] - tol:
                 raise ValueError("payload_inertia must be a physical inertia (positive semi-definite, principal "
                                  f"moments satisfying the triangle inequality; got {self.payload_inertia!r})")
+        if book and self.coulomb_model != "tanh":
+            raise ValueError("coulomb_model applies to a URDF or bundled arm; the book's arm (two_link) has fc "
+                             "tanh(q'/0.01) only")
         if book and self.armature:
             raise ValueError("armature applies to a URDF or bundled arm; the book's arm (two_link) has none")
         target = {"control_toolbox": ("ros2_pid",), "ros2_antiwindup": ("ros2_pid",),

@@ -48,6 +48,7 @@ home +- --q-range and --qd-max) and minimising the identification regressor's co
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import sys
@@ -106,6 +107,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where the fit starts: inverse-dynamics least squares on filtered accelerations (biased, "
                         "a starting point only; kept where it fits the log better than the nominal arm), or the "
                         "nominal arm (default: inverse-dynamics)")
+    p.add_argument("--coulomb-model", choices=("tanh", "stiction"), default="tanh",
+                   help="the law of the fitted Coulomb friction fc: tanh, fc tanh(q'/0.01); stiction, dry friction "
+                   "that holds a joint at rest up to fc, as MuJoCo's frictionloss (jaxarm.plants.stiction); the "
+                   "configuration written tunes with the same (default tanh)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     d = p.add_argument_group("excitation design (--design)")
     d.add_argument("--design", action="store_true", help="write an excitation trajectory instead of fitting logs")
@@ -279,7 +284,7 @@ def _config(fit, urdf_path, names, u_max) -> str:
         I = [[float(x) for x in row] for row in fit.payload["inertia"]]
         extra = dict(payload=m, payload_com=[float(x) for x in fit.payload["com"]],
                      payload_inertia=[v / m for v in (I[0][0], I[0][1], I[0][2], I[1][1], I[1][2], I[2][2])])
-    cfg = TuneConfig(arm=urdf_path, fc=fc, armature=armature, delay=fit.delay, control_period=fit.T, dt=fit.T,
+    cfg = TuneConfig(arm=urdf_path, fc=fc, coulomb_model=fit.arm.fc_model, armature=armature, delay=fit.delay, control_period=fit.T, dt=fit.T,
                      u_max=[float(u) for u in u_max], scenarios=_scenarios(fit, names), **extra)
     cfg.validate()
     return ("# the identified arm (python -m tuning.identify); tune on it with\n"
@@ -360,6 +365,8 @@ def main(argv=None) -> int:
                              f"model); {args.arm!r} is a closed form (the book's arm as a URDF: "
                              "tests/data/planar_two_link.urdf)")
         nominal = arms.load(args.arm, args.tip)
+        if args.coulomb_model != nominal.fc_model:
+            nominal = dataclasses.replace(nominal, fc_model=args.coulomb_model)
         from jaxarm.identify import identify, read_log
         from jaxarm.plants import joint_names
 

@@ -196,6 +196,9 @@ OPTIONS = (
        default_text="0 for two_link, 'model' for others"),
     _o("fc", "plant", "vector", [], "Coulomb friction per joint, N m; 'model' = the model's own (smoothed over "
        "0.01 rad/s)", check=NONNEGATIVE, length="empty_or_joints", words={"model": []}, since=1),
+    _o("coulomb_model", "plant", "str", "tanh", "URDF or bundled arm: the law of fc; tanh: fc tanh(q'/0.01), "
+       "stiction: dry friction that holds a joint up to fc, as MuJoCo's frictionloss (jaxarm.plants.stiction)",
+       choices=("tanh", "stiction"), since=1),
     _o("armature", "plant", "vector", [], "reflected motor inertia added to each joint, kg m^2 (a URDF or bundled "
        "arm); 'model' = the model's own", check=NONNEGATIVE, length="empty_or_joints", words={"model": []},
        since=1),

@@ -136,7 +136,8 @@ def _segment(theta, x0, tau, loaded, base, u_max, lay, T, commanded):
     """The identified arm's positions over one segment from ``x0`` under ``tau`` (L, n), and its final state;
     ``loaded``: 1.0 where the segment's log carried the payload."""
     L = tau.shape[0]
-    sim = Simulation(REPLAY, plant=arm_of(theta, base, lay, payload=loaded), trajectory=NO_REFERENCE, x0=x0, dt=T,
+    plant = arm_of(theta, base, lay, payload=loaded).resolved()  # a stiction model's compliance once, not per step
+    sim = Simulation(REPLAY, plant=plant, trajectory=NO_REFERENCE, x0=x0, dt=T,
                      duration=L * T, control_period=T, u_max=u_max if commanded else np.inf, dtype="float64")
     tr = rollout(sim, tau)
     return tr.q, tr.x_final

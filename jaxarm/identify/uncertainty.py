@@ -26,7 +26,8 @@ def failure(rms, sigma_q, logs, delays) -> Optional[str]:
     """Why a fit whose residual RMS per joint is ``rms`` (rad) is no model of the arm, or None: it has failed where
     some joint's exceeds :data:`FAIL_RATIO` times the noise (``sigma_q`` where given, else
     :func:`position_noise` of the logs, at least :data:`NOISE_FLOOR`); the text names the likely causes."""
-    noise = np.maximum(float(sigma_q) if sigma_q else position_noise(logs), NOISE_FLOOR)
+    rms = np.asarray(rms, float)
+    noise = np.broadcast_to(np.maximum(float(sigma_q) if sigma_q else position_noise(logs), NOISE_FLOOR), rms.shape)
     if not np.any(rms > FAIL_RATIO * noise):
         return None
     j = int(np.argmax(rms / noise))

@@ -3,9 +3,10 @@
 Each joint frame becomes a body nested in the previous one (``pos`` and ``xyaxes`` from
 ``origin_pos`` and ``origin_rot``), its joint a ``hinge`` or ``slide`` about ``axis`` with the arm's
 viscous friction as ``damping`` and its ``armature``; each link's mass, centre and inertia about the
-centre are its ``<inertial>``.  The arm's Coulomb friction becomes MuJoCo's ``frictionloss``, which
-is a constraint (dry friction, with MuJoCo's soft-constraint regularisation) and not jaxarm's
-smoothed ``fc tanh(q'/fc_width)``: a model of the same physics, not the same equations.  A payload
+centre are its ``<inertial>``.  The arm's Coulomb friction becomes MuJoCo's ``frictionloss``, a
+soft constraint with MuJoCo's default solref and solimp: jaxarm's ``fc_model="stiction"`` with its
+default rate and compliance (:mod:`jaxarm.plants.stiction`) is that law, and agrees with MuJoCo to
+rounding; the smoothed ``fc tanh(q'/fc_width)`` is another model of the same physics.  A payload
 is a body welded to the last link at the tool frame.  MuJoCo integrates with ``RK4`` at ``timestep``;
 with the torque held over each step (``qfrc_applied``) and no Coulomb friction, that is jaxarm's
 rollout at ``dt = timestep`` and agrees with it to rounding.
@@ -41,6 +42,7 @@ def to_mjcf(arm: SerialArm, *, timestep: float = 1e-3, payload: Optional[dict] =
     default a point mass), a body welded to the last link; ``frictionloss``: per joint, MuJoCo's dry
     friction (default the arm's ``fc``, none where it has none); ``actuators``: an ``<actuator>`` element
     to include, its joints named as :func:`~jaxarm.plants.joint_names` names them."""
+    from jaxarm.plants import stiction
     from jaxarm.plants.serial import joint_names
 
     if not isinstance(arm, SerialArm):
@@ -53,6 +55,9 @@ def to_mjcf(arm: SerialArm, *, timestep: float = 1e-3, payload: Optional[dict] =
     fl = vec(arm.fc if frictionloss is None else frictionloss)
     if np.any(fv < 0) or np.any(arma < 0) or np.any(fl < 0):
         raise ValueError("fv, armature and frictionloss must be >= 0 for MuJoCo")
+    if arm.fc_model == "stiction" and (float(arm.fc_rate) != stiction.RATE or arm.fc_compliance is not None):
+        raise ValueError("arm: a stiction model with its own fc_rate or fc_compliance has no MuJoCo default "
+                         f"frictionloss (fc_rate {stiction.RATE:.6g} /s and fc_compliance None are MuJoCo's)")
     names = joint_names(arm)
     R0, p0 = np.asarray(arm.origin_rot, float), np.asarray(arm.origin_pos, float)
     axes = np.asarray(arm.axis, float)

@@ -29,6 +29,10 @@ rollouts stays one fused program):
 
 Friction is the book's F_v q' + F_d(q') (Table 3.4-1), and ``armature`` adds
 the reflected rotor inertia r^-2 J_m of each joint's motor to diag M (3.4-52).
+The Coulomb part F_d is ``fc tanh(q'/fc_width)`` (``fc_model="tanh"``), or dry
+friction with stiction as a soft constraint, MuJoCo's ``frictionloss``
+(``fc_model="stiction"``: :mod:`jaxarm.plants.stiction`), which depends on q''
+too, so that forward dynamics solves for it.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxarm.plants import stiction
 from jaxarm._pytree import check_finite, check_positive, check_shape, is_concrete, pytree_dataclass
 from jaxarm.arm import RigidArm
 from jaxarm.linalg import cholesky_solve
@@ -121,7 +126,7 @@ def _rotation(axis, angle):
     ])
 
 
-@pytree_dataclass(static=("joints", "name", "joint_names"))
+@pytree_dataclass(static=("joints", "name", "joint_names", "fc_model"))
 class SerialArm(RigidArm):
     """An open chain of ``len(joints)`` revolute or prismatic joints (see the module docstring).
 
@@ -130,6 +135,8 @@ class SerialArm(RigidArm):
     mass (n,), com (n, 3), inertia (n, 3, 3): link i about its centre of mass, joint frame i
     gravity_vector (3,): gravitational acceleration in the base frame, m/s^2
     fv, fc, fc_width: viscous and (smoothed) Coulomb friction per joint, as :class:`~jaxarm.TwoLinkArm`
+    fc_model: "tanh" (fc tanh(q'/fc_width)) or "stiction" (static); fc_rate (1/s), fc_compliance (n,) or None:
+    the stiction model's B and R (:mod:`jaxarm.plants.stiction`; defaults MuJoCo's, R from M(0))
     armature (n,): reflected motor inertia added to diag M, kg m^2 (or kg for a prismatic joint)
     tool_rot (3, 3), tool_pos (3,): the end-effector (flange) frame in the last joint's frame
     joints: ("revolute" | "prismatic", ...) (static); name: a label (static)
@@ -152,6 +159,9 @@ class SerialArm(RigidArm):
     joints: tuple = ()
     name: str = "serial arm"
     joint_names: tuple = ()
+    fc_model: str = "tanh"
+    fc_rate: Any = stiction.RATE
+    fc_compliance: Any = None
 
     def __post_init__(self):
         _validate(self)
@@ -289,21 +299,50 @@ class SerialArm(RigidArm):
         return self.rnea(q, None, None, gravity=True)
 
     def nonlinear(self, q, qdot):
-        """N = V + F + G in one Newton-Euler pass."""
+        """N = V + F + G in one Newton-Euler pass (the stiction model's F at q'' = 0)."""
         return self.rnea(q, qdot, None, gravity=True) + self.friction(qdot)
+
+    @property
+    def _stiction(self) -> bool:
+        return self.fc_model == "stiction" and self.fc is not None
+
+    def friction(self, qdot, qddot=None):
+        """F_v q' + F_d: the Coulomb part fc tanh(q'/fc_width), or the stiction model's at ``qddot`` (default 0)."""
+        if not self._stiction:
+            return super().friction(qdot)
+        acc = jnp.zeros_like(qdot) if qddot is None else qddot
+        return self.fv * qdot + stiction.torque(qdot, acc, self.fc, self.fc_rate, self.compliance())
+
+    def compliance(self):
+        """The stiction model's R (n,): ``fc_compliance``, or MuJoCo's default from M(0)."""
+        if self.fc_compliance is not None:
+            return self.fc_compliance
+        return stiction.default_compliance(self.mass_matrix(jnp.zeros(self.n_joints, jnp.result_type(self.mass, float))))
+
+    def resolved(self):
+        """This arm with the stiction model's default R computed once (a rollout then does not recompute M(0))."""
+        if not self._stiction or self.fc_compliance is not None:
+            return self
+        import dataclasses
+
+        return dataclasses.replace(self, fc_compliance=self.compliance())
 
     def constant_inertia(self):
         """diag M at q = 0: the nominal joint inertias of the decoupled model (no constant part in general)."""
         return jnp.diag(self.mass_matrix(jnp.zeros(self.n_joints, jnp.result_type(self.mass))))
 
     def forward_dynamics(self, q, qdot, u, tau_d=0.0):
-        """q'' = M^-1 (u - N - tau_d), M by its Cholesky factor."""
+        """q'' = M^-1 (u - N - tau_d), M by its Cholesky factor; with stiction, the solution of
+        M q'' + F(q', q'') = u - V - G - F_v q' - tau_d (:func:`jaxarm.plants.stiction.solve`)."""
+        if self._stiction:
+            rhs = self.input_gain() * u - self.rnea(q, qdot, None, gravity=True) - self.fv * qdot - tau_d
+            return stiction.solve(self.mass_matrix(q), rhs, qdot, self.fc, self.fc_rate, self.compliance())
         rhs = self.input_gain() * u - self.nonlinear(q, qdot) - tau_d
         return cholesky_solve(self.mass_matrix(q), rhs)
 
     def inverse_dynamics(self, q, qdot, qddot, tau_d=0.0):
         dtype = jnp.result_type(q, qddot, self.mass)
-        tau = self.rnea(q, qdot, qddot, gravity=True) + self._armature(dtype) * qddot + self.friction(qdot)
+        tau = self.rnea(q, qdot, qddot, gravity=True) + self._armature(dtype) * qddot + self.friction(qdot, qddot)
         return (tau + tau_d) / self.input_gain()
 
     def kinetic_energy(self, q, qdot):
@@ -377,6 +416,12 @@ def _validate(arm: SerialArm) -> None:
         check_shape("fc", arm.fc, n)
         check_positive("fc", arm.fc, allow_zero=True)
     check_positive("fc_width", arm.fc_width)
+    if arm.fc_model not in stiction.MODELS:
+        raise ValueError(f"fc_model must be one of {stiction.MODELS} (got {arm.fc_model!r})")
+    check_positive("fc_rate", arm.fc_rate)
+    if arm.fc_compliance is not None:
+        check_shape("fc_compliance", arm.fc_compliance, n)
+        check_positive("fc_compliance", arm.fc_compliance)
     if (arm.tool_rot is None) != (arm.tool_pos is None):
         raise ValueError("tool_rot and tool_pos must be given together")
     if arm.tool_rot is not None and (np.shape(arm.tool_rot) != (3, 3) or np.shape(arm.tool_pos) != (3,)):

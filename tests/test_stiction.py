@@ -1,0 +1,122 @@
+"""Coulomb friction with stiction (jaxarm.plants.stiction) against MuJoCo's frictionloss constraint, which it models:
+the accelerations at random states (sliding and sticking), the default compliance, a closed-loop run, and the
+properties of the law itself (inverse dynamics inverts it, it holds a joint up to fc, gradients are finite
+differences)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from jaxarm import models
+
+from experiments import arm_logs
+
+
+def _arm(name):
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    nominal = models.bundled(name, **({"quiet": True} if name == "puma560" else {}))
+    return dataclasses.replace(arm_logs.true_arm(nominal, seed=0, coulomb=0.5).arm, fc_model="stiction")
+
+
+@pytest.mark.parametrize("name", ["puma560", "panda"])
+def test_the_accelerations_are_mujocos_at_random_states(name):
+    """At 300 states (velocities from 1e-5 to 1 rad/s, so joints stick and slide, torques from 0.1 to 10 N m) the
+    forward dynamics equals MuJoCo's constrained qacc, and its default compliance MuJoCo's efc_R."""
+    mujoco = pytest.importorskip("mujoco")
+    import jax
+    import jax.numpy as jnp
+
+    from jaxarm.plants import to_mjcf
+
+    arm = _arm(name)
+    n = arm.n_joints
+    m = mujoco.MjModel.from_xml_string(to_mjcf(arm, timestep=1e-3))
+    d = mujoco.MjData(m)
+    fd = jax.jit(arm.forward_dynamics)
+    rng = np.random.default_rng(0)
+    worst, sticking = 0.0, 0
+    for _ in range(300):
+        d.qpos[:] = np.asarray(arm_logs.HOME[name]) + rng.normal(size=n) * 0.5
+        d.qvel[:] = rng.normal(size=n) * 10 ** rng.uniform(-5, 0)
+        d.qfrc_applied[:] = rng.normal(size=n) * 10 ** rng.uniform(-1, 1)
+        mujoco.mj_forward(m, d)
+        a = np.asarray(fd(jnp.asarray(d.qpos), jnp.asarray(d.qvel), jnp.asarray(d.qfrc_applied)))
+        worst = max(worst, np.max(np.abs(a - d.qacc)) / max(1.0, np.max(np.abs(d.qacc))))
+        sticking += int(np.sum(d.efc_state[:n] == mujoco.mjtConstraintState.mjCNSTRSTATE_QUADRATIC))
+    assert worst < 1e-10, worst  # measured: 2.6e-15 (PUMA), 4.8e-15 (Panda)
+    assert sticking > 50  # the band where a joint sticks was visited, not only sliding
+    np.testing.assert_allclose(np.asarray(arm.compliance()), d.efc_R[:n], rtol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["puma560", "panda"])
+def test_a_closed_loop_run_is_mujocos(name):
+    """MuJoCo's RK4 with frictionloss under a PD law's held torques, replayed by jaxarm's rollout: the same motion
+    to rounding, where the smooth fc tanh(q'/0.01) misses it by millimetres of radian."""
+    pytest.importorskip("mujoco")
+    import jax.numpy as jnp
+
+    import jaxarm as ja
+    from jaxarm.identify.fit import NO_REFERENCE, REPLAY
+
+    arm = _arm(name)
+    n, T = arm.n_joints, 1e-3
+    q_d, qd_d = arm_logs.reference(n, arm_logs.HOME[name], 0.4, T, seed=3, amplitude=0.3)
+    q, tau = arm_logs.run(arm_logs.Truth(arm, None), q_d, qd_d, T, carried=False)
+
+    def replay(plant):
+        sim = ja.Simulation(REPLAY, plant=plant, trajectory=NO_REFERENCE, x0=np.concatenate([q_d[0], qd_d[0]]), dt=T,
+                            duration=len(q) * T, control_period=T, dtype="float64")
+        return np.max(np.abs(np.asarray(ja.rollout(sim, jnp.asarray(tau)).q) - q))
+
+    assert replay(arm.resolved()) < 1e-11  # measured: 3.9e-16 (PUMA), 8.9e-16 rad (Panda) over 0.5 s
+    assert replay(dataclasses.replace(arm, fc_model="tanh")) > 1e-3  # measured: 3.3e-3, 5.5e-3 rad
+
+
+def test_the_law_holds_a_joint_inverts_and_differentiates():
+    """Inverse dynamics inverts forward dynamics, sliding or sticking; a torque below fc on a joint at rest is held
+    (its acceleration only the constraint's softness), one above it slides; d q''/d fc is its finite difference."""
+    import jax
+    import jax.numpy as jnp
+
+    arm = _arm("puma560")
+    forward = jax.jit(lambda p, *x: p.forward_dynamics(*x))
+    q = jnp.asarray(arm_logs.HOME["puma560"]) + 0.2
+    rng = np.random.default_rng(1)
+    for scale in (1e-4, 1e-2, 1.0):
+        qd = jnp.asarray(rng.normal(size=6) * scale)
+        u = jnp.asarray(rng.normal(size=6) * 3)
+        a = forward(arm, q, qd, u)
+        np.testing.assert_allclose(np.asarray(jax.jit(arm.inverse_dynamics)(q, qd, a)), np.asarray(u), atol=1e-10)
+    rest = jnp.zeros(6)
+    g = jax.jit(arm.gravity)(q)
+    fc = np.asarray(arm.fc)
+    held = forward(arm, q, rest, g + 0.5 * jnp.asarray(fc) * jnp.eye(6)[0])
+    slid = forward(arm, q, rest, g + 2.0 * jnp.asarray(fc) * jnp.eye(6)[0])
+    free = jax.jit(dataclasses.replace(arm, fc=None).forward_dynamics)(q, rest, g + 0.5 * jnp.asarray(fc) * jnp.eye(6)[0])
+    assert abs(float(held[0])) < 0.2 * abs(float(free[0]))  # held: the soft constraint lets 1 - 0.9 of it through
+    assert abs(float(slid[0])) > abs(float(free[0]))
+
+    qd = jnp.asarray(rng.normal(size=6) * 0.3)
+    u = jnp.asarray(rng.normal(size=6) * 3)
+
+    @jax.jit
+    def acc(f):
+        return dataclasses.replace(arm, fc=f).forward_dynamics(q, qd, u)
+
+    J = np.asarray(jax.jit(jax.jacfwd(acc))(jnp.asarray(fc)))
+    h = 1e-6
+    fdiff = np.stack([(np.asarray(acc(jnp.asarray(fc + h * e))) - np.asarray(acc(jnp.asarray(fc - h * e)))) / (2 * h)
+                      for e in np.eye(6)], 1)
+    np.testing.assert_allclose(J, fdiff, atol=1e-6)
+
+
+def test_a_friction_model_that_does_not_exist_is_refused():
+    with pytest.raises(ValueError, match=r"fc_model must be one of \('tanh', 'stiction'\)"):
+        dataclasses.replace(_arm("puma560"), fc_model="dahl")
+    with pytest.raises(ValueError, match=r"fc_compliance must be in \(0, inf\)"):
+        dataclasses.replace(_arm("puma560"), fc_compliance=np.zeros(6))
