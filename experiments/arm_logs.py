@@ -61,18 +61,25 @@ def true_arm(nominal, seed: int = 0, payload_mass: float = 0.0, coulomb: float =
     return Truth(true, load)
 
 
-def true_linear(arm) -> dict:
+def true_linear(arm, payload: Optional[dict] = None) -> dict:
     """The true arm's linear parameters by the names a fit with the default layout gives them (Coulomb friction 0
-    where the arm has none: the fit has those terms)."""
+    where the arm has none: the fit has those terms), and a ``payload``'s (Truth.payload) as payload.m, ...,
+    in the last link's joint frame."""
     import jax.numpy as jnp
 
     from jaxarm.identify import Spec
-    from jaxarm.identify.model import initial_theta, layout
+    from jaxarm.identify.model import LINK_KEYS, initial_theta, layout, payload_in_joint_frame
 
     if arm.fc is None:
         arm = dataclasses.replace(arm, fc=jnp.zeros(arm.n_joints))
     lay = layout(arm, Spec(), "linear")
-    return dict(zip(lay.names, initial_theta(arm, lay)))
+    out = dict(zip(lay.names, initial_theta(arm, lay)))
+    if payload is not None:
+        m, c, I_c = payload_in_joint_frame(arm, payload["mass"], payload["com"], payload["inertia"])
+        I_o = I_c + m * (c @ c * np.eye(3) - np.outer(c, c))
+        vals = [m, *(m * c), I_o[0, 0], I_o[0, 1], I_o[0, 2], I_o[1, 1], I_o[1, 2], I_o[2, 2]]
+        out.update({f"payload.{k}": float(v) for k, v in zip(LINK_KEYS, vals)})
+    return out
 
 
 def reference(n: int, home, duration: float, T: float, seed: int = 0, amplitude: float = 0.5,

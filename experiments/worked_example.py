@@ -17,6 +17,9 @@ noise.  jaxarm is told only the URDF, and which log carried the payload.  In one
 5. ``python -m tuning.export --format mujoco`` writes both as MJCF actuators, which run on the MuJoCo
    arm with its payload, next to what jaxarm predicted for them.
 
+``--arm puma560`` or ``--arm panda`` runs the same on a 6- or 7-joint arm, with Coulomb friction
+(MuJoCo's frictionloss) besides (:mod:`experiments.worked_arm`).
+
 Needs the ``mujoco`` package (a test extra).  The logger's delay is identified and reported; the
 tuning runs with no measurement delay, since MuJoCo's actuators read the true state.
 """
@@ -115,7 +118,15 @@ def _run_exported(mujoco, mjcf_path, q_d, x0):
 
 def main(argv=None) -> int:
     p = parser("worked_example", __doc__)
+    p.add_argument("--arm", choices=("planar", "puma560", "panda"), default="planar",
+                   help="the robot: the planar two-link URDF, or a bundled 6- or 7-joint arm")
     args = p.parse_args(argv)
+    if args.arm != "planar":
+        from experiments import worked_arm
+
+        if args.out == p.get_default("out"):
+            args.out += f"_{args.arm}"  # beside the planar example's outputs, not over them
+        return worked_arm.run(args)
     import mujoco
 
     from tuning import export, identify, optimize
@@ -236,8 +247,9 @@ def _held_out_prediction(id_dir, held_csv):
     return fit.rms.tolist()
 
 
-def _compare(mujoco, result, xml):
-    """The exported actuators on the robot against jaxarm's rollout of the tuned law on the tuned model."""
+def _compare(mujoco, result, xml, run_exported=None):
+    """The exported actuators on the robot against jaxarm's rollout of the tuned law on the tuned model;
+    ``run_exported(q_d, x0)``: the robot's positions under them (default the planar robot's)."""
     import jaxarm as ja
     from tuning.build import build_simulation
     from tuning.config import TuneConfig
@@ -248,7 +260,7 @@ def _compare(mujoco, result, xml):
     tr = ja.rollout(build_simulation(cfg), gains)
     q_pred, q_d = np.asarray(tr.q), np.asarray(tr.q_d)
     x0 = np.concatenate([q_pred[0], np.asarray(tr.qdot)[0]])
-    q_mj = _run_exported(mujoco, xml, q_d, x0)
+    q_mj = _run_exported(mujoco, xml, q_d, x0) if run_exported is None else run_exported(q_d, x0)
     skip = len(q_d) // 4
     return {"kp": list(g["kp"]), "kv": list(g["kv"]),
             "mujoco_rms": float(np.sqrt(np.mean((q_mj[skip:] - q_d[skip:]) ** 2))),
@@ -257,20 +269,20 @@ def _compare(mujoco, result, xml):
             "traces": {"t": np.asarray(tr.t), "q_d": q_d, "q_pred": q_pred, "q_mj": q_mj}}
 
 
-def _figure(runs, out):
-    fig, axes = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
-    for j in range(2):
+def _figure(runs, out, joints=JOINTS):
+    fig, axes = plt.subplots(len(joints), 1, figsize=(9, 2.5 * len(joints)), sharex=True)
+    for j in range(len(joints)):
         ax = axes[j]
         for c, (name, r) in enumerate(runs.items()):
             tr = r["traces"]
             ax.plot(tr["t"], tr["q_mj"][:, j] - tr["q_d"][:, j], f"C{c}-", lw=1.0, label=f"{name}: MuJoCo")
             ax.plot(tr["t"], tr["q_pred"][:, j] - tr["q_d"][:, j], f"C{c}--", lw=0.8,
                     label=f"{name}: jaxarm's prediction")
-        ax.set_ylabel(f"{JOINTS[j]} error (rad)")
+        ax.set_ylabel(f"{joints[j]} error (rad)")
         ax.grid(True, alpha=0.3)
     axes[0].legend(fontsize=7)
-    axes[0].set_title("exported MuJoCo position actuators on the robot, tuned on the identified and the nominal model",
-                      fontsize=9)
+    axes[0].set_title("exported MuJoCo position actuators on the robot, tuned on the " + " and the ".join(runs)
+                      + " model", fontsize=9)
     axes[-1].set_xlabel("t (s)")
     fig.tight_layout()
     save_figure(fig, out, "tracking.png")

@@ -167,30 +167,41 @@ def test_a_urdf_with_some_effort_limits_limits_those_joints_only(tmp_path):
 @pytest.mark.parametrize("name", ["puma560", "panda"])
 def test_a_6_and_a_7_joint_arm_are_identified_from_mujoco_logs(name):
     """MuJoCo runs a true arm that differs from the bundled nominal one in every inertial parameter, with viscous
-    friction and armature it does not declare, a one-sample delay and 1e-5 rad of noise, over 4 s in closed loop;
-    jaxarm is told the nominal arm.  The delay is found among 0, 1 and 2, the residual reaches the noise, every
-    parameter not determined has no standard error, and at least 90 % of the combinations the data determine fall
-    within 3 standard errors of the truth (PUMA, measured: all 51).  Not here: MuJoCo's frictionloss (Coulomb
-    friction as a constraint) and a payload log, whose fit does not reach the noise yet (docs/identify.md)."""
+    friction, armature and Coulomb friction (MuJoCo's frictionloss) it does not declare, once without and once with a
+    payload, a one-sample delay and 1e-5 rad of noise, over 3 s in closed loop; jaxarm is told the nominal arm, which
+    log carried the payload, and that the friction is dry (the stiction model).  The delay is found among 0, 1 and 2,
+    the residual reaches the noise, every parameter not determined has no standard error, at least 90 % of the
+    combinations the data determine fall within 3 standard errors of the truth, and so do the payload's mass and the
+    Coulomb friction."""
     pytest.importorskip("mujoco")
+    import dataclasses
+
     import jax
 
     jax.config.update("jax_enable_x64", True)
     from jaxarm.identify import Log, identify
 
-    nominal = _nominal(name)
-    truth = arm_logs.true_arm(nominal, seed=0)
+    nominal = dataclasses.replace(_nominal(name), fc_model="stiction")
+    truth = arm_logs.true_arm(nominal, seed=0, payload_mass=1.2, coulomb=0.5)
     n = nominal.n_joints
-    q_d, qd_d = arm_logs.reference(n, HOME[name], 4.0, T, seed=0, amplitude=0.3 if name == "panda" else 0.5)
-    q, tau = arm_logs.run(truth, q_d, qd_d, T, carried=False)
-    log = Log(name, np.arange(len(q)) * T, arm_logs.measured(q, 1, 1e-5, 0.0, np.random.default_rng(0)), None, tau,
-              joint_names(nominal), "applied")
-    fit = identify([log], nominal, delays=(0, 1, 2), sigma_q=1e-5)
+    q_d, qd_d = arm_logs.reference(n, HOME[name], 3.0, T, seed=0, amplitude=0.3 if name == "panda" else 0.5)
+    rng = np.random.default_rng(0)
+    logs = []
+    for carried in (False, True):
+        q, tau = arm_logs.run(truth, q_d, qd_d, T, carried=carried)
+        logs.append(Log(name, np.arange(len(q)) * T, arm_logs.measured(q, 1, 1e-5, 0.0, rng), None, tau,
+                        joint_names(nominal), "applied"))
+    fit = identify(logs[:1], nominal, payload_logs=logs[1:], delays=(0, 1, 2), sigma_q=1e-5)
     assert fit.delay == 1 and fit.failed is None, (fit.rss_by_delay, fit.failed)
     assert [p.link for p in fit.projections] == ([0, 0, 2] if name == "puma560" else [])
     assert np.all(fit.rms < 2e-5), fit.rms
     assert np.all(np.isnan(fit.stderr[~fit.identifiable])) and np.all(np.isfinite(fit.stderr[fit.identifiable]))
-    true = arm_logs.true_linear(truth.arm)
+    true = arm_logs.true_linear(truth.arm, truth.payload)
     z = np.array([abs(c["estimate"] - sum(v * true[k] for k, v in c["terms"].items())) / c["stderr"]
                   for c in fit.combinations])
-    assert len(z) >= 30 and np.mean(z < 3) >= 0.9, sorted(zip(z, [c["text"] for c in fit.combinations]))[-5:]
+    assert len(z) >= 30 and np.mean(z < 3) >= 0.9, sorted(z)[-5:]
+    est = dict(zip(fit.names, fit.estimate))
+    se = dict(zip(fit.names, fit.stderr))
+    fc = np.array([(est[k] - true[k]) / se[k] for k in est if k.endswith(".fc")])
+    assert len(fc) == n and np.mean(np.abs(fc) < 3) >= 0.8, fc
+    assert abs(fit.payload["mass"] - 1.2) < 3 * fit.payload["mass_stderr"] + 1e-3, fit.payload

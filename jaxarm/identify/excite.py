@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxarm.identify.model import Spec, initial_theta, layout, regressor, scales
+from jaxarm.identify.model import Spec, initial_theta, layout, physical, regressor, scales
 from jaxarm.plants.serial import SerialArm
 
 
@@ -95,6 +95,7 @@ def design(arm: SerialArm, limits: Limits, q0, *, period: float = 10.0, harmonic
     if np.any(np.abs(g0) >= lim.effort):
         raise ValueError(f"q0: holding it takes {np.abs(g0).tolist()} N m, beyond the effort limits "
                          f"{lim.effort.tolist()}")
+    arm, _ = physical(arm)  # the regressor's scales from a physical body (the PUMA table's link 3 is not one)
     lay = layout(arm, spec, "linear")
     pi_nom = initial_theta(arm, lay)
     colscale = jnp.asarray(scales(arm, lay, pi_nom))
