@@ -205,3 +205,19 @@ def test_a_6_and_a_7_joint_arm_are_identified_from_mujoco_logs(name):
     fc = np.array([(est[k] - true[k]) / se[k] for k in est if k.endswith(".fc")])
     assert len(fc) == n and np.mean(np.abs(fc) < 3) >= 0.8, fc
     assert abs(fit.payload["mass"] - 1.2) < 3 * fit.payload["mass_stderr"] + 1e-3, fit.payload
+
+
+def test_a_failed_fit_is_named_with_the_noise_given_or_estimated():
+    """failure() with a given noise (a scalar) and with the logs' own (per joint): None at the noise, else the joint
+    and the ratio."""
+    from jaxarm.identify import Log
+    from jaxarm.identify.uncertainty import failure
+
+    t = np.arange(400) * T
+    q = np.stack([np.sin(t), np.cos(t)], 1) + 1e-5 * np.random.default_rng(0).normal(size=(400, 2))
+    logs = [Log("x", t, q, None, np.zeros_like(q), ("a", "b"), "applied")]
+    assert failure(np.array([1e-5, 1.2e-5]), 1e-5, logs, (0, 1)) is None
+    why = failure(np.array([1e-5, 8e-5]), 1e-5, logs, (0, 1))
+    assert why.startswith("the fit does not reach the noise: joint 2's residual is 8e-05 rad RMS, 8 times") and "(given)" in why
+    assert "joint 1's" in failure(np.array([1e-3, 1e-5]), None, logs, (0,)) and "third differences" in failure(
+        np.array([1e-3, 1e-5]), None, logs, (0,))
