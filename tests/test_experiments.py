@@ -14,6 +14,7 @@ from experiments import (
     noise_to_torque,
     real_loop,
     steady_state,
+    sysid_compare,
     theorem_3_4_2,
     time_to_result,
     tuning_baselines,
@@ -230,6 +231,22 @@ def test_worked_example_on_the_puma(tmp_path):
     assert max(held["identified"]) < 1e-4 and max(held["identified"]) < max(held["nominal"]) / 10
     tuned = res["tuned"]["identified"]
     assert tuned["gap_max"] < 0.1 * tuned["mujoco_rms"] + 1e-4, tuned  # the model predicts what its gains do
+
+
+@pytest.mark.slow
+def test_sysid_compare(tmp_path):
+    """jaxarm against mujoco.sysid on the same two MuJoCo logs of the PUMA at a small size (2 s logs, two sysid
+    iterations): both run, both models predict the held-out log, jaxarm's to the noise and finds the delay."""
+    pytest.importorskip("mujoco.sysid")
+    pytest.importorskip("absl")
+    files = run(sysid_compare, tmp_path)
+    assert {"results.json", "table.md", "held_out_log.csv"} <= files
+    res = json.loads((tmp_path / "results.json").read_text())
+    j, s = res["jaxarm"], res["mujoco.sysid"]
+    assert j["delay_samples"] == 1 and max(j["residual_rms_rad"]) < 3e-5
+    assert max(res["held_out_rms_rad"]["jaxarm"]) < 1e-4 < max(res["held_out_rms_rad"]["nominal"])
+    assert np.isfinite(s["seconds"]) and len(res["held_out_rms_rad"]["mujoco.sysid"]) == 6
+    assert "mujoco.sysid" in (tmp_path / "table.md").read_text()
 
 
 @pytest.mark.slow

@@ -447,19 +447,17 @@ DELAY_SEGMENTS = 8  # the delay is chosen by fits on this many segments at the l
 DELAY_ITERATIONS = 6  # Levenberg-Marquardt iterations of those fits, at most, in linear coordinates: they rank the
 # delays only
 def _prefix(logs, L, delay, segments):
-    """The logs cut to their first ``segments`` segments of L samples in all (delay samples more), or None where
-    they hold no more than that."""
+    """Every log cut to its first segments of L samples (delay samples more), ``segments`` in all shared among
+    the logs (at least one each, so a payload log's parameters are seen too), or None where the logs hold no
+    more than that."""
     total = sum((lg.samples - delay) // L for lg in logs)
     if total <= segments:
         return None
-    out, left = [], segments
+    per = max(1, segments // len(logs))
+    out = []
     for lg in logs:
-        k = min(left, (lg.samples - delay) // L)
-        if k > 0:
-            N = k * L + delay
-            out.append(lg._replace(t=lg.t[:N], q=lg.q[:N], qdot=None if lg.qdot is None else lg.qdot[:N],
-                                   tau=lg.tau[:N]))
-            left -= k
+        N = max(1, min(per, (lg.samples - delay) // L)) * L + delay
+        out.append(lg._replace(t=lg.t[:N], q=lg.q[:N], qdot=None if lg.qdot is None else lg.qdot[:N], tau=lg.tau[:N]))
     return out
 
 
