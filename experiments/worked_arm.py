@@ -62,16 +62,10 @@ def _run_exported(mujoco, truth, xml, q_d, x0):
     from jaxarm.plants import to_mjcf
 
     actuator = ET.tostring(ET.parse(xml).getroot().find("actuator"), encoding="unicode")
+    from experiments.worked_example import track
+
     m = mujoco.MjModel.from_xml_string(to_mjcf(truth.arm, timestep=T, payload=truth.payload, actuators=actuator))
-    d = mujoco.MjData(m)
-    n = truth.arm.n_joints
-    d.qpos[:], d.qvel[:] = x0[:n], x0[n:]
-    q = np.zeros_like(q_d)
-    for k in range(len(q_d)):
-        q[k] = d.qpos
-        d.ctrl[:] = q_d[k]
-        mujoco.mj_step(m, d)
-    return q
+    return track(mujoco, m, q_d, x0)
 
 
 def run(args) -> int:

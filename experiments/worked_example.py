@@ -105,9 +105,14 @@ def _run_exported(mujoco, mjcf_path, q_d, x0):
     exported = ET.parse(mjcf_path).getroot()
     model = ET.fromstring(_mjcf())
     model.append(exported.find("actuator"))
-    m = mujoco.MjModel.from_xml_string(ET.tostring(model, encoding="unicode"))
+    return track(mujoco, mujoco.MjModel.from_xml_string(ET.tostring(model, encoding="unicode")), q_d, x0)
+
+
+def track(mujoco, m, q_d, x0):
+    """The MuJoCo model ``m``'s positions from the state ``x0`` with its position actuators' ctrl = q_d each step."""
     d = mujoco.MjData(m)
-    d.qpos[:], d.qvel[:] = x0[:2], x0[2:]
+    n = m.nq
+    d.qpos[:], d.qvel[:] = x0[:n], x0[n:]
     q = np.zeros_like(q_d)
     for k in range(len(q_d)):
         q[k] = d.qpos
