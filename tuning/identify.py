@@ -285,7 +285,8 @@ def _config(fit, urdf_path, names, u_max) -> str:
         extra = dict(payload=m, payload_com=[float(x) for x in fit.payload["com"]],
                      payload_inertia=[v / m for v in (I[0][0], I[0][1], I[0][2], I[1][1], I[1][2], I[2][2])])
     cfg = TuneConfig(arm=urdf_path, fc=fc, coulomb_model=fit.arm.fc_model, armature=armature, delay=fit.delay,
-                     control_period=fit.T, dt=fit.T, u_max=[float(u) for u in u_max], scenarios=_scenarios(fit, names), **extra)
+                     control_period=fit.T, dt=fit.T, u_max=[float(u) for u in u_max],
+                     scenarios=_scenarios(fit, names), **extra)
     cfg.validate()
     return ("# the identified arm (python -m tuning.identify); tune on it with\n"
             "# python -m tuning.optimize --config THIS_FILE --out DIR\n" + to_toml(cfg))
