@@ -216,6 +216,24 @@ def test_ctrl_c_at_start_up_exits_130_and_writes_nothing(tmp_path):
     assert not out.exists() or not [f for f in os.listdir(out) if f != ".lock"]
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the drop is what is tested
+def test_a_ctrl_c_that_a_gc_callback_drops_is_raised_again():
+    """Python prints and drops an exception raised inside a garbage-collector callback (as JAX's is): the handler
+    remembers the Ctrl-C, and the run raises it at its next iteration or write."""
+    import gc
+
+    def callback(phase, info):
+        if phase == "start":
+            gc.callbacks.remove(callback)
+            io.interrupt()
+
+    gc.callbacks.append(callback)
+    gc.collect()  # the KeyboardInterrupt is dropped here
+    with pytest.raises(KeyboardInterrupt):
+        io.raise_if_interrupted()
+    io.raise_if_interrupted()  # raised once
+
+
 @pytest.mark.slow
 def test_ctrl_c_during_the_run_exits_130_with_a_resume_hint_and_no_debris(tmp_path):
     out = tmp_path / "run"

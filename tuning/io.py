@@ -29,6 +29,24 @@ LOCK = ".lock"
 CHECKPOINT_FORMAT = 1
 
 
+_PENDING: list = []  # a Ctrl-C that interrupt() saw; raised again by raise_if_interrupted()
+
+
+def interrupt(signum=None, frame=None):
+    """A SIGINT handler that raises KeyboardInterrupt and remembers it.  Python drops an exception raised inside
+    a garbage-collector callback (JAX's ``_xla_gc_callback`` is one): without the memory such a Ctrl-C would be
+    lost and the run would go on to the end."""
+    _PENDING.append(True)
+    raise KeyboardInterrupt
+
+
+def raise_if_interrupted() -> None:
+    """Raise the Ctrl-C that :func:`interrupt` saw, where it was dropped on the way (see there)."""
+    if _PENDING:
+        _PENDING.clear()
+        raise KeyboardInterrupt
+
+
 @contextlib.contextmanager
 def ctrl_c_held():
     """Hold a Ctrl-C (SIGINT) until the block ends, then raise it: an interrupt cannot land between creating a
@@ -50,6 +68,7 @@ def ctrl_c_held():
 
 
 def write_atomic(path: str, data: bytes) -> None:
+    raise_if_interrupted()
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     with ctrl_c_held():

@@ -278,12 +278,21 @@ def _error(message) -> int:
 
 
 def _hold_sigint(seen: list):
-    """Note a Ctrl-C instead of raising it (while JAX starts); returns the function that restores it."""
+    """Note a Ctrl-C instead of raising it (while JAX starts); returns the function that ends the hold, after
+    which a Ctrl-C raises KeyboardInterrupt and is remembered (``tuning.io.interrupt``: a callback cannot drop
+    it), and the function that puts the original handler back."""
     try:
         previous = signal.signal(signal.SIGINT, lambda *_: seen.append(True))
     except ValueError:  # not the main thread: nothing to hold
-        return lambda: None
-    return lambda: signal.signal(signal.SIGINT, previous)
+        return (lambda: None), (lambda: None)
+
+    def release():
+        from tuning import io
+
+        io._PENDING.clear()  # one left by an earlier run in this process
+        signal.signal(signal.SIGINT, io.interrupt)
+
+    return release, (lambda: signal.signal(signal.SIGINT, previous))
 
 
 def _one_line_warnings() -> None:
@@ -296,7 +305,14 @@ def _one_line_warnings() -> None:
 def main(argv=None) -> int:
     _one_line_warnings()
     seen: list = []
-    restore = _hold_sigint(seen)
+    release, restore = _hold_sigint(seen)
+    try:
+        return _main(argv, seen, release)
+    finally:
+        restore()
+
+
+def _main(argv, seen, release) -> int:
     try:
         try:
             cfg, flags = config_from_args(argv)
@@ -319,7 +335,7 @@ def main(argv=None) -> int:
             return _error(exc)
         jax.devices()  # start the backend now, with Ctrl-C held
     finally:
-        restore()
+        release()
     if seen:
         sys.stderr.write("interrupted before the run started; nothing was written\n")
         return 130
@@ -352,6 +368,7 @@ def _run(cfg, flags) -> int:
     io.prepare_folder(cfg.out)
     with io.FolderLock(cfg.out):  # held through the final writes, not only the optimisation
         result = tune(cfg, fresh=flags.fresh, log=log, notice=notice)
+        io.raise_if_interrupted()  # a Ctrl-C that a callback dropped: the results are not written
         traces = result.pop("_traces")
         result["files"] = dict(OUTPUTS)
         path = lambda key: os.path.join(cfg.out, OUTPUTS[key])  # noqa: E731

@@ -346,6 +346,7 @@ class _Run:
         t_run = time.perf_counter()
         elapsed0 = state.elapsed
         while state.iteration < self.last_step and not state.stalled_at:
+            io.raise_if_interrupted()  # a Ctrl-C that a callback dropped
             it = state.iteration + 1
             thetas, opt_state, values, gnorm = step(state.thetas, state.opt_state)
             state.thetas, state.opt_state, state.iteration = thetas, opt_state, it
