@@ -115,8 +115,45 @@ def test_the_law_holds_a_joint_inverts_and_differentiates():
     np.testing.assert_allclose(J, fdiff, atol=1e-6)
 
 
+def test_the_command_lines_offer_the_models_that_exist():
+    from jaxarm.plants import stiction
+    from tuning.identify import build_parser
+    from tuning.options import BY_NAME
+
+    assert tuple(BY_NAME["coulomb_model"].choices) == stiction.MODELS
+    action = next(a for a in build_parser()._actions if a.dest == "coulomb_model")
+    assert tuple(action.choices) == stiction.MODELS  # the parser stays free of JAX at import, so it spells them
+
+
 def test_a_friction_model_that_does_not_exist_is_refused():
     with pytest.raises(ValueError, match=r"fc_model must be one of \('tanh', 'stiction'\)"):
         dataclasses.replace(_arm("puma560"), fc_model="dahl")
     with pytest.raises(ValueError, match=r"fc_compliance must be in \(0, inf\)"):
         dataclasses.replace(_arm("puma560"), fc_compliance=np.zeros(6))
+
+
+def test_the_tuner_builds_each_scenarios_plant_with_its_own_compliance():
+    """coulomb_model = "stiction": every scenario's plant carries R from its own M(0) (a payload changes it, as
+    MuJoCo's model of the loaded arm would), computed once where the plant is built; tanh leaves R unset; the
+    book's arm refuses the option."""
+    import jax.numpy as jnp
+
+    from jaxarm.plants import stiction
+    from tuning import scenarios
+    from tuning.build import build_plant
+    from tuning.config import TuneConfig
+
+    cfg = TuneConfig(arm="puma560", fc=(0.3,) * 6, coulomb_model="stiction", payload=0.5)
+    plant = build_plant(cfg)
+    assert plant.fc_model == "stiction" and plant.fc_compliance is not None
+    expect = stiction.default_compliance(plant.mass_matrix(jnp.zeros(6)))
+    np.testing.assert_allclose(plant.fc_compliance, expect, rtol=1e-14)
+    scen = scenarios.build(cfg, "hard")
+    loaded = [sim.plant for name, sim in zip(scen.names, scen.sims) if "payload" in name]
+    assert loaded and all(float(jnp.max(jnp.abs(p.fc_compliance - plant.fc_compliance))) > 0 for p in loaded)
+    for p in loaded:
+        np.testing.assert_allclose(p.fc_compliance, stiction.default_compliance(p.mass_matrix(jnp.zeros(6))),
+                                   rtol=1e-14)
+    assert build_plant(TuneConfig(arm="puma560", fc=(0.3,) * 6)).fc_compliance is None
+    with pytest.raises(ValueError, match="coulomb_model"):
+        TuneConfig(coulomb_model="stiction").validate()

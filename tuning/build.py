@@ -75,13 +75,15 @@ def build_plant(cfg: TuneConfig) -> ja.RigidArm:
         change["fc_model"] = cfg.coulomb_model
     if change:
         arm = dataclasses.replace(arm, **change)
-    if not cfg.payload:
-        return arm
-    inertia = None
-    if cfg.payload_inertia:  # per kg of payload: a scenario's payload change scales it
-        xx, xy, xz, yy, yz, zz = cfg.payload_inertia
-        inertia = cfg.payload * np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
-    return ja.add_payload(arm, cfg.payload, com=tuple(cfg.payload_com) or (0.0, 0.0, 0.0), inertia=inertia)
+    if cfg.payload:
+        inertia = None
+        if cfg.payload_inertia:  # per kg of payload: a scenario's payload change scales it
+            xx, xy, xz, yy, yz, zz = cfg.payload_inertia
+            inertia = cfg.payload * np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+        arm = ja.add_payload(arm, cfg.payload, com=tuple(cfg.payload_com) or (0.0, 0.0, 0.0), inertia=inertia)
+    # the stiction model's compliance from this plant's M(0), as MuJoCo computes it for the model it runs, once
+    # here rather than in every dynamics call of the rollout
+    return arm.resolved()
 
 
 def build_sensor(cfg: TuneConfig) -> ja.Sensor:

@@ -24,6 +24,7 @@ from jaxarm.actuator import SATURATIONS
 from jaxarm.analysis.response import HORIZON as RESPONSE_HORIZON
 from jaxarm.antiwindup import SCHEMES
 from jaxarm.laws import LAWS
+from jaxarm.plants.stiction import MODELS as COULOMB_MODELS
 from jaxarm.sensors import VELOCITY_SOURCES
 from jaxarm.targets import CONTROL_TOOLBOX, STRATEGIES
 from tuning.costs import ERROR_TERMS
@@ -198,7 +199,7 @@ OPTIONS = (
        "0.01 rad/s)", check=NONNEGATIVE, length="empty_or_joints", words={"model": []}, since=1),
     _o("coulomb_model", "plant", "str", "tanh", "URDF or bundled arm: the law of fc; tanh: fc tanh(q'/0.01), "
        "stiction: dry friction that holds a joint up to fc, as MuJoCo's frictionloss (jaxarm.plants.stiction)",
-       choices=("tanh", "stiction"), since=1),
+       choices=COULOMB_MODELS, since=1),
     _o("armature", "plant", "vector", [], "reflected motor inertia added to each joint, kg m^2 (a URDF or bundled "
        "arm); 'model' = the model's own", check=NONNEGATIVE, length="empty_or_joints", words={"model": []},
        since=1),
