@@ -68,18 +68,27 @@ def true_linear(arm, payload: Optional[dict] = None) -> dict:
     import jax.numpy as jnp
 
     from jaxarm.identify import Spec
-    from jaxarm.identify.model import LINK_KEYS, initial_theta, layout, payload_in_joint_frame
+    from jaxarm.identify.model import initial_theta, layout
 
     if arm.fc is None:
         arm = dataclasses.replace(arm, fc=jnp.zeros(arm.n_joints))
     lay = layout(arm, Spec(), "linear")
     out = dict(zip(lay.names, initial_theta(arm, lay)))
     if payload is not None:
-        m, c, I_c = payload_in_joint_frame(arm, payload["mass"], payload["com"], payload["inertia"])
-        I_o = I_c + m * (c @ c * np.eye(3) - np.outer(c, c))
-        vals = [m, *(m * c), I_o[0, 0], I_o[0, 1], I_o[0, 2], I_o[1, 1], I_o[1, 2], I_o[2, 2]]
-        out.update({f"payload.{k}": float(v) for k, v in zip(LINK_KEYS, vals)})
+        out.update(payload_linear(arm, payload["mass"], payload["com"], payload["inertia"]))
     return out
+
+
+def payload_linear(arm, mass, com, inertia) -> dict:
+    """A payload of ``mass`` (kg) at ``com`` with ``inertia`` about its centre (both in the tool frame) as a fit's
+    linear parameters payload.m, payload.mcx, ..., payload.Izz: in the last link's joint frame, the inertia about
+    its origin."""
+    from jaxarm.identify.model import LINK_KEYS, payload_in_joint_frame
+
+    m, c, I_c = payload_in_joint_frame(arm, mass, com, inertia)
+    I_o = I_c + m * (c @ c * np.eye(3) - np.outer(c, c))
+    vals = [m, *(m * c), I_o[0, 0], I_o[0, 1], I_o[0, 2], I_o[1, 1], I_o[1, 2], I_o[2, 2]]
+    return {f"payload.{k}": float(v) for k, v in zip(LINK_KEYS, vals)}
 
 
 def reference(n: int, home, duration: float, T: float, seed: int = 0, amplitude: float = 0.5,

@@ -74,8 +74,6 @@ def _sysid(logs, nominal, names, window, iterations):
     payload mass's 95 % interval, seconds, iterations' objective)."""
     from mujoco import sysid
 
-    from jaxarm.identify.model import payload_in_joint_frame
-
     n = nominal.n_joints
     pl_nom = {"mass": float(nominal.mass[-1]), "com": [0.0, 0.0, 0.0],
               "inertia": np.eye(3) * 1e-2 * float(nominal.mass[-1]) * 1e-2}
@@ -133,7 +131,7 @@ def _sysid(logs, nominal, names, window, iterations):
     mass_half = float(2 * m * half[10 * n])  # the payload's first coordinate is alpha, its mass exp(2 alpha)
     return {"estimate": est, "payload": {"mass": m, "com": c.tolist(), "inertia": I_c.tolist(),
                                         "mass_half_width_95": mass_half},
-            "payload_joint_frame": payload_in_joint_frame(nominal, m, c, I_c), "delay_s": float(opt["delay"].value[0]),
+            "delay_s": float(opt["delay"].value[0]),
             "seconds": seconds, "intervals_finite": int(np.sum(np.isfinite(half))), "intervals": len(half)}
 
 
@@ -184,11 +182,7 @@ def main(argv=None) -> int:
     print(f"jaxarm: {jax_seconds:.1f} s, delay {fit.delay}, residual {fit.rms.max():.3g} rad; mujoco.sysid", flush=True)
     s = _sysid(logs, nominal, names, args.window, args.iterations)
     sest = dict(s["estimate"])
-    m, c, I_c = s["payload_joint_frame"]
-    I_o = I_c + m * (c @ c * np.eye(3) - np.outer(c, c))
-    sest.update({f"payload.{k}": float(v) for k, v in zip(
-        ("m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Ixz", "Iyy", "Iyz", "Izz"),
-        [m, *(m * c), I_o[0, 0], I_o[0, 1], I_o[0, 2], I_o[1, 1], I_o[1, 2], I_o[2, 2]])})
+    sest.update(arm_logs.payload_linear(nominal, s["payload"]["mass"], s["payload"]["com"], s["payload"]["inertia"]))
 
     def zs(est):
         return np.array([abs(sum(v * (est[k] - true[k]) for k, v in cb["terms"].items())) / cb["stderr"]
