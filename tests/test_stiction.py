@@ -113,6 +113,15 @@ def test_the_law_holds_a_joint_inverts_and_differentiates():
     fdiff = np.stack([(np.asarray(acc(jnp.asarray(fc + h * e))) - np.asarray(acc(jnp.asarray(fc - h * e)))) / (2 * h)
                       for e in np.eye(6)], 1)
     np.testing.assert_allclose(J, fdiff, atol=1e-6)
+    # the law holds |fc|: a fit in linear coordinates that passes through a negative value sees the same friction
+    # (clip's bounds crossed would make it a constant torque, a trap the PUMA's fit fell into at fc1 = -0.06)
+    flip = jnp.asarray(fc) * jnp.asarray([-1.0, 1, -1, 1, 1, -1])
+    np.testing.assert_array_equal(np.asarray(acc(flip)), np.asarray(acc(jnp.asarray(fc))))
+    from jaxarm.plants import stiction
+
+    z = jnp.asarray(rng.normal(size=6))
+    np.testing.assert_array_equal(np.asarray(stiction.torque(qd, z, flip, stiction.RATE, arm.compliance())),
+                                  np.asarray(stiction.torque(qd, z, jnp.asarray(fc), stiction.RATE, arm.compliance())))
 
 
 def test_the_command_lines_offer_the_models_that_exist():

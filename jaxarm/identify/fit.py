@@ -360,15 +360,9 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
     short = _prefix(logs, L, max(delays), DELAY_SEGMENTS)
     if len(delays) > 1 and short is not None:
         # the delay from short fits on the logs' first DELAY_SEGMENTS segments, then one full fit at it
-        for d in delays:
-            f = _fit(nominal, lay, cut(short, L, d, carried, T=period), u_max, sigma, pi_nom, scale, prior,
-                     min(iterations, DELAY_ITERATIONS), None, guess_at(d, short), physical=False)
-            screen[d] = float(f[1])
-            if log:
-                log(f"delay {d} samples, on the first {DELAY_SEGMENTS} segments: residual cost {f[1]:.6e} after "
-                    f"{f[2]} iterations")
-            if min(screen, key=screen.get) == d:
-                start_pi = f[0][:lay.size]
+        segs = {d: cut(short, L, d, carried, T=period) for d in delays}
+        screen, start_pi = _screen(nominal, lin, segs, u_max, sigma, pi_nom, scale, prior,
+                                   {d: guess_at(d, short) for d in delays}, min(iterations, DELAY_MAX_ITERATIONS), log)
         times["delay_search_s"] = time.perf_counter() - clock
         clock = time.perf_counter()
         delays_full = [min(screen, key=screen.get)]
@@ -376,9 +370,8 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
         start_pi, delays_full = None, delays
     for d in delays_full:
         seg = cut(logs, L, d, carried, T=period)
-        guess = start_pi if start_pi is not None else guess_at(d, logs)
-        fits[d] = _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log, guess,
-                       "delay_search" if start_pi is not None else "inverse_dynamics")
+        fits[d] = _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
+                       {"delay_search": start_pi} if start_pi is not None else {"inverse_dynamics": guess_at(d, logs)})
         if log:
             log(f"delay {d} samples: residual cost {fits[d][1]:.6e} after {fits[d][2]} iterations")
     times["fit_s"] = time.perf_counter() - clock
@@ -444,8 +437,58 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
 
 
 DELAY_SEGMENTS = 8  # the delay is chosen by fits on this many segments at the logs' start (where there are more)
-DELAY_ITERATIONS = 6  # Levenberg-Marquardt iterations of those fits, at most, in linear coordinates: they rank the
-# delays only
+DELAY_ITERATIONS = 6  # Levenberg-Marquardt iterations per round of those fits (linear coordinates)
+DELAY_MAX_ITERATIONS = 36  # ... and in all, at most
+DELAY_KEEP = 100.0  # a candidate whose cost exceeds the best's this many times after a round is not run further,
+DELAY_DROP = 10.0  # ... nor one whose cost exceeds this many times a converged candidate's
+
+
+def _screen(nominal, lin, segs, u_max, sigma, pi_nom, scale, prior, guesses, iterations, log):
+    """The delay search: a fit in linear coordinates at every candidate delay (``segs``: its segments), run in rounds
+    of DELAY_ITERATIONS until each has converged or is out of the running (DELAY_KEEP, DELAY_DROP), at most
+    ``iterations`` each.  Costs
+    before convergence rank how far LM has got, not the delays: on the PUMA with dry friction, after 6 iterations
+    the true delay's cost was 2.7 times the wrong one's.  Returns the costs by delay and the best one's linear
+    parameters."""
+    runs = {}
+    for d, seg in segs.items():
+        res, normal = _residual_fns(nominal, lin, seg, u_max, sigma, pi_nom, scale, prior)
+        z, _ = _start(res, pi_nom, seg.x0.ravel(), {"inverse_dynamics": guesses[d]})
+        runs[d] = {"res": res, "normal": normal, "z": z, "cost": _cost(res, z), "it": 0, "converged": False}
+    def running(r):
+        best = min(r["cost"] for r in runs.values())
+        best_converged = min([r["cost"] for r in runs.values() if r["converged"]], default=math.inf)
+        return (not r["converged"] and r["it"] < iterations
+                and not r["cost"] > min(DELAY_KEEP * best, DELAY_DROP * best_converged))
+
+    while any(running(r) for r in runs.values()):
+        for d in sorted(runs, key=lambda d: runs[d]["cost"]):  # the best first: where it converges, the others may stop
+            r = runs[d]
+            if not running(r):
+                continue
+            r["z"], r["cost"], it, r["converged"] = _lm(r["res"], r["normal"], r["z"],
+                                                       min(DELAY_ITERATIONS, iterations - r["it"]), tol=CHI2_TOL)
+            r["it"] += it
+            if log:
+                log(f"delay {d} samples, on the first {DELAY_SEGMENTS} segments: residual cost {r['cost']:.6e} after "
+                    f"{r['it']} iterations{' (converged)' if r['converged'] else ''}")
+    costs = {d: float(r["cost"]) for d, r in runs.items()}
+    return costs, runs[min(costs, key=costs.get)]["z"][:lin.size]
+
+
+def _start(res, pi_nom, x0, guesses: dict):
+    """Where a fit starts: of the nominal model and the ``guesses`` (name: linear parameters, or None), the one of
+    lowest cost; the segments' measured start states.  Returns z and the record of every cost."""
+    z = np.concatenate([pi_nom, x0])
+    origin = {"method": "nominal", "cost_nominal": _cost(res, z)}
+    best = origin["cost_nominal"]
+    for name, guess in guesses.items():
+        if guess is not None:
+            z_guess = np.concatenate([guess, x0])
+            origin["cost_" + name] = c = _cost(res, z_guess)
+            if c < best:
+                z, best, origin["method"] = z_guess, c, name
+    return z, origin
 def _prefix(logs, L, delay, segments):
     """Every log cut to its first segments of L samples (delay samples more), ``segments`` in all shared among
     the logs (at least one each, so a payload log's parameters are seen too), or None where the logs hold no
@@ -469,8 +512,7 @@ _linear_of = jax.jit(linear_of, static_argnums=1)
 _dlinear_of = jax.jit(jax.jacfwd(linear_of), static_argnums=1)
 
 
-def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log, guess=None,
-         guess_name="inverse_dynamics", physical=True):
+def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log, guesses: dict):
     """The fit at one delay, in three stages.  (1) LM in linear coordinates from the initial guess: a few
     steps, since the directions the data do not see are flat there.  If that estimate is a physical arm,
     it is the answer.  Else (2) the physical arm nearest it in the metric of the cost's quadratic model
@@ -479,28 +521,22 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
     the segment states moved with it, which then starts at the bottom of the curved valley instead of
     crawling down it.  Returns the estimate in linear coordinates, the cost, the iterations, the
     segments, the residual and Jacobian functions of linear coordinates, and where stage 1 started.
-    Stage 1 starts from ``guess`` (the inverse-dynamics estimate) where its cost is below the nominal
-    model's, else (or with no guess) from the nominal model.  ``physical=False``: stage 1 only (the delay
-    search ranks candidates by it).  Where the last stage converged, ``normal.last`` holds its latest
+    Stage 1 starts from the lowest-cost of the nominal model and the ``guesses`` (:func:`_start`).  Where the last stage converged, ``normal.last`` holds its latest
     normal equations, in linear coordinates, for the statistics."""
     P = lay.size
     lin = lay._replace(coordinates="linear")
     res, normal = _residual_fns(nominal, lin, seg, u_max, sigma, pi_nom, scale, prior)
-    x0 = seg.x0.ravel()
-    z = np.concatenate([pi_nom, x0])
-    origin = {"method": "nominal", "cost_nominal": _cost(res, z)}
-    if guess is not None:
-        z_guess = np.concatenate([guess, x0])
-        origin["cost_" + guess_name] = _cost(res, z_guess)
-        if origin["cost_" + guess_name] < origin["cost_nominal"]:
-            z, origin["method"] = z_guess, guess_name
+    z, origin = _start(res, pi_nom, seg.x0.ravel(), guesses)
     if log:
         log(f"  start: {origin['method'].replace('_', ' ')} ("
             + ", ".join(f"{k[5:].replace('_', ' ')} model cost {v:.6e}" for k, v in origin.items() if k != "method") + ")")
     z, cost, it, converged = _lm(res, normal, z, iterations, log, tol=CHI2_TOL)
     if not converged:
         normal.last = None
-    if not physical or not lay.bodies or (np.isfinite(cost) and consistent(z[:P], lin)):
+    if nominal.fc_model == "stiction":  # the law holds |fc| only (jaxarm.plants.stiction): the same cost
+        fcs = [i for i, name in enumerate(lay.names) if name.endswith(".fc")]
+        z[fcs] = np.abs(z[fcs])
+    if not lay.bodies or (np.isfinite(cost) and consistent(z[:P], lin)):
         return z, cost, it, seg, res, normal, origin
     if log:
         log("  the linear-coordinate estimate is not physically consistent: its nearest consistent model")

@@ -50,6 +50,7 @@ def default_compliance(mass_matrix_at_zero):
 def torque(qdot, qddot, fc, rate, compliance):
     """F (n,): the friction torque at velocity ``qdot`` and acceleration ``qddot`` (the module docstring)."""
     z = qddot + rate * qdot
+    fc = jnp.abs(fc)  # the law holds the magnitude only (see solve)
     return jnp.clip(z / compliance, -fc, fc)
 
 
@@ -61,7 +62,9 @@ def solve(M, rhs, qdot, fc, rate, compliance, iterations: int = ITERATIONS):
     1, 1/2, ..., 1/32 along its direction the one of least cost, so the cost falls at every pass (the
     full step alone, the plain active-set iteration, can cycle between two sets)."""
     dtype = jnp.result_type(M, rhs)
-    fc = jnp.broadcast_to(jnp.asarray(fc, dtype), rhs.shape)
+    # |fc|: the law depends on the magnitude only, and a fit in linear coordinates may pass through a negative
+    # value, where clip's bounds would cross and the friction become a constant torque with no pull back
+    fc = jnp.broadcast_to(jnp.abs(jnp.asarray(fc, dtype)), rhs.shape)
     v = rate * qdot
     width = compliance * fc  # the band of z within which a joint sticks
     steps = 0.5 ** jnp.arange(STEPS, dtype=dtype)
