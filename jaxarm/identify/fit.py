@@ -40,7 +40,7 @@ import numpy as np
 
 from jaxarm.controllers import Controller
 from jaxarm.identify.guess import inverse_dynamics_guess, zero_phase_rate
-from jaxarm.identify.logs import Log
+from jaxarm.identify.logs import Log, prefix
 from jaxarm.identify.model import (Spec, arm_of, consistent, initial_theta, layout, linear_of, nearest_consistent,
                                   payload_in_joint_frame, physical, payload_in_tool_frame, scales, theta_of_linear)
 from jaxarm.identify.uncertainty import combinations, failure
@@ -113,7 +113,8 @@ class Fit(NamedTuple):
     rank: int  # how many combinations the data determine
     delay: int  # samples
     rms: np.ndarray  # per joint, of the position residuals, rad
-    rss_by_delay: dict  # candidate delay: residual sum of squares
+    rss_by_delay: dict  # candidate delay: the residual sum of squares it was last ranked by (the delay search's:
+    # on the whole logs for the candidates the first segments did not tell apart, else on those segments)
     iterations: int
     sigma: float  # the residual standard deviation
     measured: np.ndarray  # (S, L, n) the segments' measured positions
@@ -357,21 +358,37 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
                 if initial == "inverse_dynamics" else None)
 
     fits, screen = {}, {}
-    short = _prefix(logs, L, max(delays), DELAY_SEGMENTS)
+    short = prefix(logs, L, max(delays), DELAY_SEGMENTS)
     if len(delays) > 1 and short is not None:
         # the delay from short fits on the logs' first DELAY_SEGMENTS segments, then one full fit at it
         segs = {d: cut(short, L, d, carried, T=period) for d in delays}
-        screen, start_pi = _screen(nominal, lin, segs, u_max, sigma, pi_nom, scale, prior,
-                                   {d: guess_at(d, short) for d in delays}, min(iterations, DELAY_MAX_ITERATIONS), log)
+        budget = min(iterations, DELAY_MAX_ITERATIONS)
+        screen, found = _screen(nominal, lin, segs, u_max, sigma, pi_nom, scale, prior,
+                                {d: guess_at(d, short) for d in delays}, budget, log, DELAY_SEGMENTS)
+        states = None
+        close = [d for d in delays if screen[d] <= DELAY_CLOSE * min(screen.values())]
+        if len(close) > 1:  # the prefix does not tell them apart (a short log absorbs a sample's delay): all of it
+            if log:
+                log(f"delays {', '.join(map(str, close))} fit the first segments within {DELAY_CLOSE:g} times each "
+                    "other's cost: fitted on the whole logs")
+            more, found = _screen(nominal, lin, {d: cut(logs, L, d, carried, T=period) for d in close}, u_max, sigma,
+                                  pi_nom, scale, prior, {d: found[d][:lin.size] for d in close}, budget, log, None)
+            screen.update(more)
+            chosen = min(more, key=more.get)
+            states = found[chosen][lin.size:]  # the whole logs' segments: the full fit's own
+        else:
+            chosen = min(screen, key=screen.get)
+        start_pi = found[chosen][:lin.size]
         times["delay_search_s"] = time.perf_counter() - clock
         clock = time.perf_counter()
-        delays_full = [min(screen, key=screen.get)]
+        delays_full = [chosen]
     else:
-        start_pi, delays_full = None, delays
+        start_pi, states, delays_full = None, None, delays
     for d in delays_full:
         seg = cut(logs, L, d, carried, T=period)
         fits[d] = _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
-                       {"delay_search": start_pi} if start_pi is not None else {"inverse_dynamics": guess_at(d, logs)})
+                       {"delay_search": start_pi} if start_pi is not None else {"inverse_dynamics": guess_at(d, logs)},
+                       states)
         if log:
             log(f"delay {d} samples: residual cost {fits[d][1]:.6e} after {fits[d][2]} iterations")
     times["fit_s"] = time.perf_counter() - clock
@@ -441,26 +458,29 @@ DELAY_ITERATIONS = 6  # Levenberg-Marquardt iterations per round of those fits (
 DELAY_MAX_ITERATIONS = 36  # ... and in all, at most
 DELAY_KEEP = 100.0  # a candidate whose cost exceeds the best's this many times after a round is not run further,
 DELAY_DROP = 10.0  # ... nor one whose cost exceeds this many times a converged candidate's
+DELAY_CLOSE = 2.0  # candidates within this factor of the best's cost on the first segments are fitted on all of it
 
 
-def _screen(nominal, lin, segs, u_max, sigma, pi_nom, scale, prior, guesses, iterations, log):
-    """The delay search: a fit in linear coordinates at every candidate delay (``segs``: its segments), run in rounds
-    of DELAY_ITERATIONS until each has converged or is out of the running (DELAY_KEEP, DELAY_DROP), at most
-    ``iterations`` each.  Costs
-    before convergence rank how far LM has got, not the delays: on the PUMA with dry friction, after 6 iterations
-    the true delay's cost was 2.7 times the wrong one's.  Returns the costs by delay and the best one's linear
-    parameters."""
+def _screen(nominal, lin, segs, u_max, sigma, pi_nom, scale, prior, guesses, iterations, log, segments):
+    """The delay search: a fit in linear coordinates at every candidate delay (``segs``: its segments; ``segments``:
+    how many, for the log, or None for the whole logs), run in rounds of DELAY_ITERATIONS until each has converged
+    or is out of the running (DELAY_KEEP, DELAY_DROP), at most ``iterations`` each.  A cost before convergence
+    ranks how far LM has got, not the delay: on the PUMA with dry friction, after 6 iterations the true delay's
+    cost was 2.7 times a wrong one's.  Returns the costs and the estimates (linear parameters, then the segments'
+    start states) by delay."""
     runs = {}
     for d, seg in segs.items():
         res, normal = _residual_fns(nominal, lin, seg, u_max, sigma, pi_nom, scale, prior)
-        z, _ = _start(res, pi_nom, seg.x0.ravel(), {"inverse_dynamics": guesses[d]})
+        z, _ = _start(res, pi_nom, seg.x0.ravel(), {"guess": guesses[d]})
         runs[d] = {"res": res, "normal": normal, "z": z, "cost": _cost(res, z), "it": 0, "converged": False}
-    def running(r):
-        best = min(r["cost"] for r in runs.values())
-        best_converged = min([r["cost"] for r in runs.values() if r["converged"]], default=math.inf)
-        return (not r["converged"] and r["it"] < iterations
-                and not r["cost"] > min(DELAY_KEEP * best, DELAY_DROP * best_converged))
 
+    def running(r):  # every candidate runs a first round; after it, the rules
+        best = min([r["cost"] for r in runs.values() if r["it"]], default=math.inf)
+        best_converged = min([r["cost"] for r in runs.values() if r["converged"]], default=math.inf)
+        return r["it"] == 0 or (not r["converged"] and r["it"] < iterations
+                                and not r["cost"] > min(DELAY_KEEP * best, DELAY_DROP * best_converged))
+
+    where = f"on the first {segments} segments" if segments else "on the whole logs"
     while any(running(r) for r in runs.values()):
         for d in sorted(runs, key=lambda d: runs[d]["cost"]):  # the best first: where it converges, the others may stop
             r = runs[d]
@@ -470,15 +490,14 @@ def _screen(nominal, lin, segs, u_max, sigma, pi_nom, scale, prior, guesses, ite
                                                        min(DELAY_ITERATIONS, iterations - r["it"]), tol=CHI2_TOL)
             r["it"] += it
             if log:
-                log(f"delay {d} samples, on the first {DELAY_SEGMENTS} segments: residual cost {r['cost']:.6e} after "
-                    f"{r['it']} iterations{' (converged)' if r['converged'] else ''}")
-    costs = {d: float(r["cost"]) for d, r in runs.items()}
-    return costs, runs[min(costs, key=costs.get)]["z"][:lin.size]
+                log(f"delay {d} samples, {where}: residual cost {r['cost']:.6e} after {r['it']} iterations"
+                    + (" (converged)" if r["converged"] else ""))
+    return {d: float(r["cost"]) for d, r in runs.items()}, {d: r["z"] for d, r in runs.items()}
 
 
 def _start(res, pi_nom, x0, guesses: dict):
     """Where a fit starts: of the nominal model and the ``guesses`` (name: linear parameters, or None), the one of
-    lowest cost; the segments' measured start states.  Returns z and the record of every cost."""
+    lowest cost; the segments' start states ``x0``.  Returns z and the record of every cost."""
     z = np.concatenate([pi_nom, x0])
     origin = {"method": "nominal", "cost_nominal": _cost(res, z)}
     best = origin["cost_nominal"]
@@ -489,21 +508,6 @@ def _start(res, pi_nom, x0, guesses: dict):
             if c < best:
                 z, best, origin["method"] = z_guess, c, name
     return z, origin
-def _prefix(logs, L, delay, segments):
-    """Every log cut to its first segments of L samples (delay samples more), ``segments`` in all shared among
-    the logs (at least one each, so a payload log's parameters are seen too), or None where the logs hold no
-    more than that."""
-    total = sum((lg.samples - delay) // L for lg in logs)
-    if total <= segments:
-        return None
-    per = max(1, segments // len(logs))
-    out = []
-    for lg in logs:
-        N = max(1, min(per, (lg.samples - delay) // L)) * L + delay
-        out.append(lg._replace(t=lg.t[:N], q=lg.q[:N], qdot=None if lg.qdot is None else lg.qdot[:N], tau=lg.tau[:N]))
-    return out
-
-
 INITIAL = ("inverse_dynamics", "nominal")  # where the fit starts
 
 
@@ -512,7 +516,7 @@ _linear_of = jax.jit(linear_of, static_argnums=1)
 _dlinear_of = jax.jit(jax.jacfwd(linear_of), static_argnums=1)
 
 
-def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log, guesses: dict):
+def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log, guesses: dict, states=None):
     """The fit at one delay, in three stages.  (1) LM in linear coordinates from the initial guess: a few
     steps, since the directions the data do not see are flat there.  If that estimate is a physical arm,
     it is the answer.  Else (2) the physical arm nearest it in the metric of the cost's quadratic model
@@ -521,12 +525,13 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
     the segment states moved with it, which then starts at the bottom of the curved valley instead of
     crawling down it.  Returns the estimate in linear coordinates, the cost, the iterations, the
     segments, the residual and Jacobian functions of linear coordinates, and where stage 1 started.
-    Stage 1 starts from the lowest-cost of the nominal model and the ``guesses`` (:func:`_start`).  Where the last stage converged, ``normal.last`` holds its latest
+    Stage 1 starts from the lowest-cost of the nominal model and the ``guesses`` (:func:`_start`), with the
+    segments' measured start states or ``states``.  Where the last stage converged, ``normal.last`` holds its latest
     normal equations, in linear coordinates, for the statistics."""
     P = lay.size
     lin = lay._replace(coordinates="linear")
     res, normal = _residual_fns(nominal, lin, seg, u_max, sigma, pi_nom, scale, prior)
-    z, origin = _start(res, pi_nom, seg.x0.ravel(), guesses)
+    z, origin = _start(res, pi_nom, seg.x0.ravel() if states is None else states, guesses)
     if log:
         log(f"  start: {origin['method'].replace('_', ' ')} ("
             + ", ".join(f"{k[5:].replace('_', ' ')} model cost {v:.6e}" for k, v in origin.items() if k != "method") + ")")

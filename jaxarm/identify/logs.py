@@ -342,3 +342,18 @@ def read_log(path: str, joints: Sequence[str], *, torque: str = "applied", u_max
                                  f"the logged velocity (accepted {RATE_RATIO[0]:g} to {RATE_RATIO[1]:g}); the two "
                                  "are in different units (degrees/s against rad? rpm? a motor-side velocity?)")
     return Log(path, t - t[0], q, qdot, tau, joints, torque)
+
+
+def prefix(logs, L, delay, segments):
+    """Every log cut to its first segments of L samples (delay samples more), ``segments`` in all shared among
+    the logs (at least one each, so a payload log's parameters are seen too), or None where the logs hold no
+    more than that."""
+    total = sum((lg.samples - delay) // L for lg in logs)
+    if total <= segments:
+        return None
+    per = max(1, segments // len(logs))
+    out = []
+    for lg in logs:
+        N = max(1, min(per, (lg.samples - delay) // L)) * L + delay
+        out.append(lg._replace(t=lg.t[:N], q=lg.q[:N], qdot=None if lg.qdot is None else lg.qdot[:N], tau=lg.tau[:N]))
+    return out
