@@ -456,32 +456,35 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
 DELAY_SEGMENTS = 8  # the delay is chosen by fits on this many segments at the logs' start (where there are more)
 DELAY_ITERATIONS = 6  # Levenberg-Marquardt iterations per round of those fits (linear coordinates)
 DELAY_MAX_ITERATIONS = 36  # ... and in all, at most
-DELAY_KEEP = 100.0  # a candidate whose cost exceeds the best's this many times after a round is not run further,
-DELAY_DROP = 10.0  # ... nor one whose cost exceeds this many times a converged candidate's
+DELAY_KEEP = 10.0  # a candidate above the best's cost this many times after a round stops (a wrong lead seen: 2.7)
 DELAY_CLOSE = 2.0  # candidates within this factor of the best's cost on the first segments are fitted on all of it
 
 
 def _screen(nominal, lin, segs, u_max, sigma, pi_nom, scale, prior, guesses, iterations, log, segments):
     """The delay search: a fit in linear coordinates at every candidate delay (``segs``: its segments; ``segments``:
     how many, for the log, or None for the whole logs), run in rounds of DELAY_ITERATIONS until each has converged
-    or is out of the running (DELAY_KEEP, DELAY_DROP), at most ``iterations`` each.  A cost before convergence
+    or is out of the running (DELAY_KEEP), at most ``iterations`` each, and only while the ranking is open: once
+    every other candidate is out, the leader's fit goes on in the full fit.  A cost before convergence
     ranks how far LM has got, not the delay: on the PUMA with dry friction, after 6 iterations the true delay's
     cost was 2.7 times a wrong one's.  Returns the costs and the estimates (linear parameters, then the segments'
     start states) by delay."""
     runs = {}
     for d, seg in segs.items():
         res, normal = _residual_fns(nominal, lin, seg, u_max, sigma, pi_nom, scale, prior)
-        z, _ = _start(res, pi_nom, seg.x0.ravel(), {"guess": guesses[d]})
-        runs[d] = {"res": res, "normal": normal, "z": z, "cost": _cost(res, z), "it": 0, "converged": False}
+        z, origin = _start(res, pi_nom, seg.x0.ravel(), {"guess": guesses[d]})
+        runs[d] = {"res": res, "normal": normal, "z": z, "cost": origin["cost_" + origin["method"]], "it": 0,
+                   "converged": False}
 
-    def running(r):  # every candidate runs a first round; after it, the rules
+    def running(r):  # every candidate runs a first round; after it, the rule
         best = min([r["cost"] for r in runs.values() if r["it"]], default=math.inf)
-        best_converged = min([r["cost"] for r in runs.values() if r["converged"]], default=math.inf)
-        return r["it"] == 0 or (not r["converged"] and r["it"] < iterations
-                                and not r["cost"] > min(DELAY_KEEP * best, DELAY_DROP * best_converged))
+        return r["it"] == 0 or (not r["converged"] and r["it"] < iterations and not r["cost"] > DELAY_KEEP * best)
 
     where = f"on the first {segments} segments" if segments else "on the whole logs"
-    while any(running(r) for r in runs.values()):
+    def contested():  # a candidate not yet run, or two within DELAY_KEEP: the ranking is open
+        best = min([r["cost"] for r in runs.values() if r["it"]], default=math.inf)
+        return sum(not r["it"] or not r["cost"] > DELAY_KEEP * best for r in runs.values()) > 1
+
+    while contested() and any(running(r) for r in runs.values()):
         for d in sorted(runs, key=lambda d: runs[d]["cost"]):  # the best first: where it converges, the others may stop
             r = runs[d]
             if not running(r):
