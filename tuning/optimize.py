@@ -286,13 +286,24 @@ def _hold_sigint(seen: list):
     except ValueError:  # not the main thread: nothing to hold
         return (lambda: None), (lambda: None)
 
+    hook = sys.unraisablehook
+
+    def quiet(unraisable):  # a Ctrl-C dropped in a callback is raised again (tuning.io.interrupt): no traceback
+        if not (unraisable.exc_type and issubclass(unraisable.exc_type, KeyboardInterrupt)):
+            hook(unraisable)
+
     def release():
         from tuning import io
 
         io._PENDING.clear()  # one left by an earlier run in this process
+        sys.unraisablehook = quiet
         signal.signal(signal.SIGINT, io.interrupt)
 
-    return release, (lambda: signal.signal(signal.SIGINT, previous))
+    def restore():
+        sys.unraisablehook = hook
+        signal.signal(signal.SIGINT, previous)
+
+    return release, restore
 
 
 def _one_line_warnings() -> None:
