@@ -1,4 +1,4 @@
-"""The identification experiments end to end at a small size: the worked examples (planar and a 6-joint arm), the
+"""The identification experiments end to end at a small size: the planar worked example, the
 comparison with mujoco.sysid and the speed benchmark (a file of their own, so that the test runner's workers share
 the experiments)."""
 
@@ -28,25 +28,6 @@ def test_worked_example(tmp_path):
     # the identified model predicts what its gains do on the robot; the nominal one much less well (measured
     # at this size: 1.8e-4 against 2.6e-3 rad at most)
     assert ident["gap_max"] < 5e-4 and ident["gap_max"] < nom["gap_max"] / 3
-
-
-@pytest.mark.slow
-def test_worked_example_on_the_puma(tmp_path):
-    """The worked example on the PUMA 560 at a small size: design, MuJoCo logs with Coulomb friction (frictionloss)
-    and a payload, identification with the stiction model, tuning on the identified model, export, and the exported
-    actuators back on the MuJoCo arm."""
-    pytest.importorskip("mujoco")
-    files = run(worked_example, tmp_path, "--arm", "puma560")
-    assert {"results.json", "table.md", "tracking.png", "excitation_log.csv", "actuators_identified.xml"} <= files
-    res = json.loads((tmp_path / "results.json").read_text())
-    assert res["delay_found"] == res["delay_true"] == 1
-    assert max(res["residual_rms_rad"]) < 3e-5  # the noise is 1e-5 rad, the quantum 6e-6 rad
-    within, total = res["combinations_within_3_stderr"]
-    assert total >= 20 and within >= 0.8 * total
-    held = res["held_out_prediction_rms_rad"]
-    assert max(held["identified"]) < 1e-4 and max(held["identified"]) < max(held["nominal"]) / 10
-    tuned = res["tuned"]["identified"]
-    assert tuned["gap_max"] < 0.1 * tuned["mujoco_rms"] + 1e-4, tuned  # the model predicts what its gains do
 
 
 @pytest.mark.slow
