@@ -101,6 +101,10 @@ def test_what_the_data_determine_carries_its_own_standard_errors():
     # var(x1 + 2 x2) = variance |(1, 2)|^2 / 5 (the information along (1, 2)/sqrt(5) is 5) = 4
     assert pair["stderr"] == pytest.approx(abs(k) * 2.0)
     assert "b" in pair["text"] and "c" in pair["text"]
+    # a coefficient that prints as 1 is left out: "x", not "1 x" (a base parameter's own is exactly 1)
+    near = combinations(V[:, keep], w[keep], scale * np.array([1, 1, 1 + 1e-9, 1]), names, pi, variance=4.0,
+                        identifiable=np.array([1, 0, 0, 0], bool))
+    assert not any(" 1 " in f" {c['text']} " for c in near + out), [c["text"] for c in near + out]
 
 
 def _panda_log(tmp_path, q, tau, qdot=None, name="log.csv"):

@@ -82,7 +82,7 @@ def combinations(V, w, scale, names, estimate, variance, identifiable) -> list:
         se = float(np.sqrt(max(cs @ cov_scaled @ cs, 0.0)))
         terms = {names[j]: float(c[j]) for j in np.flatnonzero(c)}
         text = " ".join((f"{'+' if v >= 0 else '-'} " if k else ("-" if v < 0 else "")) +
-                        (f"{abs(v):.4g} " if abs(abs(v) - 1) > 1e-12 else "") + n
+                        (f"{abs(v):.4g} " if f"{abs(v):.4g}" != "1" else "") + n  # "x", not "1 x"
                         for k, (n, v) in enumerate(sorted(terms.items(), key=lambda t: names.index(t[0]))))
         out.append({"terms": terms, "text": text, "estimate": float(c @ estimate), "stderr": se,
                     "single": len(terms) == 1 and bool(identifiable[b])})
