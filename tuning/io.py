@@ -40,6 +40,11 @@ def interrupt(signum=None, frame=None):
     raise KeyboardInterrupt
 
 
+def forget_interrupt() -> None:
+    """Forget a Ctrl-C that :func:`interrupt` saw (one left by an earlier run in this process)."""
+    _PENDING.clear()
+
+
 def raise_if_interrupted() -> None:
     """Raise the Ctrl-C that :func:`interrupt` saw, where it was dropped on the way (see there)."""
     if _PENDING:

@@ -295,7 +295,7 @@ def _hold_sigint(seen: list):
     def release():
         from tuning import io
 
-        io._PENDING.clear()  # one left by an earlier run in this process
+        io.forget_interrupt()  # one left by an earlier run in this process
         sys.unraisablehook = quiet
         signal.signal(signal.SIGINT, io.interrupt)
 

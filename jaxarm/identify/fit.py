@@ -113,8 +113,7 @@ class Fit(NamedTuple):
     rank: int  # how many combinations the data determine
     delay: int  # samples
     rms: np.ndarray  # per joint, of the position residuals, rad
-    rss_by_delay: dict  # candidate delay: the residual sum of squares it was last ranked by (the delay search's:
-    # on the whole logs for the candidates the first segments did not tell apart, else on those segments)
+    rss_by_delay: dict  # candidate delay: the residual sum of squares it was last ranked by (delay search: _screen)
     iterations: int
     sigma: float  # the residual standard deviation
     measured: np.ndarray  # (S, L, n) the segments' measured positions
@@ -461,14 +460,15 @@ DELAY_CLOSE = 2.0  # candidates within this factor of the best's cost on the fir
 
 
 def _screen(nominal, lin, segs, u_max, sigma, pi_nom, scale, prior, guesses, iterations, log, segments):
-    """The delay search: a fit in linear coordinates at every candidate delay (``segs``: its segments; ``segments``:
-    how many, for the log, or None for the whole logs), run in rounds of DELAY_ITERATIONS until each has converged
-    or is out of the running (DELAY_KEEP), at most ``iterations`` each, and only while the ranking is open: once
-    every other candidate is out, the leader's fit goes on in the full fit.  A cost before convergence
-    ranks how far LM has got, not the delay: on the PUMA with dry friction, after 6 iterations the true delay's
-    cost was 2.7 times a wrong one's.  Returns the costs and the estimates (linear parameters, then the segments'
-    start states) by delay."""
+    """The delay search: fits in linear coordinates at every candidate delay (``segs``; ``segments``: how many, for
+    the log, None: the whole logs), in rounds of DELAY_ITERATIONS until converged or out (DELAY_KEEP), at most
+    ``iterations``, while the ranking is open (a cost before convergence ranks how far LM has got, not the delay).
+    Returns the costs and the estimates (linear parameters, then the segments' start states) by delay."""
     runs = {}
+
+    def best():  # the lowest cost of the candidates that have run a round
+        return min([r["cost"] for r in runs.values() if r["it"]], default=math.inf)
+
     for d, seg in segs.items():
         res, normal = _residual_fns(nominal, lin, seg, u_max, sigma, pi_nom, scale, prior)
         z, origin = _start(res, pi_nom, seg.x0.ravel(), {"guess": guesses[d]})
@@ -476,14 +476,12 @@ def _screen(nominal, lin, segs, u_max, sigma, pi_nom, scale, prior, guesses, ite
                    "converged": False}
 
     def running(r):  # every candidate runs a first round; after it, the rule
-        best = min([r["cost"] for r in runs.values() if r["it"]], default=math.inf)
-        return r["it"] == 0 or (not r["converged"] and r["it"] < iterations and not r["cost"] > DELAY_KEEP * best)
+        return r["it"] == 0 or (not r["converged"] and r["it"] < iterations and not r["cost"] > DELAY_KEEP * best())
+
+    def contested():  # a candidate not yet run, or two within DELAY_KEEP: the ranking is open
+        return sum(not r["it"] or not r["cost"] > DELAY_KEEP * best() for r in runs.values()) > 1
 
     where = f"on the first {segments} segments" if segments else "on the whole logs"
-    def contested():  # a candidate not yet run, or two within DELAY_KEEP: the ranking is open
-        best = min([r["cost"] for r in runs.values() if r["it"]], default=math.inf)
-        return sum(not r["it"] or not r["cost"] > DELAY_KEEP * best for r in runs.values()) > 1
-
     while contested() and any(running(r) for r in runs.values()):
         for d in sorted(runs, key=lambda d: runs[d]["cost"]):  # the best first: where it converges, the others may stop
             r = runs[d]
@@ -511,6 +509,8 @@ def _start(res, pi_nom, x0, guesses: dict):
             if c < best:
                 z, best, origin["method"] = z_guess, c, name
     return z, origin
+
+
 INITIAL = ("inverse_dynamics", "nominal")  # where the fit starts
 
 
@@ -541,9 +541,9 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
     z, cost, it, converged = _lm(res, normal, z, iterations, log, tol=CHI2_TOL)
     if not converged:
         normal.last = None
-    if nominal.fc_model == "stiction":  # the law holds |fc| only (jaxarm.plants.stiction): the same cost
-        fcs = [i for i, name in enumerate(lay.names) if name.endswith(".fc")]
-        z[fcs] = np.abs(z[fcs])
+    fcs = [i for i, name in enumerate(lay.names) if name.endswith(".fc")]
+    if nominal.fc_model == "stiction" and np.any(z[fcs] < 0):  # the law holds |fc|: the same cost; the normal
+        z[fcs], normal.last = np.abs(z[fcs]), None  # equations built at a negative fc have its columns' signs flipped
     if not lay.bodies or (np.isfinite(cost) and consistent(z[:P], lin)):
         return z, cost, it, seg, res, normal, origin
     if log:
