@@ -190,6 +190,13 @@ def format_report(r: dict) -> str:
                           + _fmt_list(m["loop_disk_margin"], lambda v: f"{v:.3f}") + ")")
         lines.append(f"disk margin at the plant input (all joints at once, worst over the motion): "
                      f"{disk(disks[0])} -> {disk(disks[1])}")
+    if all("loop_phase_margin_deg" in m for m in disks):
+        num = lambda f: lambda v: "inf" if v is None else f(v)  # noqa: E731
+        loops = lambda m: (f"phase {_fmt_list(m['loop_phase_margin_deg'], num(lambda v: f'{v:.1f}'))} deg, gain "  # noqa: E731
+                           + _fmt_list(m["loop_gain_margin"], num(lambda v: f"{v:.2f}")) + ", delay "
+                           + _fmt_list(m["loop_delay_margin"], num(lambda v: f"{v:.2f}")) + " samples")
+        lines.append(f"margins per joint (its loop with the others closed, worst over the motion): {loops(disks[0])} "
+                     f"-> {loops(disks[1])}")
     steps = [r[k].get("responses") or {} for k in ("initial", "tuned")]
     if all("overshoot" in x for x in steps):
         fmt = lambda v, f: "n/a" if v is None else f(v)  # noqa: E731
@@ -237,6 +244,10 @@ def format_report(r: dict) -> str:
                      f"samples{bound}, chatter <= {100 * c['max_chatter']:g}% in every scenario): "
                      + ("met by the tuned gains" if c["met"] else "NOT MET by the tuned gains: no start satisfied them")
                      + ("" if c["margins_enforced"] else " (this law has no sampled-loop model: margins not enforced)"))
+        if c.get("goals_off"):
+            lines.append(f"deployability goals off in this run: {', '.join(c['goals_off'])} (the defaults keep a disk "
+                         "margin and bound the overshoot)")
+        lines.extend(f"WARNING: {w}" for w in r.get("warnings", []))
         lines.append(f"nominal cost: initial {r['initial']['nominal_cost']:.4e}, tuned {r['tuned']['nominal_cost']:.4e}")
     lines.append(f"peak torque commanded / applied: initial {_fmt_list(r['initial']['peak_command'], lambda v: f'{v:.1f}')}"
                  f" / {_fmt_list(r['initial']['peak_applied'], lambda v: f'{v:.1f}')}, tuned "

@@ -85,7 +85,19 @@ def margins_report(sim: ja.Simulation, gains: ja.Gains, disk: bool = True) -> Op
     done, m = within_deadline(functools.partial(analysis.loop_margins, disk=disk), sim, gains)
     if not done:
         return {"not_available": f"the margins did not finish within the report deadline (${DEADLINE_ENV})"}
-    return None if m is None else _jsonable(m)
+    return None if m is None else {**_jsonable(m), "loops": MARGIN_LOOPS}
+
+
+# which loop each margin of margins_report is of: what result.json says beside the numbers
+MARGIN_LOOPS = {
+    "all joints at once": ["spectral_radius", "gain_margin", "lower_gain_margin", "delay_margin", "disk_margin",
+                           "disk_gain_margin", "lower_disk_gain_margin", "disk_phase_margin_deg"],
+    "each joint, the others closed": ["loop_disk_margin", "loop_gain_margin", "loop_lower_gain_margin",
+                                      "loop_phase_margin_deg", "loop_crossover", "loop_delay_margin",
+                                      "loop_delay_margin_s"],
+    "model": "the sampled loop the rollout runs (zero-order hold, the sensor's delay and rate source, the coupled "
+             "arm linearised along the motion), broken at the plant input; the worst over the motion",
+}
 
 
 def _jsonable(m: dict) -> dict:
@@ -211,4 +223,49 @@ def checks_report(problem: Problem, gains: ja.Gains) -> dict:
         s = ja.rollout(v, gains).summary if name == "no_limit" else ja.evaluate(v, gains)
         out[name] = {"dt": v.dt, "control_period": v.period,
                      "cost": costs.reported_cost(s, problem.spec, v.duration), **deployability(s)}
+    return out
+
+
+FRAGILE_DISK_MARGIN = 0.3  # below it, a change of a few tens of per cent on every joint at once may destabilise
+FRAGILE_OVERSHOOT = 0.5  # above it, a set-point step overshoots by more than half of itself
+
+
+def goals_off(constraints: dict) -> list:
+    """The deployability goals of the default objective (the coupled disk margin, the set-point overshoot)
+    that a run's constraints leave off: the names of their options."""
+    off = []
+    if not constraints.get("min_disk_margin"):
+        off.append("min_disk_margin")
+    if constraints.get("max_overshoot") is None:
+        off.append("max_overshoot")
+    return off
+
+
+def fragility(margins: Optional[dict], responses: Optional[dict]) -> list:
+    """Plain-language warnings where a gain set's loop is fragile: its coupled disk margin below
+    :data:`FRAGILE_DISK_MARGIN` (with the per-joint gain and phase changes that destabilise it) or a joint's
+    set-point overshoot above :data:`FRAGILE_OVERSHOOT`; [] where it is neither (or has no loop model)."""
+    out = []
+    m = margins if margins and "disk_margin" in margins else None
+    if m is not None and m["disk_margin"] is not None and m["disk_margin"] < FRAGILE_DISK_MARGIN:
+        lo, hi = m["lower_disk_gain_margin"], m["disk_gain_margin"]
+        text = (f"fragile loop: coupled disk margin {m['disk_margin']:.3f} (below {FRAGILE_DISK_MARGIN:g}): gains "
+                f"changed by {100 * (lo - 1):+.0f} % .. " + ("any increase" if hi is None else f"{100 * (hi - 1):+.0f} %")
+                + f", or phase by +-{m['disk_phase_margin_deg']:.1f} deg, on every joint at once may destabilise it")
+        joints = []
+        for i, (g, lo_i, pm) in enumerate(zip(*(m.get(k) or [] for k in ("loop_gain_margin", "loop_lower_gain_margin",
+                                                                          "loop_phase_margin_deg")))):
+            if g is not None and g < 1.5:
+                joints.append(f"a {100 * (g - 1):.0f} % gain increase on joint {i + 1} alone destabilises it")
+            if lo_i is not None and lo_i > 2 / 3:
+                joints.append(f"a {100 * (1 - lo_i):.0f} % gain decrease on joint {i + 1} alone destabilises it")
+            if pm is not None and pm < 30:
+                joints.append(f"{pm:.1f} deg more phase lag on joint {i + 1} alone (a delay of "
+                              f"{m['loop_delay_margin'][i]:.2f} samples) destabilises it")
+        out.append(text + ("; " + "; ".join(joints) if joints else ""))
+    if responses and "overshoot" in responses:
+        over = [(i, v) for i, v in enumerate(responses["overshoot"]) if v is not None and v > FRAGILE_OVERSHOOT]
+        if over:
+            out.append("lightly damped: " + ", ".join(f"joint {i + 1} overshoots a set-point step by {100 * v:.0f} %"
+                                                      for i, v in over))
     return out

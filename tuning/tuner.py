@@ -36,9 +36,8 @@ from tuning.lm import restarts
 from tuning import state as state_io
 from tuning.state import Best, RunState
 from tuning.params import as_dict, law_params, to_params
-from tuning.report import (checks_report, margins_report, noise_report, response_report, scenarios_report,
-                           schedule_report,
-                           trace_report)
+from tuning.report import (checks_report, fragility, goals_off, margins_report, noise_report, response_report,
+                           scenarios_report, schedule_report, trace_report)
 from tuning.problem import (
     Problem, batched_judge, batched_value_and_grad, build_problem, choose_grad_mode, objective,
 )
@@ -486,6 +485,16 @@ class _Run:
         evaluations = h["polish"]["evaluations"][-1] if polished else h["rollouts"][-1]
         c = problem.constraints
         integrating = problem.final.controller.integrating
+        constraints = {"min_gain_margin": c.min_gain_margin, "min_delay_margin": c.min_delay_margin,
+                       "max_noise_step_N_m": None if c.noise_step is None else [float(x) for x in c.noise_step],
+                       "min_disk_margin": c.min_disk_margin or None,
+                       "max_overshoot": c.max_overshoot,
+                       "max_settling_time_s": c.max_settling_time,
+                       "max_disturbance_peak": None if c.max_disturbance_peak is None
+                       else [float(x) for x in c.max_disturbance_peak],
+                       "max_chatter": c.max_chatter, "margins_enforced": c.arms is not None,
+                       "met": after["constraints_met"],
+                       "goals_off": goals_off({"min_disk_margin": c.min_disk_margin, "max_overshoot": c.max_overshoot})}
         return {
             "config": {**cfg.to_dict(), "grad_mode": state.mode},  # the mode that ran
             "versions": versions(),
@@ -493,15 +502,8 @@ class _Run:
             "grad_mode": state.mode,
             "feasibility": torque["nominal"],
             "scenario_feasibility": torque["scenarios"],
-            "constraints": {"min_gain_margin": c.min_gain_margin, "min_delay_margin": c.min_delay_margin,
-                            "max_noise_step_N_m": None if c.noise_step is None else [float(x) for x in c.noise_step],
-                            "min_disk_margin": c.min_disk_margin or None,
-                            "max_overshoot": c.max_overshoot,
-                            "max_settling_time_s": c.max_settling_time,
-                            "max_disturbance_peak": None if c.max_disturbance_peak is None
-                            else [float(x) for x in c.max_disturbance_peak],
-                            "max_chatter": c.max_chatter, "margins_enforced": c.arms is not None,
-                            "met": after["constraints_met"]},
+            "constraints": constraints,
+            "warnings": fragility(after["margins"], after["responses"]) if c.arms is not None else [],
             "grad_mode_timings_s": state.timings,
             "initial": {"gains": as_dict(init_gains), "law_params": law_params(init_gains, integrating),
                         "cost": float(h["initial"][0]), **before},

@@ -202,6 +202,12 @@ def _osborne_jax(M, sweeps: int = 8):
     return M * (d[:, None] / d[None, :]).astype(M.dtype)
 
 
+def _measures_of(S, skew):
+    """One frequency's coupled mu bound and each loop's |M_ii| (1 + n,), M = S + (skew - 1)/2 I."""
+    M = S + 0.5 * (skew - 1.0) * jnp.eye(S.shape[-1], dtype=S.dtype)
+    return jnp.concatenate([_top_singular(_osborne_jax(M))[None], jnp.abs(jnp.diagonal(M))])
+
+
 def _goal_measures(A, B, C, T, omega, skew):
     """One loop (A, B, C), frequencies ``omega`` (F,): the coupled mu bound and each loop's |M_ii| (F, 1 + n),
     M = S + (skew - 1)/2 I, S = I + C (zI - A - BC)^-1 B (= (I + L)^-1, the Woodbury form)."""
@@ -213,9 +219,38 @@ def _goal_measures(A, B, C, T, omega, skew):
 
     def at(w):
         z = jnp.exp(1j * (w * T).astype(cdtype))
-        S = eye_n + Cc @ pivoted_solve(z * eye_k - closed, Bc)
-        M = S + 0.5 * (skew - 1.0) * eye_n
-        return jnp.concatenate([_top_singular(_osborne_jax(M))[None], jnp.abs(jnp.diagonal(M))])
+        return _measures_of(eye_n + Cc @ pivoted_solve(z * eye_k - closed, Bc), skew)
+
+    return jax.vmap(at)(omega)
+
+
+def joint_factors(z, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pole=0.0, integral=True):
+    """a(z) (n,) with L(z) = diag(a(z)) M^-1 for the undamped arm M q'' = u under zero-order hold: the loop of
+    :func:`~jaxarm.analysis.sampled.broken_loop_matrix` in transfer form, each joint's law a scalar factor.
+
+    The plant is M^-1 times the held double integrator, q = T^2 (z + 1) / (2 (z - 1)^2) M^-1 v and
+    q' = T / (z - 1) M^-1 v; the law u = -z^-d [(kp + ki T/(z - 1)) q + kv r] (the integral by the rollout's
+    forward Euler), r the measured rate or (1 - p)(1 - 1/z)/T / (1 - p/z) q (differenced and filtered)."""
+    pq = T ** 2 * (z + 1) / (2 * (z - 1) ** 2)
+    pw = T / (z - 1)
+    pos = kp + ki * T / (z - 1) if integral else kp + 0 * z
+    rate = pw if velocity == "measured" else (1 - rate_pole) / T * (1 - 1 / z) / (1 - rate_pole / z) * pq
+    return z ** (-int(delay)) * (pos * pq + kv * rate)
+
+
+def _undamped_measures(M, kp, kv, ki, T, omega, skew, loop):
+    """:func:`_goal_measures` of the undamped arm's loop from its transfer form: S = (I + diag(a) M^-1)^-1 =
+    M (M + diag(a))^-1, one n x n solve a frequency instead of one of the loop's whole state."""
+    n = M.shape[-1]
+    cdtype = jnp.result_type(M.dtype, jnp.complex64)
+    Mc = M.astype(cdtype)
+    eye_n = jnp.eye(n, dtype=cdtype)
+    kp, kv, ki = (jnp.broadcast_to(jnp.asarray(k), (n,)).astype(cdtype) for k in (kp, kv, ki))
+
+    def at(w):
+        z = jnp.exp(1j * (w * T).astype(cdtype))
+        a = joint_factors(z, kp, kv, ki, T, **loop)
+        return _measures_of(Mc @ pivoted_solve(Mc + a * eye_n, eye_n), skew)
 
     return jax.vmap(at)(omega)
 
@@ -233,25 +268,47 @@ def disk_peak(A, B, C, T, *, skew: float = 0.0, points: int = GOAL_POINTS, refin
     eleven times too high); a second narrow peak away from the worst point is not refined.  Equal to the
     host's on the same fixed grid.  Meaningful where the closed loop is stable (the
     radius constraint's concern)."""
-    dtype = A.dtype
+    return _peak(lambda w, p: _goal_measures(*p, T, w, skew), (A, B, C), A.dtype, T, points, refinements, omega)
+
+
+def undamped_disk_peak(M, kp, kv, ki, T, *, delay=0, velocity="measured", rate_pole=0.0, integral=True,
+                       skew: float = 0.0, points: int = GOAL_POINTS, refinements: int = GOAL_REFINEMENTS, omega=None):
+    """:func:`disk_peak` of the undamped arm b^-1 M(q) q'' = v (``M`` (n, n)) closed by the per-joint law, from
+    the loop's transfer form (:func:`joint_factors`): the same figures (equal to rounding), with one n x n
+    solve a frequency where :func:`disk_peak` solves the loop's whole state (5n for a PID law one sample
+    late): the form the tuner's disk goal takes where no damping is credited."""
+    loop = dict(delay=delay, velocity=velocity, rate_pole=rate_pole, integral=integral)
+    return _peak(lambda w, p: _undamped_measures(*p, T, w, skew, loop), (M, kp, kv, ki), M.dtype, T, points,
+                 refinements, omega)
+
+
+def _peak(measures, params, dtype, T, points, refinements, omega):
+    """The peaks of ``measures`` (omega (F,), params -> (F, 1 + n)) on the grid, refined around the coupled
+    measure's worst point, and where each is (every measure's own frequency, over the grid and the local
+    grids).  The search runs without derivatives; each peak is then evaluated again at its frequency with
+    ``params`` as given, so its derivative is the measure's there (the derivative of a maximum, Danskin's):
+    one frequency's tangents per measure instead of the whole grid's."""
     fixed = omega is not None
     grid = jnp.asarray(np.asarray(omega, np.float64).reshape(-1) if fixed else frequency_grid(float(T), points), dtype)
-    values = _goal_measures(A, B, C, T, grid, skew)  # (F, 1 + n)
-    peak = jnp.max(values, axis=0)
-    if fixed or refinements <= 0 or grid.shape[0] < 3:
-        return peak
-    i = jnp.clip(jnp.argmax(jax.lax.stop_gradient(values[:, 0])), 1, grid.shape[0] - 2)
-    span = jnp.maximum(grid[i + 1] / grid[i], grid[i] / grid[i - 1])
-    top = grid[-1]
-    steps = jnp.linspace(-1.0, 1.0, 16, dtype=dtype)
+    frozen = jax.lax.stop_gradient(params)
+    values = measures(grid, frozen)  # (F, 1 + n)
+    best = jnp.argmax(values, axis=0)
+    peak, at = jnp.max(values, axis=0), grid[best]
+    if not (fixed or refinements <= 0 or grid.shape[0] < 3):
+        i = jnp.clip(best[0], 1, grid.shape[0] - 2)
+        span = jnp.maximum(grid[i + 1] / grid[i], grid[i] / grid[i - 1])
+        top = grid[-1]
+        steps = jnp.linspace(-1.0, 1.0, 16, dtype=dtype)
+        cols = jnp.arange(values.shape[1])
 
-    def refine(_, carry):
-        peak, at, span = carry
-        local = jnp.minimum(at * span ** steps, top)
-        v = _goal_measures(A, B, C, T, local, skew)
-        j = jnp.argmax(jax.lax.stop_gradient(v[:, 0]))
-        at = jnp.where(v[j, 0] > peak[0], local[j], at)  # the host's rule: move only where it improves
-        return jnp.maximum(peak, jnp.max(v, axis=0)), at, span ** (2.0 / 15.0)
+        def refine(_, carry):
+            peak, at, centre, span = carry
+            local = jnp.minimum(centre * span ** steps, top)
+            v = measures(local, frozen)
+            j = jnp.argmax(v, axis=0)
+            better = v[j, cols] > peak
+            centre = jnp.where(better[0], local[j[0]], centre)  # the host's rule: move only where it improves
+            return jnp.where(better, v[j, cols], peak), jnp.where(better, local[j], at), centre, span ** (2.0 / 15.0)
 
-    peak, _, _ = jax.lax.fori_loop(0, int(refinements), refine, (peak, grid[i], span))
-    return peak
+        peak, at, _, _ = jax.lax.fori_loop(0, int(refinements), refine, (peak, at, grid[i], span))
+    return jnp.diagonal(measures(at, params))  # every measure again at its own peak's frequency

@@ -10,9 +10,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxarm.analysis.continuous import continuous_margins
+from jaxarm.analysis.classical import worst_joint_margins
 from jaxarm.analysis.disk import GOAL_POINTS as DISK_GOAL_POINTS, GOAL_REFINEMENTS as DISK_GOAL_REFINEMENTS, \
-    broken_loop_margins, disk_peak
+    broken_loop_margins, disk_peak, undamped_disk_peak
 from jaxarm.analysis.response import HORIZON as RESPONSE_HORIZON, response_figures, setpoint_start
 from jaxarm.analysis.sampled import MARGIN_KEYS, _margins, broken_loop_matrix, loop_matrix, zoh_arm
 from jaxarm.linalg import lu_solve, power_radius
@@ -150,6 +150,7 @@ class SampledArm(NamedTuple):
     torque_map: Any = None  # (P, n, n) b^-1 M(q) where the law commands M(q) times its loop's output (computed torque)
     qs: Any = None  # (P, n) the configurations: where a gain schedule is evaluated
     gains_at: Any = None  # the law's Controller.gains_at (a gain schedule's), None: the gains do not vary
+    inertia: Any = None  # (P, n, n) b^-1 M(q) (I: computed torque) where no damping is credited, else None
 
 
 def sampled_arm(sim, *, points: int = 16, B=0.0, at=None) -> Optional[SampledArm]:
@@ -161,7 +162,8 @@ def sampled_arm(sim, *, points: int = 16, B=0.0, at=None) -> Optional[SampledArm
     s = sim.sensor
     return SampledArm(lin.Ad, lin.Bd, float(sim.period), int(np.asarray(s.delay)), s.velocity,
                       float(np.asarray(s.rate_pole)), lin.integral, sim.controller.loop_gains, _torque_map(sim, lin),
-                      lin.qs, getattr(sim.controller, "gains_at", None))
+                      lin.qs, getattr(sim.controller, "gains_at", None),
+                      lin.M if not np.any(np.asarray(lin.B)) else None)
 
 
 def _torque_map(sim, lin):
@@ -204,7 +206,9 @@ def sampled_responses(arm: SampledArm, gains, *, settle_after=None, disturbance:
                       horizon: float = RESPONSE_HORIZON) -> dict:
     """The step figures of :mod:`jaxarm.analysis.response` in the linear sampled loop, per joint (n,), worst
     over the configurations, differentiable: the forms of the set-point and disturbance bounds a gradient
-    can follow.  Simulated over ``horizon`` seconds by ``lax.scan``.
+    can follow.  Simulated over ``horizon`` seconds by ``lax.scan`` to find each figure's worst sample; the
+    figure is then evaluated again at that sample by binary powers of the closed loop, so a derivative
+    costs a few matrix products (that of the maximum at its sample: where two samples tie it is one of them).
 
     overshoot           each joint's unit set-point step's largest excursion beyond the new set point, a share
                         of the step (the arm at rest one unit short of it, in every block that holds the
@@ -226,30 +230,67 @@ def sampled_responses(arm: SampledArm, gains, *, settle_after=None, disturbance:
         raise ValueError(f"settle_after: {settle_after!r} s must be at least one control period ({arm.T:g} s) and "
                          f"at most the horizon ({horizon:g} s)")
     maps = arm.torque_map if arm.torque_map is not None else jnp.zeros((arm.Ad.shape[0], 0, 0), arm.Ad.dtype)
+    bits = max(1, int(steps).bit_length())
 
-    def one(Ad, Bd, Mq, kp, kv, ki):
+    def loop(Ad, Bd, Mq, kp, kv, ki):
         A, B, C = _broken_arm(arm, Ad, Bd, kp, kv, ki)
-        closed = A + B @ C
         # a computed-torque law's loop is the unit-inertia outer loop: a torque arrives there as (b^-1 M)^-1 d
         D = B if arm.torque_map is None else B @ lu_solve(Mq, jnp.eye(n, dtype=B.dtype))
+        return A + B @ C, D
+
+    def search(closed, D):
+        """The step of each figure's worst sample, by simulating every sample (no derivatives needed)."""
         z0 = jnp.asarray(start, closed.dtype)
         none = jnp.zeros(n, closed.dtype)
+        at0 = jnp.zeros(n, jnp.int32)
 
         def step(carry, k):
-            z, w, peak, late, worst = carry
+            z, w, (peak, kp_), (late, kl), (worst, kw) = carry
             z = closed @ z
             y = jnp.diagonal(z[:n])
-            peak = jnp.maximum(peak, y)
+            peak, kp_ = jnp.maximum(peak, y), jnp.where(y > peak, k, kp_)
             if first is not None:
-                late = jnp.maximum(late, jnp.where(k >= first, jnp.abs(y), 0.0))
+                a = jnp.where(k >= first, jnp.abs(y), 0.0)
+                late, kl = jnp.maximum(late, a), jnp.where(a > late, k, kl)
             if disturbance:
                 w = closed @ w + D
-                worst = jnp.maximum(worst, jnp.abs(jnp.diagonal(w[:n])))
-            return (z, w, peak, late, worst), None
+                a = jnp.abs(jnp.diagonal(w[:n]))
+                worst, kw = jnp.maximum(worst, a), jnp.where(a > worst, k, kw)
+            return (z, w, (peak, kp_), (late, kl), (worst, kw)), None
 
         w0 = jnp.zeros_like(z0) if disturbance else none
-        carry = (z0, w0, jnp.diagonal(z0[:n]), none, none)
-        (_, _, peak, late, worst), _ = jax.lax.scan(step, carry, jnp.arange(1, steps + 1))
+        carry = (z0, w0, (jnp.diagonal(z0[:n]), at0), (none, at0), (none, at0))
+        (_, _, (_, kp_), (_, kl), (_, kw)), _ = jax.lax.scan(step, carry, jnp.arange(1, steps + 1, dtype=jnp.int32))
+        return kp_, kl, kw
+
+    def one(Ad, Bd, Mq, kp, kv, ki):
+        # the worst samples found without derivatives, then each figure evaluated again at its sample by
+        # binary powers of the closed loop (12 squarings for 3 s at 1 kHz): its derivative is the figure's
+        # there (that of a maximum), with the tangents of 2 x 12 matrix products instead of every sample's
+        frozen = jax.lax.stop_gradient((Ad, Bd, Mq, kp, kv, ki))
+        kp_, kl, kw = search(*loop(*frozen))
+        closed, D = loop(Ad, Bd, Mq, kp, kv, ki)
+        z0 = jnp.asarray(start, closed.dtype)
+
+        def square(carry, _):  # (A^(2^b), sum_{j < 2^b} A^j)
+            P, G = carry
+            return (P @ P, G + P @ G), carry
+
+        _, (Ps, Gs) = jax.lax.scan(square, (closed, jnp.eye(closed.shape[0], dtype=closed.dtype)), None, length=bits)
+
+        def at(k, i):  # joint i's set-point step and torque-step deviation at sample k
+            def bit(b, xg):
+                x, g = xg
+                on = (k >> b) & 1
+                return (jnp.where(on, Ps[b] @ x, x), jnp.where(on, Gs[b] @ D[:, i] + Ps[b] @ g, g))
+            x, g = jax.lax.fori_loop(0, bits, bit, (z0[:, i], jnp.zeros_like(z0[:, i])))
+            return x[i], g[i]
+
+        joints = jnp.arange(n)
+        peak = jax.vmap(at)(kp_, joints)[0]
+        late = jnp.where(kl > 0, jnp.abs(jax.vmap(at)(kl, joints)[0]), 0.0) if first is not None \
+            else jnp.zeros(n, closed.dtype)
+        worst = jnp.abs(jax.vmap(at)(kw, joints)[1]) if disturbance else jnp.zeros(n, closed.dtype)
         return jnp.maximum(peak, 0.0), late, worst
 
     peak, late, worst = (jnp.max(x, axis=0) for x in jax.vmap(one)(arm.Ad, arm.Bd, maps, *ks))
@@ -275,11 +316,18 @@ def sampled_disk_margin(arm: SampledArm, gains, *, skew: float = 0.0, points: in
     joint perturbed at once (a lower bound, as the host's); ``loop_disk_margin`` (n,): each joint's with
     the others closed.  The host's :func:`loop_margins` gives the same on its grid, which adds the closed
     loop's pole angles."""
+    ks = _arm_gains(arm, gains)
+    if arm.inertia is not None:  # undamped: the transfer form, one n x n solve a frequency
+        loop = dict(delay=arm.delay, velocity=arm.velocity, rate_pole=arm.rate_pole, integral=arm.integral)
+        peak = jnp.max(jax.vmap(lambda M, kp, kv, ki: undamped_disk_peak(
+            M, kp, kv, ki, arm.T, skew=skew, points=points, refinements=refinements, **loop))(arm.inertia, *ks), axis=0)
+        return {"disk_margin": 1.0 / peak[0], "loop_disk_margin": 1.0 / peak[1:]}
+
     def one(Ad, Bd, kp, kv, ki):
         A, B, C = _broken_arm(arm, Ad, Bd, kp, kv, ki)
         return disk_peak(A, B, C, arm.T, skew=skew, points=points, refinements=refinements)
 
-    peak = jnp.max(jax.vmap(one)(arm.Ad, arm.Bd, *_arm_gains(arm, gains)), axis=0)
+    peak = jnp.max(jax.vmap(one)(arm.Ad, arm.Bd, *ks), axis=0)
     return {"disk_margin": 1.0 / peak[0], "loop_disk_margin": 1.0 / peak[1:]}
 
 
@@ -327,18 +375,16 @@ def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 
     actuator's rate limit and lag, and saturation.  Returns ``None`` for a
     law outside Table 3.4-1's PD/PID family (e.g. ``digital_pid``).
 
-    Keys (worst over the configurations): spectral_radius (max), gain_margin
-    (min), lower_gain_margin (max), delay_margin (min, extra samples), and for
-    comparison the continuous loop's phase_margin_deg and delay_margin_s (min,
-    per joint's gains, over the modal inertias: the eigenvalues of b^-1 M(q));
-    J_low, J_high: :func:`inertia_range`.  With ``disk`` (default), the disk
-    margins at the plant's input (:mod:`jaxarm.analysis.disk`, of skew
-    ``skew``), worst over the configurations: disk_margin (min, the coupled
-    loop with every joint perturbed at once: a guaranteed lower bound),
-    disk_gain_margin (min), lower_disk_gain_margin (max),
-    disk_phase_margin_deg (min: a phase change alone; any mix of gain and
-    phase inside the disk holds too) and loop_disk_margin (per joint, min:
-    one loop at a time, the others closed).
+    Keys (worst over the configurations), of two kinds of loop.  All joints at once: spectral_radius (max),
+    gain_margin (min: every joint's gains times one factor), lower_gain_margin (max), delay_margin (min, extra
+    samples on every joint).  J_low, J_high: :func:`inertia_range`.  With ``disk`` (default), the
+    frequency-domain margins at the plant's input too: of the coupled loop with every joint perturbed at once
+    (:mod:`jaxarm.analysis.disk`, of skew ``skew``; a guaranteed lower bound) disk_margin (min),
+    disk_gain_margin (min), lower_disk_gain_margin (max), disk_phase_margin_deg (min: a phase change alone; any
+    mix of gain and phase inside the disk holds too); and of each joint's loop with the others closed
+    (:mod:`jaxarm.analysis.classical`), per joint: loop_disk_margin (min), loop_gain_margin (min),
+    loop_lower_gain_margin (max), loop_phase_margin_deg (min), loop_crossover (rad/s, where that phase margin
+    is), loop_delay_margin (min, samples, fractional) and loop_delay_margin_s (the same in seconds).
     """
     lin = _linearised(sim, points, B, at)
     if lin is None:
@@ -351,33 +397,30 @@ def loop_margins(sim, gains, *, points: int = 32, B=0.0, max_extra_delay: int = 
                  jnp.full(P, float(np.asarray(sensor.rate_pole)), lin.Ad.dtype), delay=int(np.asarray(sensor.delay)),
                  velocity=sensor.velocity, integral=lin.integral, max_extra_delay=int(max_extra_delay), bisections=40)
     d = dict(zip(MARGIN_KEYS, d))
-    # continuous counterpart: each joint's gains on every mode's inertia (exact for equal gains)
-    # the modal inertias: eigenvalues of b^-1 M(q) (similar to b^-1/2 M b^-1/2, so real), on the host
-    M = np.asarray(lin.M, np.float64)
-    lam = np.sort(np.linalg.eigvals(M).real, axis=-1)  # (P, n)
-    rows = lambda k: jnp.repeat(k, n, axis=0)  # noqa: E731  (P n, n): each mode with its configuration's gains
-    c = continuous_margins(jnp.asarray(lam.reshape(-1, 1), lin.Ad.dtype),
-                           jnp.broadcast_to(lin.B, (lam.size, n)), rows(kp), rows(kv), rows(ki))
     if lin.kind == "independent":  # inertia_range's (J_low, J_high), from the same matrices
-        lo = np.full(n, lam.min())
+        M = np.asarray(lin.M, np.float64)
+        lo = np.full(n, np.min(np.linalg.eigvals(M).real))  # b^-1 M is similar to b^-1/2 M b^-1/2: real
         hi = np.max(np.diagonal(M, axis1=-2, axis2=-1), axis=0)
     else:
         lo, hi = np.ones(n), np.ones(n)
     worst = {}
     if disk:
-        dm = broken_loop_margins(*_broken(lin, sensor, kp, kv, ki), float(lin.T), skew=float(skew))
+        broken = _broken(lin, sensor, kp, kv, ki)
+        dm = broken_loop_margins(*broken, float(lin.T), skew=float(skew))
+        cm = worst_joint_margins(*broken, float(lin.T))
         worst = {"disk_margin": np.min(dm["disk_margin"]), "disk_gain_margin": np.min(dm["disk_gain_margin"]),
                  "lower_disk_gain_margin": np.max(dm["lower_disk_gain_margin"]),
                  "disk_phase_margin_deg": np.min(dm["disk_phase_margin_deg"]),
-                 "loop_disk_margin": np.min(dm["loop_disk_margin"], axis=0)}
+                 "loop_disk_margin": np.min(dm["loop_disk_margin"], axis=0),
+                 "loop_gain_margin": cm["gain_margin"], "loop_lower_gain_margin": cm["lower_gain_margin"],
+                 "loop_phase_margin_deg": cm["phase_margin_deg"], "loop_crossover": cm["crossover"],
+                 "loop_delay_margin": cm["delay_margin"], "loop_delay_margin_s": cm["delay_margin"] * float(lin.T)}
     return {
         "J_low": lo, "J_high": hi,
         "spectral_radius": np.max(d["spectral_radius"]),
         "gain_margin": np.min(d["gain_margin"]),
         "lower_gain_margin": np.max(d["lower_gain_margin"]),
         "delay_margin": np.min(d["delay_margin"]),
-        "phase_margin_deg": np.min(c["phase_margin_deg"], 0),
-        "delay_margin_s": np.min(c["delay_margin_s"], 0),
         **worst,
     }
 
