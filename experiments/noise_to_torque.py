@@ -40,7 +40,10 @@ def main(argv=None) -> int:
     quiet = lambda *a, **k: None  # noqa: E731
     sets = {"book": None}
     bounds = {}
-    for name, extra in ((UNBOUNDED, {"max_noise_step": 0.0}), (DEFAULT, {})):
+    # without the noise goal as the recorded table was measured: the deployability goals (default since) off too,
+    # or the overshoot goal would bound what the noise goal's absence lets through (joint 2's 52 %)
+    unbounded = {"max_noise_step": 0.0, "min_disk_margin": 0.0, "max_overshoot": float("inf")}
+    for name, extra in ((UNBOUNDED, unbounded), (DEFAULT, {})):
         with tempfile.TemporaryDirectory() as scratch:  # the tuner's checkpoint: not a result
             r = tune(TuneConfig(out=scratch, **budget, **extra), fresh=True, log=quiet)
         sets[name] = r["tuned"]["gains"]

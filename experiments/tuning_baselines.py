@@ -64,15 +64,18 @@ PROBLEMS = {
     "quintic_move_pid_per_joint": dict(PLAIN, per_joint=True, trajectory="quintic", target=[0.6, -0.6],
                                        move_time=1.5, duration=2.5, x0=[]),
     # the robust default: four scenarios, gain margin 2, delay margin 1, torque-variation term; without the
-    # noise goal the default has had since (max_noise_step auto), as the table in the README was measured
-    "robust_default_per_joint": dict(per_joint=True, max_noise_step=0.0),
-    "robust_default_shared": dict(per_joint=False, max_noise_step=0.0),
+    # noise goal and the deployability goals the default has had since (max_noise_step, min_disk_margin and
+    # max_overshoot auto), as the table in the README was measured
+    "robust_default_per_joint": dict(per_joint=True, max_noise_step=0.0, min_disk_margin=0.0,
+                                     max_overshoot=math.inf),
+    "robust_default_shared": dict(per_joint=False, max_noise_step=0.0, min_disk_margin=0.0, max_overshoot=math.inf),
 }
 # the gain-schedule problem (tests/test_schedule.py, docs/tuning.md): PD-gravity at a 4 ms loop on an arm whose
 # joint-1 inertia is 9 + 8 cos q2, the elbow swept over 0..2.8 rad
 VARYING = dict(m2=4.0, trajectory="sinusoid", amplitude=[0.5, 1.4], offset=[0.0, 1.4], period=4.0, duration=4.0,
                x0=[], control_period=0.004, u_max=[400.0, 150.0], kp=[2500.0], kv=[100.0], law="pd_gravity",
-               scenario_set="nominal", float64=True)
+               scenario_set="nominal", float64=True,
+               min_disk_margin=0.0, max_overshoot=math.inf)  # as measured: before the deployability goals
 EXTRA = {
     "varying_inertia_per_joint": dict(VARYING),
     "varying_inertia_schedule": dict(VARYING, gain_schedule=1),

@@ -39,10 +39,13 @@ from tuning.problem import build_problem
 from tuning.tuner import tune
 
 # without the noise goal the default has had since (max_noise_step auto), as the table in the docs was measured
+# the problem the recorded tables were measured on: the noise goal and the deployability goals (disk margin,
+# overshoot; default since) off, so the baselines and the tuner search the same objective as then
+GOALS_OFF = dict(max_noise_step=0.0, min_disk_margin=0.0, max_overshoot=float("inf"))
 PROBLEM = dict(arm="puma560", u_max=[50.0, 100.0, 50.0, 10.0, 10.0, 10.0], duration=0.5, train_saturation="hard",
-               max_noise_step=0.0)
+               **GOALS_OFF)
 # --arm panda: the Panda's per-joint PID (21 gains) at its own effort limits (87 N m, 12 N m at the wrist)
-PROBLEMS = {"puma560": PROBLEM, "panda": dict(arm="panda", duration=0.5, train_saturation="hard", max_noise_step=0.0)}
+PROBLEMS = {"puma560": PROBLEM, "panda": dict(arm="panda", duration=0.5, train_saturation="hard", **GOALS_OFF)}
 METHODS = (("tuner", "tuner"), ("pycma", "CMA-ES (pycma)"), ("pycma_time", "CMA-ES (pycma), equal time"),
            ("cma_es", "CMA-ES (own, population 16)"), ("random", "random"))
 BASELINES = tuple(key for key, _ in METHODS[1:])

@@ -95,8 +95,8 @@ def test_a_urdf_of_the_books_arm_gives_the_books_objective(tmp_path):
 
 @pytest.mark.slow
 def test_puma_pid_gains_tuned_from_one_command(tmp_path, capsys):
-    """The PUMA 560 from the command line: per-joint PID gains for 6 joints, margins met in every
-    scenario, the set cost below the initial gains'."""
+    """The PUMA 560 from the command line: per-joint PID gains for 6 joints, margins and the default goals met
+    in every scenario, the set cost below the initial gains'."""
     out = tmp_path / "puma"
     code = main(["--arm", "puma560", "--duration", "0.3", "--iterations", "2", "--explore", "4", "--starts", "2",
                  "--u-max", "100,200,100,30,30,30", "--quiet", "--out", str(out)])
@@ -109,6 +109,11 @@ def test_puma_pid_gains_tuned_from_one_command(tmp_path, capsys):
     assert r["tuned"]["constraints_met"] and r["tuned"]["margins"]["gain_margin"] >= 2.0
     assert len(r["tuned"]["torque_variation"]) == 6
     assert "arm puma560" in capsys.readouterr().out
+    # deployable by default: both goals in every scenario, and the nonlinear rollouts with gains x0.6 and x1.6
+    # (each joint alone, all at once) and one more sample of delay stable and free of chatter
+    from tests.test_deployable import check_deployable
+
+    check_deployable(TuneConfig.from_dict(r["config"]).validate(), r)
 
 
 @pytest.mark.slow

@@ -177,7 +177,7 @@ def _jax_peak(loop, T, **kw):
 def test_the_differentiable_disk_peak_equals_the_host_and_python_control(case):
     """analysis.disk_peak (JAX, pivoted solves, the trace-power bound of sigma_max: what --min-disk-margin
     bounds) on python-control's grid equals the host's margins and python-control's disk_margins; on its own
-    grid, refined, it is within 1 % of the host's (which adds the closed loop's pole angles) and never below."""
+    grid, refined, it is within 1 % of the host's (which adds the closed loop's pole angles), and at most 1e-6 below."""
     control = pytest.importorskip("control")
     J, B, kp, kv, ki, T, d, velocity, p = CASES[case]
     loop = _siso(J, B, kp, kv, ki, T, d, velocity, p)
@@ -194,7 +194,9 @@ def test_the_differentiable_disk_peak_equals_the_host_and_python_control(case):
     dm, _, _ = control.disk_margins(L, omega, skew=0.0)
     np.testing.assert_allclose(1 / got[0], dm, rtol=1e-7)
     refined, full = 1 / _jax_peak(loop, T)[0], broken_loop_margins(*loop, T)["disk_margin"][0]
-    assert full * (1 - 1e-9) <= refined <= full * 1.01, (refined, full)
+    # the goal refines three times to the host's three at a coarser start: a peak it finds sharper than the
+    # host's own refinement does (by 2.8e-7 on the loop near its gain limit) leaves it that little below
+    assert full * (1 - 1e-6) <= refined <= full * 1.01, (refined, full)
 
 
 def test_the_differentiable_coupled_disk_margin_equals_the_hosts_with_its_gradient():

@@ -181,7 +181,7 @@ def test_levenberg_marquardt_stalls_on_a_crease_where_the_polish_descends(f64):
 
     def judge(x):
         return _crease(x), np.ones(len(x), bool)
-    (best, cost, ok), hist = lm.polish(judge, np.asarray(th[0]), 800, 0.3, batch=4, seed=0)
+    (best, cost, ok, _), hist = lm.polish(judge, np.asarray(th[0]), 800, 0.3, batch=4, seed=0)
     assert ok and cost < 1e-3 * lm_cost and np.allclose(best, 1.0, atol=0.05)
     assert hist["evaluations"][-1] <= 800 and hist["evaluations"][-1] % lm.POLISH_POPSIZE == 0
     assert list(hist["best_cost"]) == sorted(hist["best_cost"], reverse=True)  # best so far never rises
@@ -193,7 +193,7 @@ def test_polish_ranks_by_the_first_cost_and_reports_the_third():
     def judge(x):
         x = np.asarray(x, float)
         return (x[:, 0] - 1.0) ** 2 + x[:, 1] ** 2, np.ones(len(x), bool), x[:, 0] ** 2 + x[:, 1] ** 2
-    (best, cost, ok), hist = lm.polish(judge, np.zeros(2), 640, 0.3, batch=4, seed=0)
+    (best, cost, ok, _), hist = lm.polish(judge, np.zeros(2), 640, 0.3, batch=4, seed=0)
     assert ok and np.allclose(best, [1.0, 0.0], atol=0.05)
     assert cost == pytest.approx(best[0] ** 2 + best[1] ** 2) and cost == pytest.approx(1.0, abs=0.1)
 
@@ -202,7 +202,7 @@ def test_polish_ranks_constraints_first_and_rounds_the_budget_down():
     def judge(x):  # cost falls to the right, but only x[0] < 0 meets the constraints
         x = np.asarray(x)
         return -x[:, 0], x[:, 0] < 0.0
-    (best, cost, ok), _ = lm.polish(judge, np.array([-0.5, 0.0]), 320, 0.2, batch=3, seed=1)
+    (best, cost, ok, _), _ = lm.polish(judge, np.array([-0.5, 0.0]), 320, 0.2, batch=3, seed=1)
     assert ok and best[0] < 0.0 and cost > 0.0
     assert lm.polish(judge, np.zeros(2), 17, 0.2, batch=3, seed=1)[0] is None  # popsize 18 > budget
 

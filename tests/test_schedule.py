@@ -277,7 +277,8 @@ def test_the_rollout_cost_gradient_in_the_weights_equals_central_differences():
 # the per-joint result equals the external CMA-ES's best (docs/tuning.md): the best per-joint gains
 VARYING = dict(m2=4.0, trajectory="sinusoid", amplitude=[0.5, 1.4], offset=[0.0, 1.4], period=4.0, duration=4.0,
                x0=[], control_period=0.004, u_max=[400.0, 150.0], kp=[2500.0], kv=[100.0], law="pd_gravity",
-               scenario_set="nominal", iterations=20, polish=1000, float64=True)
+               scenario_set="nominal", iterations=20, polish=1000, float64=True,
+               min_disk_margin=0.0, max_overshoot=float("inf"))  # as measured: before the deployability goals
 
 
 @pytest.mark.slow

@@ -248,9 +248,11 @@ def test_plant_sensor_and_actuator_keys_reach_the_simulation():
 def test_result_reports_deployability_margins_and_loop_checks(tmp_path):
     from tuning.optimize import format_report
 
-    # the old default's chattering gains as the start: the report must say what is wrong with them
+    # the old default's chattering gains as the start: the report must say what is wrong with them (the
+    # deployability goals off: with them no start of this one-step budget meets every goal, and the report of a
+    # result that is not met is tested elsewhere)
     cfg = TuneConfig(out=str(tmp_path), duration=0.3, iterations=1, starts=1, eval_every=1, scenario_set="nominal",
-                     kp=[4323.4], kv=[468.61], ki=[2957.0])
+                     kp=[4323.4], kv=[468.61], ki=[2957.0], min_disk_margin=0.0, max_overshoot=math.inf)
     r = tune(cfg, log=quiet)
     x = r["initial"]
     assert r["feasibility"]["feasible"] and len(r["feasibility"]["required"]) == 2
@@ -399,7 +401,7 @@ def test_the_disk_overshoot_and_disturbance_bounds_are_kept(tmp_path):
     set-point overshoot and a unit step torque's peak deviation, by the report's own margins and responses
     (32 configurations, computed on the host) as well as by the constraint's (8), keep the bounds, which the
     book gains (disk margin 0.74, 23 % on joint 1, 4.7e-4 rad/N m) break; refused naming the option for a
-    law with no linear-loop model; 'off' is the default and round-trips."""
+    law with no linear-loop model; the disk and overshoot goals' default 'auto' and 'off' round-trip."""
     from jaxarm import analysis
     from tuning.problem import disk_ratios, goal_ratios, response_ratios
 
@@ -437,16 +439,23 @@ def test_the_disk_overshoot_and_disturbance_bounds_are_kept(tmp_path):
     for name, value in (("max_overshoot", bound), ("max_disturbance_peak", [peak]), ("min_disk_margin", disk)):
         with pytest.raises(ValueError, match=f"{name}: law 'digital_pid' has no sampled-loop model"):
             build_problem(TuneConfig(law="digital_pid", **{name: value}))
-    with pytest.raises(ValueError, match=r"max_overshoot must be 'off' or in \(0, inf\]"):
+    with pytest.raises(ValueError, match=r"max_overshoot must be 'off' or 'auto' or in \(0, inf\]"):
         TuneConfig(max_overshoot=0.0).validate()
     with pytest.raises(ValueError, match=r"max_disturbance_peak must be 'off' or a list of numbers in \(0, inf\)"):
         TuneConfig(max_disturbance_peak=[-1.0]).validate()
+    # the default ('auto'): 0.5 and 30 % where the law has a sampled-loop model, none where it has not
     built = build_problem(TuneConfig(duration=0.5)).constraints
-    assert TuneConfig().max_overshoot == math.inf and built.max_overshoot is None and built.max_disturbance_peak is None
-    assert 'max_overshoot = "off"' in to_toml(TuneConfig()) and 'max_overshoot = 0.15' in to_toml(cfg)
-    assert 'max_disturbance_peak = "off"' in to_toml(TuneConfig()) and 'min_disk_margin = "off"' in to_toml(TuneConfig())
-    assert built.min_disk_margin == 0.0 and 'min_disk_margin = 0.8' in to_toml(cfg)
-    with pytest.raises(ValueError, match=r"min_disk_margin must be 'off' or in \(0, 2\)"):
+    assert TuneConfig().max_overshoot == "auto" and built.max_overshoot == 0.3 and built.max_disturbance_peak is None
+    assert built.min_disk_margin == 0.5
+    digital = build_problem(TuneConfig(duration=0.5, law="digital_pid")).constraints
+    assert digital.min_disk_margin == 0.0 and digital.max_overshoot is None
+    off = build_problem(TuneConfig(duration=0.5, min_disk_margin=0.0, max_overshoot=math.inf)).constraints
+    assert off.min_disk_margin == 0.0 and off.max_overshoot is None
+    assert 'max_overshoot = "auto"' in to_toml(TuneConfig()) and 'max_overshoot = 0.15' in to_toml(cfg)
+    assert 'max_disturbance_peak = "off"' in to_toml(TuneConfig()) and 'min_disk_margin = "auto"' in to_toml(TuneConfig())
+    assert 'min_disk_margin = 0.8' in to_toml(cfg)
+    assert 'min_disk_margin = "off"' in to_toml(TuneConfig(min_disk_margin=0.0))
+    with pytest.raises(ValueError, match=r"min_disk_margin must be 'off' or 'auto' or in \(0, 2\)"):
         TuneConfig(min_disk_margin=2.5).validate()
     assert TuneConfig.from_dict(tomllib.loads(to_toml(cfg))).max_disturbance_peak == [peak]
 
@@ -461,7 +470,7 @@ def test_the_settling_bound_is_kept(tmp_path):
 
     bound = 0.5
     cfg = TuneConfig(out=str(tmp_path), duration=1.0, iterations=10, starts=2, explore=16, scenario_set="nominal",
-                     max_noise_step=0.0, max_settling_time=bound)
+                     max_noise_step=0.0, max_settling_time=bound, min_disk_margin=0.0, max_overshoot=math.inf)
     problem = build_problem(cfg)
     book = ja.Gains(*(jnp.asarray(np.full(2, v), jnp.float32) for v in (2500.0, 100.0, 1000.0)))
     assert float(np.asarray(response_ratios(problem.constraints, book))[0]) > 1.2  # 0.559 s: 2.7 % at 0.5 s
@@ -492,7 +501,8 @@ def test_a_start_that_ends_past_a_binding_constraint_is_brought_back_to_its_boun
 
     def judge_host(points):
         points = np.asarray(points, float)
-        return -points[:, 0], np.linalg.norm(points, axis=1) <= 1.0
+        c = -points[:, 0]
+        return c, np.linalg.norm(points, axis=1) <= 1.0, c  # (cost, feasible, objective)
 
     run = types.SimpleNamespace(cfg=types.SimpleNamespace(starts=4, iterations=10), judge_host=judge_host)
     state = RunState(thetas=np.array([[2.0, 0.0], [0.1, 0.1]]), opt_state=None,

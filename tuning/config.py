@@ -27,7 +27,7 @@ from tuning.scenarios import validate_scenarios
 
 # the plain tracking problem: the configured loop only, no margin or noise constraints, no torque-variation term
 PLAIN = dict(scenario_set="nominal", min_gain_margin=0.0, min_delay_margin=0, max_noise_step=0.0, tv_weight=0.0,
-             max_chatter=1.0)
+             max_chatter=1.0, min_disk_margin=0.0, max_overshoot=float("inf"))
 MAX_STEPS = 10**7  # plant steps per rollout
 FLOAT32_MAX = 3.4028234663852886e38
 _FORMER = {new: old for old, new in RENAMED.items()}

@@ -169,15 +169,15 @@ def latin_hypercube(n: int, lo: np.ndarray, hi: np.ndarray, seed: int) -> np.nda
 def explore(judge: Callable, theta0: np.ndarray, n: int, span: float, keep: int, seed: int, batch: int):
     """The ``keep`` best of theta0 and a Latin-hypercube sample of n - 1 points of theta0 +- span.
 
-    ``judge``: thetas (batch, P) -> (costs, feasible); the sample goes through it in
-    chunks of ``batch`` (the last padded, so one compiled size serves).  Ranked with the
-    constraints met first, then by cost.  Returns (thetas (keep, P), their costs, their
+    ``judge``: thetas (batch, P) -> (costs, feasible) or (costs, feasible, objectives); the sample goes
+    through it in chunks of ``batch`` (the last padded, so one compiled size serves).  Ranked with the
+    constraints met first, then by cost (those that meet none by objective, where given).  Returns (thetas (keep, P), their costs, their
     feasibility, (cost, feasible) of theta0 itself).
     """
     theta0 = np.asarray(theta0, float)
     pts = np.concatenate([theta0[None], latin_hypercube(max(n - 1, 0), theta0 - span, theta0 + span, seed)])
-    c, ok = judge_in_chunks(judge, pts, batch)[:2]
-    order = feasible_first(c, ok)[:keep]
+    c, ok, *rest = judge_in_chunks(judge, pts, batch)
+    order = feasible_first(c, ok, rest[0] if rest else None)[:keep]
     return pts[order], c[order], ok[order], (float(c[0]), bool(ok[0]))
 
 
@@ -195,9 +195,11 @@ def judge_in_chunks(judge: Callable, pts: np.ndarray, batch: int):
     return (np.where(np.isfinite(c), c, np.inf), np.asarray(ok, bool), *(np.asarray(x, float) for x in rest))
 
 
-def feasible_first(c: np.ndarray, ok: np.ndarray) -> list:
-    """Indices from best to worst: those meeting the constraints first, then by cost."""
-    return sorted(range(len(c)), key=lambda j: (not bool(ok[j]), float(c[j])))
+def feasible_first(c: np.ndarray, ok: np.ndarray, objective=None) -> list:
+    """Indices from best to worst: those meeting the constraints first, then by cost; those that do not by
+    ``objective`` where given (the cost with the penalty: the least violation first)."""
+    rank = c if objective is None else np.where(np.asarray(ok, bool), c, objective)
+    return sorted(range(len(c)), key=lambda j: (not bool(ok[j]), float(rank[j])))
 
 
 STALL_STEPS = 3  # LM has stalled when over this many steps
@@ -230,7 +232,7 @@ def polish(judge: Callable, theta: np.ndarray, budget: int, sigma: float, batch:
     reported costs); samples are ranked with the constraints met first, then by
     the first, and the best is returned with the last.  Whole generations only (the
     budget is rounded down to a multiple of the population).  Returns (best
-    (theta, cost, feasible) of the best sample, history dict of cumulative evaluations,
+    (theta, cost, feasible, ranking cost) of the best sample, history dict of cumulative evaluations,
     the best sample's (reported) cost so far and step size after each generation), or (None, history) when the budget
     is less than one generation.  ``theta`` itself is not re-evaluated: the caller
     compares the best sample with it.
@@ -252,7 +254,7 @@ def polish(judge: Callable, theta: np.ndarray, budget: int, sigma: float, batch:
         hist["evaluations"].append((g + 1) * popsize)
         hist["best_cost"].append(best[1])
         hist["sigma"].append(es.sigma)
-    return (None if best is None else best[:3]), hist
+    return best, hist
 
 
 def restarts(cfg, h: dict, it: int, thetas: np.ndarray):

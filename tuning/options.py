@@ -134,6 +134,10 @@ AUTO = "auto"  # the value of the word "auto" where an option has it (no number 
 # max_noise_step "auto": erfc(0.5 / (sqrt(2) r)) = 1 % at r = 0.194, so a Gaussian torque step of RMS r times the
 # limit jumps by more than half the limit in 1 % of samples; rounded down
 AUTO_NOISE_STEP = 0.19
+# the deployability goals on by default (docs/tuning.md, "Deployable by default"): a coupled disk margin of 0.5 (gain
+# x0.6..x1.67 or +-28 deg of phase on every joint at once) and 30 % set-point overshoot, in every scenario's loop
+DEFAULT_DISK_MARGIN = 0.5
+DEFAULT_OVERSHOOT = 0.3
 # polish_share "auto": Levenberg-Marquardt's forward-mode step costs 1 + P rollouts, so at 18 parameters (the PUMA
 # 560's per-joint PID) twenty steps of four starts are the whole budget while the cost is still falling; half of
 # them and a local CMA-ES with the other half's evaluations ended lower than either alone (docs/tuning.md)
@@ -244,13 +248,15 @@ OPTIONS = (
        f"torque limit; 'auto' = {AUTO_NOISE_STEP:g} (about 1 % of steps beyond half the limit) where every joint "
        "has a finite limit and the law a sampled-loop model, else none; 'off' = none", check=Range(0, 10),
        words={"off": 0.0, "auto": AUTO}, since=1, absent=0.0),
-    _o("max_overshoot", "robustness", "float", INF, "bound on each joint's overshoot of a unit set-point step in "
-       "every scenario's linear loop, worst over the motion, a share of the step (0.1: 10 %); 'off' = none",
-       check=Range(0, INF, True), words={"off": INF}, since=1),
-    _o("min_disk_margin", "robustness", "float", 0.0, "disk margin (skew 0) at the plant input every scenario's "
+    _o("max_overshoot", "robustness", "float", AUTO, "bound on each joint's overshoot of a unit set-point step in "
+       "every scenario's linear loop, worst over the motion, a share of the step (0.1: 10 %); 'auto' = "
+       f"{DEFAULT_OVERSHOOT:g} where the law has a sampled-loop model, else none; 'off' = none",
+       check=Range(0, INF, True), words={"off": INF, "auto": AUTO}, since=1, absent=INF),
+    _o("min_disk_margin", "robustness", "float", AUTO, "disk margin (skew 0) at the plant input every scenario's "
        "linear loop must keep, all joints perturbed at once, worst over the motion (0.5: gain x0.6..x1.67 or "
-       "+-28 deg; 0.75: x0.45..x2.2 or +-41 deg); 'off' = none", check=Range(0, 2, True, True), words=OFF,
-       since=1),
+       f"+-28 deg; 0.75: x0.45..x2.2 or +-41 deg); 'auto' = {DEFAULT_DISK_MARGIN:g} where the law has a "
+       "sampled-loop model, else none; 'off' = none", check=Range(0, 2, True, True),
+       words={"off": 0.0, "auto": AUTO}, since=1, absent=0.0),
     _o("max_settling_time", "robustness", "float", INF, "bound on each joint's 2 % settling time of a unit "
        f"set-point step in every scenario's linear loop, worst over the motion, s, within the responses' "
        f"{RESPONSE_HORIZON:g} s; 'off' = none", check=Range(0, RESPONSE_HORIZON, True), words={"off": INF},

@@ -24,7 +24,7 @@ import jaxarm as ja
 from jaxarm import analysis
 from tuning import costs, scenarios
 from tuning.build import build_simulation
-from tuning.options import AUTO, AUTO_NOISE_STEP, INF
+from tuning.options import AUTO, AUTO_NOISE_STEP, DEFAULT_DISK_MARGIN, DEFAULT_OVERSHOOT, INF
 from tuning.params import EXTRA_LEAVES, ParamSpace, from_params, gain_space, to_params
 
 if TYPE_CHECKING:
@@ -49,6 +49,7 @@ class Constraints(NamedTuple):
     max_overshoot: object = None  # bound on every joint's set-point-step overshoot, a share of the step; None: none
     max_settling_time: object = None  # bound on every joint's 2 % set-point settling time, s; None: none
     max_disturbance_peak: object = None  # (n,) bound on the deviation per unit step torque, rad per N m; None: none
+    goal_arms: tuple = None  # the loops the disk and response goals are evaluated on: arms, or one merged (merge_arms)
 
 
 class Problem(NamedTuple):
@@ -107,12 +108,16 @@ def build_problem(cfg: TuneConfig) -> Problem:
             raise ValueError("max_noise_step is a share of the torque limit: give every joint a finite u_max "
                              "(or use 'auto' or 'off')")
         noise_step = share * u_max
-    overshoot = None if cfg.max_overshoot == INF else float(cfg.max_overshoot)
+    modelled = all(a is not None for a in arms)
+    # the deployability goals' 'auto' (the default): kept where the law has a sampled-loop model
+    disk = (DEFAULT_DISK_MARGIN if modelled else 0.0) if cfg.min_disk_margin == AUTO else float(cfg.min_disk_margin)
+    over = (DEFAULT_OVERSHOOT if modelled else INF) if cfg.max_overshoot == AUTO else float(cfg.max_overshoot)
+    overshoot = None if over == INF else over
     settling = None if cfg.max_settling_time == INF else float(cfg.max_settling_time)
     peak = None if not cfg.max_disturbance_peak else np.broadcast_to(
         np.asarray(cfg.max_disturbance_peak, float), (cfg.n_joints,)).copy()
     for name, bound in (("max_overshoot", overshoot), ("max_settling_time", settling),
-                        ("max_disturbance_peak", peak), ("min_disk_margin", cfg.min_disk_margin or None)):
+                        ("max_disturbance_peak", peak), ("min_disk_margin", disk or None)):
         if bound is not None and any(a is None for a in arms):
             raise ValueError(f"{name}: law {cfg.law!r} has no sampled-loop model to bound {name[4:].replace('_', ' ')} "
                              "in (use 'off')")
@@ -121,9 +126,11 @@ def build_problem(cfg: TuneConfig) -> Problem:
         if settling < period:
             raise ValueError(f"max_settling_time: {settling:g} s is shorter than a control period ({period:g} s); "
                              f"accepted: [{period:g}, {analysis.response.HORIZON:g}] s or 'off'")
+    merged = merge_arms(arms)
     constraints = Constraints(cfg.min_gain_margin, cfg.min_delay_margin, cfg.margin_weight, cfg.max_chatter,
                               None if any(a is None for a in arms) else arms, noise_step=noise_step,
-                              min_disk_margin=float(cfg.min_disk_margin), max_overshoot=overshoot,
+                              goal_arms=None if not modelled else (arms if merged is None else (merged,)),
+                              min_disk_margin=disk, max_overshoot=overshoot,
                               max_settling_time=settling, max_disturbance_peak=peak)
     return Problem(train, final, space, spec, from_params(fixed, space), train_set, final_set, constraints)
 
@@ -134,6 +141,29 @@ def _schedule_leaves(cfg: TuneConfig, controller) -> tuple:
         return ()
     names = ("kp_weights", "kv_weights") + (("ki_weights",) if controller.integrating else ())
     return tuple(EXTRA_LEAVES[k] for k in names)
+
+
+def merge_arms(arms):
+    """The scenarios' loops as one SampledArm, their configurations side by side, where they share every static
+    field (period, delay, rate source, law): the disk and response goals' worst over the scenarios then comes
+    from one traced program instead of one per scenario (the same bound: every loop meets it exactly when the
+    worst does).  None where they differ or a law has no loop model."""
+    if not arms or any(a is None for a in arms):
+        return None
+    first = arms[0]
+    static = lambda a: (a.T, a.delay, a.velocity, a.rate_pole, a.integral)  # noqa: E731
+    try:
+        same = all(static(a) == static(first) and a.loop_gains == first.loop_gains and a.gains_at == first.gains_at
+                   for a in arms)
+    except (TypeError, ValueError):  # a field that does not compare as one truth value
+        return None
+    fields = ("Ad", "Bd", "torque_map", "qs", "inertia")
+    if not same or any((getattr(a, k) is None) != (getattr(first, k) is None) for a in arms for k in fields):
+        return None
+    if len(arms) == 1:
+        return first
+    cat = lambda k: None if getattr(first, k) is None else jnp.concatenate([jnp.asarray(getattr(a, k)) for a in arms])  # noqa: E731
+    return first._replace(**{k: cat(k) for k in fields})
 
 
 def _same_arm(a, b) -> bool:
@@ -178,7 +208,7 @@ def response_ratios(c: Constraints, gains):
     if c.arms is None or (c.max_overshoot is None and c.max_settling_time is None and c.max_disturbance_peak is None):
         return None
     parts = []
-    for arm in c.arms:
+    for arm in c.goal_arms:
         r = analysis.sampled_responses(arm, gains, settle_after=c.max_settling_time,
                                        disturbance=c.max_disturbance_peak is not None)
         if c.max_overshoot is not None:
@@ -192,11 +222,12 @@ def response_ratios(c: Constraints, gains):
 
 def disk_ratios(c: Constraints, gains):
     """Every scenario loop's min_disk_margin over its coupled disk margin (:func:`jaxarm.analysis.
-    sampled_disk_margin`, all joints perturbed at once, which bounds each joint's too) (< 1: met); None where
-    none is set."""
+    sampled_disk_margin`, all joints perturbed at once, which bounds each joint's too) (< 1: met), of the worst
+    scenario where their loops are merged (:func:`merge_arms`); None where none is set."""
     if not c.min_disk_margin or c.arms is None:
         return None
-    return jnp.stack([c.min_disk_margin / analysis.sampled_disk_margin(arm, gains)["disk_margin"] for arm in c.arms])
+    return jnp.stack([c.min_disk_margin / analysis.sampled_disk_margin(arm, gains)["disk_margin"]
+                      for arm in c.goal_arms])
 
 
 def goal_ratios(c: Constraints, gains):

@@ -22,16 +22,22 @@ from tuning import io
 
 @dataclass
 class Best:
-    """The best gains so far: those meeting the constraints before any that do not, then the lowest cost."""
+    """The best gains so far: those meeting the constraints before any that do not, then the lowest cost (among
+    gains that meet none, the lowest objective: the cost with the constraints' penalty, so that the least
+    violation wins, not an unstable loop whose clipped torques happen to track well)."""
 
     cost: float
     theta: np.ndarray
     start: Optional[int]  # None: found by the polish
     iteration: Union[int, str]  # "polish": found by the polish
     feasible: bool
+    objective: Optional[float] = None  # the penalised objective, what ranks gains that do not meet the constraints
+
+    def rank(self) -> tuple:
+        return (self.feasible, -(self.cost if self.feasible or self.objective is None else self.objective))
 
     def beats(self, other: Optional["Best"]) -> bool:
-        return other is None or (self.feasible, -self.cost) > (other.feasible, -other.cost)
+        return other is None or self.rank() > other.rank()
 
     def to_meta(self) -> dict:
         return {k: v for k, v in dataclasses.asdict(self).items() if k != "theta"}

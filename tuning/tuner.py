@@ -219,10 +219,12 @@ def polish_share(cfg: TuneConfig, parameters: int) -> float:
 RESTORE_ROUNDS = 3  # rounds of the bracketing in _Run.restore: the boundary to 1/(starts + 1)^3 of the segment
 
 
-def _pick(best: Optional[Best], c, ok, thetas, it) -> Best:
-    """The best result so far: one that meets the constraints before any that does not, then the lowest cost."""
-    i = max(range(len(c)), key=lambda j: (bool(ok[j]), -float(c[j])))
-    new = Best(float(c[i]), np.asarray(thetas[i]), i, it, bool(ok[i]))
+def _pick(best: Optional[Best], c, ok, thetas, it, objective=None) -> Best:
+    """The best result so far: one that meets the constraints before any that does not, then the lowest cost
+    (among those that meet none, the lowest ``objective`` where given: :class:`~tuning.state.Best`)."""
+    cand = [Best(float(c[j]), np.asarray(thetas[j]), j, it, bool(ok[j]),
+                 None if objective is None else float(objective[j])) for j in range(len(c))]
+    new = max(cand, key=Best.rank)
     return new if new.beats(best) else best
 
 
@@ -253,8 +255,9 @@ class _Run:
                             "can track it exactly (tuning the best effort)")
         return torque
 
-    def judge(self, thetas):  # (aggregate cost, constraints met), on this process
-        return to_host(self.judge_all(thetas)[:2])
+    def judge(self, thetas):  # (aggregate cost, constraints met, objective), on this process
+        agg, ok, _, _, obj = self.judge_all(thetas)
+        return to_host((agg, ok, obj))
 
     def judge_host(self, thetas):
         return self.judge(self.place(jnp.asarray(thetas, self.dtype)))
@@ -299,12 +302,13 @@ class _Run:
             return ck, step, per_start
         _clear_outputs(cfg.out)
         explored = cfg.explore
-        c0, ok0 = self.judge(thetas)  # compiled here, so the exploration's time is its own
+        c0, ok0, obj0 = self.judge(thetas)  # compiled here, so the exploration's time is its own
         t_explore = time.perf_counter()
         if cfg.explore:  # the starts: the best of the configured gains and a sample of the box
             chosen, c0, ok0, initial = lm.explore(self.judge_host, problem.theta0, cfg.explore, cfg.explore_span,
                                                   cfg.starts, cfg.seed, cfg.starts)
             thetas = self.place(jnp.asarray(chosen, self.dtype))
+            obj0 = self.judge(thetas)[2]
         else:
             initial = (float(c0[0]), bool(ok0[0]))  # start 0 is the configured gains
             explored = cfg.starts
@@ -322,7 +326,7 @@ class _Run:
             step, opt_state, per_start = self.compiled_step(mode, thetas)
         history = {"iteration": [], "train_cost": [], "eval_iteration": [0], "eval_cost": [c0.tolist()],
                    "eval_feasible": [ok0.tolist()], "initial": list(initial), "rollouts": [explored], "restarts": []}
-        state = RunState(thetas, opt_state, _pick(None, c0, ok0, to_host(thetas), 0), mode, history, timings,
+        state = RunState(thetas, opt_state, _pick(None, c0, ok0, to_host(thetas), 0, obj0), mode, history, timings,
                          explore_s=explore_s)
         return state, step, per_start
 
@@ -358,11 +362,11 @@ class _Run:
             evaluate_now = self.judged_at(it) or stop
             h["rollouts"].append(h["rollouts"][-1] + self.rollouts_of_step(per_start, evaluate_now))
             if evaluate_now:
-                c, ok = self.judge(thetas)
+                c, ok, obj = self.judge(thetas)
                 h["eval_iteration"].append(it)
                 h["eval_cost"].append(c.tolist())
                 h.setdefault("eval_feasible", []).append(ok.tolist())
-                state.best = _pick(state.best, c, ok, to_host(thetas), it)
+                state.best = _pick(state.best, c, ok, to_host(thetas), it, obj)
                 h["rollouts"][-1] += self.restore(state, c, ok, to_host(thetas), it)
             if cfg.restart_sigma and cfg.optimizer == "lm" and it < self.last_step and not stop:
                 moved = restarts(cfg, h, it, to_host(thetas))
@@ -415,8 +419,8 @@ class _Run:
         for _ in range(RESTORE_ROUNDS):
             t = lo + (hi - lo) * np.arange(1, k + 1) / (k + 1)
             points = base[None] + t[:, None] * direction[None]
-            c2, ok2 = (np.asarray(x) for x in self.judge_host(points))
-            state.best = _pick(state.best, c2, ok2, points, it)
+            c2, ok2, obj2 = (np.asarray(x) for x in self.judge_host(points))
+            state.best = _pick(state.best, c2, ok2, points, it, obj2)
             inside = np.flatnonzero(ok2)
             lo = t[inside[-1]] if inside.size else lo
             above = np.flatnonzero(~ok2 & (t > lo))
@@ -442,8 +446,8 @@ class _Run:
                               cfg.seed)
         polish_s = time.perf_counter() - t_polish
         if found is not None:
-            theta, c, ok = found
-            polished = Best(c, np.asarray(theta), None, "polish", ok)
+            theta, c, ok, objective = found
+            polished = Best(c, np.asarray(theta), None, "polish", ok, objective)
             if polished.beats(state.best):
                 state.best = polished
         start = h["rollouts"][-1]

@@ -160,22 +160,29 @@ def broken_loop_margins(A, B, C, T, *, skew: float = 0.0, omega=None, points: in
 
 # --- the same measure in JAX (differentiable, no LAPACK) -------------------------------------------------
 
-GOAL_POINTS = 160  # the disk goal's grid: log-spaced over the 5 decades below Nyquist, 32 a decade
-GOAL_REFINEMENTS = 2  # local grids of 16 around the worst point, as the host does
-SINGULAR_SQUARINGS = 20  # trace-power bound of sigma_max^2: at most n^(2^-20) - 1 (2e-6 for n = 7) above it
+GOAL_POINTS = 96  # the disk goal's grid: log-spaced over the 5 decades below Nyquist, 19 a decade
+GOAL_REFINEMENTS = 3  # local grids of 16 around the worst point, as the host does
+SINGULAR_SQUARINGS = 10  # trace-power bound of sigma_max^2: at most n^(2^-10) - 1 (0.19 % for n = 7) above it
+GOAL_SWEEPS = 3  # Osborne balancing sweeps (any D gives a bound; the host balances with 8)
+
+
+def _small_product(a, b):
+    """a @ b for small (n, n) matrices as a broadcast product and a sum: batched over a vmap's thousands of
+    frequencies, elementwise work that XLA on a CPU runs several times faster than as thousands of tiny dots."""
+    return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
 
 
 def _top_singular(M, squarings: int = SINGULAR_SQUARINGS):
     """sigma_max of a complex (n, n) ``M`` from H = M^H M: log lambda_max ~ sum_k 2^-k log tr(H_k) with
     H_{k+1} = (H_k / tr H_k)^2, an upper bound within a factor n^(2^-squarings) of lambda_max, smooth."""
-    H = jnp.conj(M).T @ M
+    H = _small_product(jnp.conj(M).T, M)
     real = jnp.real(H).dtype
 
     def square(k, carry):
         H, log_l = carry
         t = jnp.maximum(jnp.real(jnp.trace(H)), jnp.finfo(real).tiny)
         H = H / t
-        return H @ H, log_l + jnp.log(t) * 2.0 ** (-k.astype(real))
+        return _small_product(H, H), log_l + jnp.log(t) * 2.0 ** (-k.astype(real))
 
     _, log_l = jax.lax.fori_loop(0, squarings + 1, square, tied_to((H, jnp.zeros((), real)), M))
     return jnp.exp(0.5 * log_l)
@@ -205,7 +212,7 @@ def _osborne_jax(M, sweeps: int = 8):
 def _measures_of(S, skew):
     """One frequency's coupled mu bound and each loop's |M_ii| (1 + n,), M = S + (skew - 1)/2 I."""
     M = S + 0.5 * (skew - 1.0) * jnp.eye(S.shape[-1], dtype=S.dtype)
-    return jnp.concatenate([_top_singular(_osborne_jax(M))[None], jnp.abs(jnp.diagonal(M))])
+    return jnp.concatenate([_top_singular(_osborne_jax(M, GOAL_SWEEPS))[None], jnp.abs(jnp.diagonal(M))])
 
 
 def _goal_measures(A, B, C, T, omega, skew):
@@ -263,7 +270,7 @@ def disk_peak(A, B, C, T, *, skew: float = 0.0, points: int = GOAL_POINTS, refin
     On :func:`frequency_grid` of ``points`` (or the given ``omega``, then unrefined) with the coupled
     measure's worst point refined ``refinements`` times on local grids of 16, as the host refines it, but
     without the closed loop's pole angles in the grid (they need an eigensolver).  A lightly damped mode's
-    peak narrower than the grid's spacing (7.5 % at 160 points) is found by the refinement when the coarse
+    peak narrower than the grid's spacing (12.9 % at 96 points) is found by the refinement when the coarse
     grid's worst point lies on its flank (tested at zeta 0.0025: within 0.3 % of the host, the grid alone
     eleven times too high); a second narrow peak away from the worst point is not refined.  Equal to the
     host's on the same fixed grid.  Meaningful where the closed loop is stable (the

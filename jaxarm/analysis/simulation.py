@@ -239,28 +239,46 @@ def sampled_responses(arm: SampledArm, gains, *, settle_after=None, disturbance:
         return A + B @ C, D
 
     def search(closed, D):
-        """The step of each figure's worst sample, by simulating every sample (no derivatives needed)."""
+        """The sample of each figure's worst value, by simulating every sample (no derivatives needed), a block
+        of SEARCH_BLOCK samples a pass: z_{k+j} = A^j z_k for j = 1..SEARCH_BLOCK from one stacked product."""
+        s = SEARCH_BLOCK
         z0 = jnp.asarray(start, closed.dtype)
         none = jnp.zeros(n, closed.dtype)
         at0 = jnp.zeros(n, jnp.int32)
 
-        def step(carry, k):
+        def power(Pk, _):
+            return closed @ Pk, Pk
+
+        _, Ps = jax.lax.scan(power, closed, None, length=s)  # A^1 .. A^s
+        _, Gs = jax.lax.scan(lambda G, P: (G + P, G + P), jnp.eye(closed.shape[0], dtype=closed.dtype),
+                             jnp.concatenate([jnp.zeros_like(Ps[:1]), Ps[:-1]]))  # sum_{i < j} A^i, j = 1..s
+        offsets = jnp.arange(1, s + 1, dtype=jnp.int32)
+
+        def best(value, k, old, at):  # the largest of a block's (s, n) values against the running (n,) one
+            j = jnp.argmax(value, axis=0)
+            v = jnp.max(value, axis=0)
+            return jnp.maximum(old, v), jnp.where(v > old, k[j], at)
+
+        def block(carry, k0):
             z, w, (peak, kp_), (late, kl), (worst, kw) = carry
-            z = closed @ z
-            y = jnp.diagonal(z[:n])
-            peak, kp_ = jnp.maximum(peak, y), jnp.where(y > peak, k, kp_)
+            k = k0 + offsets
+            inside = (k <= steps)[:, None]
+            Z = Ps @ z  # (s, state, n)
+            y = jnp.diagonal(Z[:, :n], axis1=1, axis2=2)  # (s, n)
+            peak, kp_ = best(jnp.where(inside, y, -jnp.inf), k, peak, kp_)
             if first is not None:
-                a = jnp.where(k >= first, jnp.abs(y), 0.0)
-                late, kl = jnp.maximum(late, a), jnp.where(a > late, k, kl)
+                late, kl = best(jnp.where(inside & (k >= first)[:, None], jnp.abs(y), 0.0), k, late, kl)
             if disturbance:
-                w = closed @ w + D
-                a = jnp.abs(jnp.diagonal(w[:n]))
-                worst, kw = jnp.maximum(worst, a), jnp.where(a > worst, k, kw)
-            return (z, w, (peak, kp_), (late, kl), (worst, kw)), None
+                W = Ps @ w + Gs @ D
+                worst, kw = best(jnp.where(inside, jnp.abs(jnp.diagonal(W[:, :n], axis1=1, axis2=2)), 0.0), k, worst,
+                                 kw)
+                w = W[-1]
+            return (Z[-1], w, (peak, kp_), (late, kl), (worst, kw)), None
 
         w0 = jnp.zeros_like(z0) if disturbance else none
         carry = (z0, w0, (jnp.diagonal(z0[:n]), at0), (none, at0), (none, at0))
-        (_, _, (_, kp_), (_, kl), (_, kw)), _ = jax.lax.scan(step, carry, jnp.arange(1, steps + 1, dtype=jnp.int32))
+        starts = jnp.arange(0, steps, s, dtype=jnp.int32)
+        (_, _, (_, kp_), (_, kl), (_, kw)), _ = jax.lax.scan(block, carry, starts)
         return kp_, kl, kw
 
     def one(Ad, Bd, Mq, kp, kv, ki):
@@ -460,6 +478,7 @@ def _broken_loops(Ad, Bd, kp, kv, ki, T, rate_pole, *, delay, velocity, integral
         A, B, kp, kv, ki, T, delay=delay, velocity=velocity, rate_pole=rate_pole, integral=integral))(Ad, Bd, kp, kv, ki)
 
 
+SEARCH_BLOCK = 25  # samples a pass of the response search: a small loop's sequential passes are most of its time
 REFERENCE_NOISE = {"quantum": 2 * np.pi / 4096, "noise_std": 1e-3}  # a 12-bit encoder and 1 mrad of noise
 
 
