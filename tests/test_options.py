@@ -131,8 +131,8 @@ def _v0_config():
 
 
 def test_config_and_checkpoint_of_the_former_version_are_read():
-    # the former version had no noise bound; max_noise_step "auto" is a default of a later one
-    cfg = dataclasses.replace(_v0_config(), max_noise_step=0.0).validate()
+    # the former version had no noise bound nor deployability goals; their "auto" is a default of later ones
+    cfg = dataclasses.replace(_v0_config(), max_noise_step=0.0, max_overshoot=math.inf, min_disk_margin=0.0).validate()
     assert (cfg.duration, cfg.noise_std, cfg.time_constant, cfg.tau_d, cfg.cost_window) == (
         0.2, 1e-5, 0.002, [0.5, 0.0], [0.05, 0.2])
     assert cfg.scenarios[1] == {"name": "noisy", "noise_std": 2e-5, "rate_noise_std": 1e-3, "noise_seed": 3}
@@ -172,8 +172,9 @@ def test_a_run_started_under_a_former_default_is_told_how_to_resume(tmp_path):
     cfg = dataclasses.replace(_v0_config(), out=str(tmp_path / "run"))
     os.makedirs(cfg.out)
     shutil.copy(os.path.join(V0, "checkpoint.npz"), cfg.out)
-    with pytest.raises(ValueError, match=r"former default \(max_noise_step 'off'\); add --max-noise-step off to "
-                                         r"resume it, or use --fresh"):
+    with pytest.raises(ValueError, match=r"former default \(max_noise_step 'off', max_overshoot 'off', min_disk_margin "
+                                         r"'off'\); add --max-noise-step off --max-overshoot off --min-disk-margin off "
+                                         r"to resume it, or use --fresh"):
         tune(cfg, log=lambda s: None)
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["checkpoint.npz"]  # nothing written
 
@@ -182,7 +183,8 @@ def test_a_run_started_under_a_former_default_is_told_how_to_resume(tmp_path):
 def test_the_former_versions_run_resumes_with_its_gains(tmp_path):
     from tuning.tuner import tune
 
-    cfg = dataclasses.replace(_v0_config(), out=str(tmp_path / "run"), max_noise_step=0.0)
+    cfg = dataclasses.replace(_v0_config(), out=str(tmp_path / "run"), max_noise_step=0.0, max_overshoot=math.inf,
+                              min_disk_margin=0.0)
     os.makedirs(cfg.out)
     shutil.copy(os.path.join(V0, "checkpoint.npz"), cfg.out)
     seen = []

@@ -1,5 +1,6 @@
 """Scenario sets and deployability constraints: the robust objective the tuner uses by default."""
 
+import math
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -42,7 +43,8 @@ def test_set_objective_equals_a_python_loop_over_the_scenarios(aggregate, alpha)
 
 
 def test_constraint_radii_agree_with_the_exact_margins_on_random_gains(rng):
-    prob = build_problem(TuneConfig(duration=0.5, max_noise_step=0.0))  # the margins alone: no noise goal
+    prob = build_problem(TuneConfig(duration=0.5, max_noise_step=0.0, min_disk_margin=0.0,
+                                    max_overshoot=math.inf))  # the margins alone: no noise or deployability goal
     c = prob.constraints
     base = ja.book_simulation(ja.classical_pid, duration=0.5)
     conservative = 0
