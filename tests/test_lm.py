@@ -145,7 +145,7 @@ def test_exploration_ranks_constraints_first_and_reports_theta0():
         th = np.asarray(th)
         return np.sum((th - 1.0) ** 2, 1), th[:, 0] < 0.5
     theta0 = np.zeros(2)
-    pts, c, ok, initial = lm.explore(judge, theta0, 40, 2.0, 3, seed=0, batch=8)
+    pts, c, ok, initial, _ = lm.explore(judge, theta0, 40, 2.0, 3, seed=0, batch=8)
     assert pts.shape == (3, 2) and np.all(ok) and np.all(pts[:, 0] < 0.5)
     assert list(c) == sorted(c)
     assert initial == (2.0, True)

@@ -171,14 +171,16 @@ def explore(judge: Callable, theta0: np.ndarray, n: int, span: float, keep: int,
 
     ``judge``: thetas (batch, P) -> (costs, feasible) or (costs, feasible, objectives); the sample goes
     through it in chunks of ``batch`` (the last padded, so one compiled size serves).  Ranked with the
-    constraints met first, then by cost (those that meet none by objective, where given).  Returns (thetas (keep, P), their costs, their
-    feasibility, (cost, feasible) of theta0 itself).
+    constraints met first, then by cost (those that meet none by objective, where given).  Returns (thetas
+    (keep, P), their costs, their feasibility, (cost, feasible) of theta0 itself, their objectives or None).
     """
     theta0 = np.asarray(theta0, float)
     pts = np.concatenate([theta0[None], latin_hypercube(max(n - 1, 0), theta0 - span, theta0 + span, seed)])
     c, ok, *rest = judge_in_chunks(judge, pts, batch)
-    order = feasible_first(c, ok, rest[0] if rest else None)[:keep]
-    return pts[order], c[order], ok[order], (float(c[0]), bool(ok[0]))
+    objective = rest[0] if rest else None
+    order = feasible_first(c, ok, objective)[:keep]
+    return (pts[order], c[order], ok[order], (float(c[0]), bool(ok[0])),
+            None if objective is None else objective[order])
 
 
 def judge_in_chunks(judge: Callable, pts: np.ndarray, batch: int):

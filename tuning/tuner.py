@@ -305,10 +305,9 @@ class _Run:
         c0, ok0, obj0 = self.judge(thetas)  # compiled here, so the exploration's time is its own
         t_explore = time.perf_counter()
         if cfg.explore:  # the starts: the best of the configured gains and a sample of the box
-            chosen, c0, ok0, initial = lm.explore(self.judge_host, problem.theta0, cfg.explore, cfg.explore_span,
-                                                  cfg.starts, cfg.seed, cfg.starts)
+            chosen, c0, ok0, initial, obj0 = lm.explore(self.judge_host, problem.theta0, cfg.explore,
+                                                        cfg.explore_span, cfg.starts, cfg.seed, cfg.starts)
             thetas = self.place(jnp.asarray(chosen, self.dtype))
-            obj0 = self.judge(thetas)[2]
         else:
             initial = (float(c0[0]), bool(ok0[0]))  # start 0 is the configured gains
             explored = cfg.starts
