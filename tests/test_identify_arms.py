@@ -201,6 +201,11 @@ def test_a_6_and_a_7_joint_arm_are_identified_from_mujoco_logs(name, coulomb, pa
     fit = identify(logs[:1], nominal, payload_logs=logs[1:], delays=(0, 1, 2), sigma_q=1e-5)
     assert fit.delay == 1 and fit.failed is None, (fit.rss_by_delay, fit.failed)
     assert [p.link for p in fit.projections] == ([0, 0, 2] if name == "puma560" else [])
+    # the full fit starts from the lowest-cost of the short fit's estimate, the inverse-dynamics guess on the
+    # whole logs and the nominal model (a short fit sees 1 s of each log and may extrapolate worse than the guess)
+    costs = {k[5:]: v for k, v in fit.initial.items() if k.startswith("cost_")}
+    assert set(costs) == {"nominal", "delay_search", "inverse_dynamics"}, fit.initial
+    assert costs[fit.initial["method"]] == min(costs.values()), fit.initial
     assert np.all(fit.rms < 2e-5), fit.rms
     assert np.all(np.isnan(fit.stderr[~fit.identifiable])) and np.all(np.isfinite(fit.stderr[fit.identifiable]))
     true = arm_logs.true_linear(truth.arm, truth.payload)
@@ -213,6 +218,42 @@ def test_a_6_and_a_7_joint_arm_are_identified_from_mujoco_logs(name, coulomb, pa
         assert len(fc) == n and np.mean(np.abs(fc) < 3) >= 0.8, fc
     if payload:
         assert abs(fit.payload["mass"] - payload) < 3 * fit.payload["mass_stderr"] + 1e-3, fit.payload
+
+
+def test_the_identified_configuration_starts_from_gains_of_the_arm_as_configured(tmp_path):
+    """config.toml's initial gains are those of the identified arm as the tuner builds it, armature and payload
+    included (a URDF holds neither): on a PUMA whose motors add 0.2 kg m^2 to every joint, the URDF's inertia alone
+    gave the wrist gains hundreds of times too weak to break its dry friction (the worked example's wrist never
+    moved, and a joint held by friction gives the cost no gradient)."""
+    from types import SimpleNamespace
+
+    from jaxarm.plants import to_urdf
+    from tuning import arms
+    from tuning.build import build_plant
+    from tuning.config import TuneConfig
+    from tuning.identify import _config
+
+    nominal = physical(_nominal("puma560"))[0]
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(to_urdf(nominal))
+    names = list(joint_names(nominal))
+    est = [(f"{j}.{k}", v) for j in names for k, v in (("fv", 0.3), ("fc", 0.4), ("armature", 0.2))]
+    fit = SimpleNamespace(names=[k for k, _ in est], estimate=np.array([v for _, v in est]),
+                          stderr=np.full(len(est), 0.01), payload={"mass": 1.0, "mass_stderr": 0.001,
+                                                                    "com": [0.0, 0.0, 0.05],
+                                                                    "inertia": np.eye(3) * 1e-3},
+                          arm=SimpleNamespace(fc_model="stiction"), delay=1, T=1e-3)
+    path = tmp_path / "config.toml"
+    path.write_text(_config(fit, str(urdf), names, [np.inf]))
+    cfg = TuneConfig.from_toml(str(path)).validate()
+    assert cfg.armature == [0.2] * 6 and cfg.fc == [0.4] * 6 and cfg.payload == 1.0
+    plant = build_plant(cfg)
+    expected = arms.initial_gains(plant, (0.0,) * 6)
+    assert (cfg.kp, cfg.kv, cfg.ki) == (expected["kp"], expected["kv"], expected["ki"])
+    bare = arms.defaults(str(urdf))  # the URDF alone: the wrist's inertia without its motor
+    kp = np.broadcast_to(np.asarray(cfg.kp, float), (6,))
+    assert np.all(kp[3:] >= 100 * np.asarray(bare["kp"], float)[3:]), (cfg.kp, bare["kp"])
+    assert np.all(kp * 1e-3 >= 0.4)  # 1 mrad of error pushes harder than the dry friction holds
 
 
 def test_a_failed_fit_is_named_with_the_noise_given_or_estimated():

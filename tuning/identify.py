@@ -14,7 +14,8 @@ through the rollout (jaxarm.identify), and writes to --out:
   identified.urdf  the identified arm (without the payload, where one was fitted)
   config.toml      the tuner's configuration of it: the URDF, Coulomb friction, armature and
                    delay, the payload, and a scenario set from the uncertainty (friction +-2
-                   sigma, one more sample of delay; without the payload, its mass +-2 sigma);
+                   sigma, one more sample of delay; without the payload, its mass +-2 sigma),
+                   initial gains of the arm as configured (armature and payload included);
                    python -m tuning.optimize --config DIR/config.toml tunes on it
   fit.png          measured against predicted positions, and the residual per joint over the segments
 
@@ -287,6 +288,17 @@ def _config(fit, urdf_path, names, u_max) -> str:
     cfg = TuneConfig(arm=urdf_path, fc=fc, coulomb_model=fit.arm.fc_model, armature=armature, delay=fit.delay,
                      control_period=fit.T, dt=fit.T, u_max=[float(u) for u in u_max],
                      scenarios=_scenarios(fit, names), **extra)
+    # the initial gains of the identified arm as configured: its armature and payload in each joint's inertia (a
+    # URDF holds neither, and the URDF's alone gave the PUMA's wrist a hundredth of the inertia it has, gains too
+    # weak to break its dry friction, and a stuck joint gives the cost no gradient)
+    import numpy as np
+
+    from tuning import arms
+    from tuning.build import build_plant
+
+    valid = cfg.validate()
+    home = tuple(np.broadcast_to(np.asarray(valid.offset, float), (len(names),)).tolist())
+    cfg = dataclasses.replace(cfg, **arms.initial_gains(build_plant(valid), home))
     cfg.validate()
     return ("# the identified arm (python -m tuning.identify); tune on it with\n"
             "# python -m tuning.optimize --config THIS_FILE --out DIR\n" + to_toml(cfg))

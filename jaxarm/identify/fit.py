@@ -120,7 +120,7 @@ class Fit(NamedTuple):
     predicted: np.ndarray  # (S, L, n) the identified arm's, from the fitted segment starts
     T: float  # the sampling period
     information: np.ndarray  # eigenvalues of the scaled information matrix, largest first (rank: those kept)
-    initial: Optional[dict] = None  # the start of the fit at the chosen delay: method, and both candidates' costs
+    initial: Optional[dict] = None  # the start of the fit at the chosen delay: method, and every candidate's cost
     payload: Optional[dict] = None  # where a payload was fitted: its mass, centre and inertia in the tool frame
     loaded: Optional[SerialArm] = None  # the identified arm carrying it
     projections: tuple = ()  # the nominal links that were not physical bodies (model.Projection), as the fit took them
@@ -386,7 +386,7 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
     for d in delays_full:
         seg = cut(logs, L, d, carried, T=period)
         fits[d] = _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
-                       {"delay_search": start_pi} if start_pi is not None else {"inverse_dynamics": guess_at(d, logs)},
+                       {"delay_search": start_pi, "inverse_dynamics": guess_at(d, logs)},
                        states)
         if log:
             log(f"delay {d} samples: residual cost {fits[d][1]:.6e} after {fits[d][2]} iterations")
