@@ -30,6 +30,20 @@ def zero_phase_rate(q, T, cutoff_hz: float = 20.0):
 
 _regressor = jax.jit(regressor, static_argnums=1)
 GUESS_ROWS = 20000  # rows of the inverse-dynamics regressor, at most (the logs are subsampled to it)
+GUESS_CHUNK = 500  # samples per regressor call (the last padded): one compiled program whatever the logs' length
+
+
+def _regressor_rows(nominal, lay, pi_nom, q, qd, qdd, loaded) -> np.ndarray:
+    """The regressor Y(q, q', q'') of N samples, (N n, P) with the joint fastest, in calls of GUESS_CHUNK samples:
+    the delay search's short logs and the whole logs share one program (a new length used to trace and compile
+    the six-link regressor again, 14.5 s on the PUMA)."""
+    N = q.shape[0]
+    pad = -N % GUESS_CHUNK
+    q, qd, qdd = (np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]) for x in (q, qd, qdd))
+    pi = jnp.asarray(pi_nom)
+    Y = [np.asarray(_regressor(nominal, lay, pi, *(jnp.asarray(x[k:k + GUESS_CHUNK]) for x in (q, qd, qdd)), loaded))
+         for k in range(0, N + pad, GUESS_CHUNK)]
+    return np.concatenate(Y)[:N * q.shape[1]]
 
 
 def inverse_dynamics_guess(logs: Sequence[Log], nominal: SerialArm, lay, delay: int, pi_nom, scale, u_max=np.inf,
@@ -79,8 +93,7 @@ def inverse_dynamics_guess(logs: Sequence[Log], nominal: SerialArm, lay, delay: 
     stride = max(1, int(np.ceil(total * n / GUESS_ROWS)))
     Ys = []
     for r in rows:
-        q, qd, qdd = (jnp.asarray(x[::stride]) for x in r[:3])
-        Ys.append(np.asarray(_regressor(nominal, lay, jnp.asarray(pi_nom), q, qd, qdd, r[4])))  # (N n, P), joint fastest
+        Ys.append(_regressor_rows(nominal, lay, pi_nom, *(x[::stride] for x in r[:3]), r[4]))  # (N n, P)
     Y = np.concatenate(Ys)
     tau = np.concatenate([r[3][::stride] for r in rows])
     w = 1.0 / np.maximum(np.std(tau, axis=0), 1e-12)  # per joint
