@@ -168,41 +168,32 @@ def test_a_urdf_with_some_effort_limits_limits_those_joints_only(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, coulomb, payload, duration", [("puma560", 0.5, 1.2, 3.0), ("panda", 0.0, 0.0, 4.0)])
-def test_a_6_and_a_7_joint_arm_are_identified_from_mujoco_logs(name, coulomb, payload, duration):
-    """MuJoCo runs a true arm that differs from the bundled nominal one in every inertial parameter, with viscous
+def test_a_7_joint_arm_is_identified_from_mujoco_logs():
+    """MuJoCo runs a true Panda that differs from the bundled nominal one in every inertial parameter, with viscous
     friction and armature it does not declare, a one-sample delay and 1e-5 rad of noise, in closed loop; jaxarm is
-    told the nominal arm.  On the PUMA, Coulomb friction too (MuJoCo's frictionloss, 0.25-0.75 N m; jaxarm told that
-    it is dry: the stiction model) and a second log with a 1.2 kg payload.  The delay is found among 0, 1 and 2, the
-    residual reaches the noise, every parameter not determined has no standard error, at least 90 % of the
-    combinations the data determine fall within 3 standard errors of the truth, and so do the Coulomb friction and
-    the payload's mass.  Not here: the Panda with frictionloss (its light wrist sticks and slips at 0.25-0.75 N m,
-    and the fit from the nominal model does not reach the noise: docs/identify.md)."""
+    told the nominal arm.  The delay is found among 0, 1 and 2, the residual reaches the noise, every parameter not
+    determined has no standard error, at least 90 % of the combinations the data determine fall within 3 standard
+    errors of the truth, and the full fit starts from the lowest-cost candidate.  The 6-joint arm (the PUMA 560 with
+    Coulomb friction as MuJoCo's frictionloss and a payload log) is identified in tests/test_worked_arm.py, by the
+    worked example.  Not here: the Panda with frictionloss (its light wrist sticks and slips at 0.25-0.75 N m, and
+    the fit from the nominal model does not reach the noise: docs/identify.md)."""
     pytest.importorskip("mujoco")
-    import dataclasses
-
     import jax
 
     jax.config.update("jax_enable_x64", True)
     from jaxarm.identify import Log, identify
 
-    nominal = _nominal(name)
-    if coulomb:
-        nominal = dataclasses.replace(nominal, fc_model="stiction")
-    truth = arm_logs.true_arm(nominal, seed=0, payload_mass=payload, coulomb=coulomb)
-    n = nominal.n_joints
-    q_d, qd_d = arm_logs.reference(n, HOME[name], duration, T, seed=0, amplitude=0.3 if name == "panda" else 0.5)
-    rng = np.random.default_rng(0)
-    logs = []
-    for carried in (False, True) if payload else (False,):
-        q, tau = arm_logs.run(truth, q_d, qd_d, T, carried=carried)
-        logs.append(Log(name, np.arange(len(q)) * T, arm_logs.measured(q, 1, 1e-5, 0.0, rng), None, tau,
-                        joint_names(nominal), "applied"))
-    fit = identify(logs[:1], nominal, payload_logs=logs[1:], delays=(0, 1, 2), sigma_q=1e-5)
+    nominal = _nominal("panda")
+    truth = arm_logs.true_arm(nominal, seed=0)
+    q_d, qd_d = arm_logs.reference(nominal.n_joints, HOME["panda"], 4.0, T, seed=0, amplitude=0.3)
+    q, tau = arm_logs.run(truth, q_d, qd_d, T, carried=False)
+    log = Log("panda", np.arange(len(q)) * T, arm_logs.measured(q, 1, 1e-5, 0.0, np.random.default_rng(0)), None, tau,
+              joint_names(nominal), "applied")
+    fit = identify([log], nominal, delays=(0, 1, 2), sigma_q=1e-5)
     assert fit.delay == 1 and fit.failed is None, (fit.rss_by_delay, fit.failed)
-    assert [p.link for p in fit.projections] == ([0, 0, 2] if name == "puma560" else [])
+    assert fit.projections == ()  # the Panda's links are physical
     # the full fit starts from the lowest-cost of the short fit's estimate, the inverse-dynamics guess on the
-    # whole logs and the nominal model (a short fit sees 1 s of each log and may extrapolate worse than the guess)
+    # whole log and the nominal model
     costs = {k[5:]: v for k, v in fit.initial.items() if k.startswith("cost_")}
     assert set(costs) == {"nominal", "delay_search", "inverse_dynamics"}, fit.initial
     assert costs[fit.initial["method"]] == min(costs.values()), fit.initial
@@ -212,12 +203,6 @@ def test_a_6_and_a_7_joint_arm_are_identified_from_mujoco_logs(name, coulomb, pa
     z = np.array([abs(c["estimate"] - sum(v * true[k] for k, v in c["terms"].items())) / c["stderr"]
                   for c in fit.combinations])
     assert len(z) >= 30 and np.mean(z < 3) >= 0.9, sorted(z)[-5:]
-    if coulomb:
-        est, se = dict(zip(fit.names, fit.estimate)), dict(zip(fit.names, fit.stderr))
-        fc = np.array([(est[k] - true[k]) / se[k] for k in est if k.endswith(".fc")])
-        assert len(fc) == n and np.mean(np.abs(fc) < 3) >= 0.8, fc
-    if payload:
-        assert abs(fit.payload["mass"] - payload) < 3 * fit.payload["mass_stderr"] + 1e-3, fit.payload
 
 
 def test_the_identified_configuration_starts_from_gains_of_the_arm_as_configured(tmp_path):
