@@ -1,6 +1,7 @@
 """Scenario sets and deployability constraints: the robust objective the tuner uses by default."""
 
 import math
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
