@@ -24,6 +24,10 @@ def test_worked_example_on_the_puma(tmp_path):
     assert {"results.json", "table.md", "tracking.png", "excitation_log.csv", "actuators_identified.xml"} <= files
     res = json.loads((tmp_path / "results.json").read_text())
     assert res["delay_found"] == res["delay_true"] == 1
+    search = json.loads((tmp_path / "identified" / "identified.json").read_text())["delay_search"]
+    # the prefix tells the delays apart by chi-square (measured: 1.204e4 at the truth, 1.395e4 and 1.410e4 either
+    # side, the noise's share 1.2e4): none is fitted again on the whole logs
+    assert min(search["prefix"], key=search["prefix"].get) == "1" and search["whole_logs"] == {}, search
     assert max(res["residual_rms_rad"]) < 3e-5  # the noise is 1e-5 rad, the quantum 6e-6 rad
     within, total = res["combinations_within_3_stderr"]
     assert total >= 30 and within >= 0.9 * total, (within, total)

@@ -423,6 +423,8 @@ def main(argv=None) -> int:
         "payload": fit.payload, "arm": args.arm, "torque": args.torque,
         "delay_samples": fit.delay, "sampling_period_s": fit.T, "residual_rms_rad": fit.rms.tolist(),
         "residual_sigma_rad": fit.sigma, "rss_by_delay": {str(k): v for k, v in fit.rss_by_delay.items()},
+        "delay_search": fit.delay_search and {k: {str(d): c for d, c in v.items()} if isinstance(v, dict) else v
+                                              for k, v in fit.delay_search.items()},
         "determined_combinations": fit.rank, "iterations": fit.iterations, "initial": fit.initial,
         "nominal_projected": [p.describe() for p in fit.projections],
         "parameters": [_parameter(fit, i) for i in range(len(fit.names))],

@@ -40,6 +40,7 @@ import numpy as np
 
 from jaxarm.controllers import Controller
 from jaxarm.identify.guess import inverse_dynamics_guess, zero_phase_rate
+from jaxarm.identify.lm import cost_of, levenberg_marquardt, solve_spd
 from jaxarm.identify.logs import Log, prefix
 from jaxarm.identify.model import (Spec, arm_of, consistent, initial_theta, layout, linear_of, nearest_consistent,
                                   payload_in_joint_frame, physical, payload_in_tool_frame, scales, theta_of_linear)
@@ -130,6 +131,8 @@ class Fit(NamedTuple):
     times: Optional[dict] = None  # seconds by stage: delay_search_s (where several delays), fit_s, covariance_s
     stderr_data: Optional[np.ndarray] = None  # the data's share of stderr alone (stderr adds the prior's), NaN where
     # not identifiable
+    delay_search: Optional[dict] = None  # where several delays: the costs on the prefix, and on the whole logs of those
+    # the prefix did not tell apart (none where it did)
 
 
 def _segment(theta, x0, tau, loaded, base, u_max, lay, T, commanded):
@@ -262,40 +265,6 @@ def _residual_fns(base, lay, seg, u_max, sigma_q, theta_nom, scale, prior):
     return residual, normal
 
 
-def _lm(res, normal, z, iterations, log=None, tol=0.0):
-    """Levenberg-Marquardt on |res(z)|^2 from ``z`` (``normal(z, r)``: the normal equations at z).  Stops when no
-    step helps, when two steps in a row each lower the cost by less than 1e-9 of it or by less than ``tol``,
-    or after ``iterations``.  Returns z, the cost, the iterations and whether it converged (stopped before
-    ``iterations``): then z is at most one such step from where the normal equations were last built."""
-    r = res(z)
-    cost = float(r @ r)
-    lam = 1e-3
-    it, rel, small = 0, 0.0, 0
-    for it in range(1, iterations + 1):
-        H, g, _ = normal(z, r)
-        improved = False
-        for _ in range(12):
-            D = np.maximum(np.diag(H), 1e-9 * np.max(np.diag(H)))  # Marquardt's scaling, floored
-            step = -np.linalg.solve(H + lam * np.diag(D), g)
-            z_new = z + step
-            with np.errstate(over="ignore", invalid="ignore"):
-                r_new = res(z_new)
-                c_new = float(r_new @ r_new)
-            if np.isfinite(c_new) and c_new < cost:
-                z, r, improved = z_new, r_new, True
-                rel = (cost - c_new) / max(c_new, 1e-300)
-                cost = c_new
-                lam = max(lam / 10, 1e-12)
-                break
-            lam *= 10
-        if log:
-            log(f"  iteration {it}: cost {cost:.6e}, damping {lam:.1e}")
-        small = small + 1 if improved and (rel < 1e-9 or rel * cost < tol) else 0
-        if not improved or small >= 2:  # no step helps, or two in a row changed the cost by < 1e-9 or tol
-            return z, cost, it, True
-    return z, cost, it, False
-
-
 def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_max=np.inf,
              delays: Sequence[int] = (0, 1, 2, 3), segment: float = 0.25, sigma_q: Optional[float] = None,
              prior: float = 1.0, iterations: int = 200, rank_rtol: float = 1e-7, initial: str = "inverse_dynamics",
@@ -351,8 +320,10 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
     lin = lay._replace(coordinates="linear")
     delays = [int(d) for d in delays]
 
-    def guess_at(d, lgs):
-        return (inverse_dynamics_guess(lgs, nominal, lin, d, pi_nom, scale, u_max, carried=carried,
+    @functools.lru_cache(None)
+    def guess_at(d):  # on the whole logs, also for the delay search's short fits: more data, a better start (on the
+        # PUMA's 2 s logs their first 6 iterations reached 1.26e4 from it at the true delay, 2.39e5 from the prefix's)
+        return (inverse_dynamics_guess(logs, nominal, lin, d, pi_nom, scale, u_max, carried=carried,
                                        trim=max(delays))
                 if initial == "inverse_dynamics" else None)
 
@@ -362,17 +333,19 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
         # the delay from short fits on the logs' first DELAY_SEGMENTS segments, then one full fit at it
         segs = {d: cut(short, L, d, carried, T=period) for d in delays}
         budget = min(iterations, DELAY_MAX_ITERATIONS)
-        screen, found = _screen(nominal, lin, segs, u_max, sigma, pi_nom, scale, prior,
-                                {d: guess_at(d, short) for d in delays}, budget, log, DELAY_SEGMENTS)
+        screen, found, open_ = _screen(nominal, lin, segs, u_max, sigma, pi_nom, scale, prior,
+                                       {d: guess_at(d) for d in delays}, budget, log, DELAY_SEGMENTS)
         states = None
-        close = [d for d in delays if screen[d] <= DELAY_CLOSE * min(screen.values())]
+        close = [d for d in open_ if screen[d] <= DELAY_CLOSE * min(screen.values())]
+        search = {"prefix_segments": DELAY_SEGMENTS, "prefix": dict(screen), "whole_logs": {}}
         if len(close) > 1:  # the prefix does not tell them apart (a short log absorbs a sample's delay): all of it
             if log:
-                log(f"delays {', '.join(map(str, close))} fit the first segments within {DELAY_CLOSE:g} times each "
-                    "other's cost: fitted on the whole logs")
-            more, found = _screen(nominal, lin, {d: cut(logs, L, d, carried, T=period) for d in close}, u_max, sigma,
+                log(f"delays {', '.join(map(str, close))}: the first segments do not tell them apart: fitted on the "
+                    "whole logs")
+            more, found, _ = _screen(nominal, lin, {d: cut(logs, L, d, carried, T=period) for d in close}, u_max, sigma,
                                   pi_nom, scale, prior, {d: found[d][:lin.size] for d in close}, budget, log, None)
             screen.update(more)
+            search["whole_logs"] = more
             chosen = min(more, key=more.get)
             states = found[chosen][lin.size:]  # the whole logs' segments: the full fit's own
         else:
@@ -382,11 +355,11 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
         clock = time.perf_counter()
         delays_full = [chosen]
     else:
-        start_pi, states, delays_full = None, None, delays
+        start_pi, states, delays_full, search = None, None, delays, None
     for d in delays_full:
         seg = cut(logs, L, d, carried, T=period)
         fits[d] = _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
-                       {"delay_search": start_pi, "inverse_dynamics": guess_at(d, logs)},
+                       {"delay_search": start_pi, "inverse_dynamics": guess_at(d)},
                        states)
         if log:
             log(f"delay {d} samples: residual cost {fits[d][1]:.6e} after {fits[d][2]} iterations")
@@ -415,7 +388,7 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
     variance = s2 / sigma ** 2
     if P:
         A, B, C = H[:P, :P] - H_prior, H[:P, P:], H[P:, P:]
-        F = A - B @ _solve_spd(C, B.T)
+        F = A - B @ solve_spd(C, B.T)
         Fpi = (F + F.T) / 2 * np.outer(scale, scale)
         w, V = np.linalg.eigh(Fpi)
         seen = w >= rank_rtol * max(w.max(), 1e-300)
@@ -449,37 +422,48 @@ def identify(logs: Sequence[Log], nominal: SerialArm, *, spec: Spec = Spec(), u_
                rms, rss, it,
                float(np.sqrt(s2)), seg.q, seg.q + data, seg.T, np.sort(w)[::-1], start, payload, loaded,
                tuple(projections), unseen, tuple(combos),
-               failed, times, stderr_data)
+               failed, times, stderr_data, search)
 
 
 DELAY_SEGMENTS = 8  # the delay is chosen by fits on this many segments at the logs' start (where there are more)
 DELAY_ITERATIONS = 6  # Levenberg-Marquardt iterations per round of those fits (linear coordinates)
 DELAY_MAX_ITERATIONS = 36  # ... and in all, at most
 DELAY_KEEP = 10.0  # a candidate above the best's cost this many times after a round stops (a wrong lead seen: 2.7)
-DELAY_CLOSE = 2.0  # candidates within this factor of the best's cost on the first segments are fitted on all of it
+DELAY_CHI2 = 100.0  # a converged candidate above the converged best by more in chi-square (the best's cost per degree
+# of freedom its unit) is ruled out: a likelihood ratio beyond e^50 (e^5 were the residuals correlated over 10 samples;
+# on the PUMA's 2 s logs one sample off was 1.9e3 above the true delay, whose cost was at the noise)
+DELAY_CLOSE = 2.0  # candidates not ruled out and within this factor of the best's cost on the first segments are
+# fitted again on all of it
 
 
 def _screen(nominal, lin, segs, u_max, sigma, pi_nom, scale, prior, guesses, iterations, log, segments):
     """The delay search: fits in linear coordinates at every candidate delay (``segs``; ``segments``: how many, for
     the log, None: the whole logs), in rounds of DELAY_ITERATIONS until converged or out (DELAY_KEEP), at most
     ``iterations``, while the ranking is open (a cost before convergence ranks how far LM has got, not the delay).
-    Returns the costs and the estimates (linear parameters, then the segments' start states) by delay."""
+    A converged candidate is ruled out once the converged best's cost is below its own by DELAY_CHI2 in chi-square.
+    Returns the costs, the estimates (linear parameters, then the segments' start states) by delay, and the delays not
+    ruled out."""
     runs = {}
 
     def best():  # the lowest cost of the candidates that have run a round
         return min([r["cost"] for r in runs.values() if r["it"]], default=math.inf)
 
+    def out(r):  # ruled out: far above the best after a round, or converged and told apart from the converged best
+        lead = min(runs.values(), key=lambda q: q["cost"] if q["it"] else math.inf)
+        return r["it"] and (r["cost"] > DELAY_KEEP * best() or r["converged"] and lead["converged"]
+                            and r["cost"] - lead["cost"] > DELAY_CHI2 * lead["cost"] / r["dof"])
+
     for d, seg in segs.items():
         res, normal = _residual_fns(nominal, lin, seg, u_max, sigma, pi_nom, scale, prior)
         z, origin = _start(res, pi_nom, seg.x0.ravel(), {"guess": guesses[d]})
         runs[d] = {"res": res, "normal": normal, "z": z, "cost": origin["cost_" + origin["method"]], "it": 0,
-                   "converged": False}
+                   "converged": False, "dof": max(seg.q.size - lin.size - seg.x0.size, 1)}
 
     def running(r):  # every candidate runs a first round; after it, the rule
-        return r["it"] == 0 or (not r["converged"] and r["it"] < iterations and not r["cost"] > DELAY_KEEP * best())
+        return r["it"] == 0 or (not r["converged"] and r["it"] < iterations and not out(r))
 
-    def contested():  # a candidate not yet run, or two within DELAY_KEEP: the ranking is open
-        return sum(not r["it"] or not r["cost"] > DELAY_KEEP * best() for r in runs.values()) > 1
+    def contested():  # two candidates not ruled out: the ranking is open
+        return sum(not out(r) for r in runs.values()) > 1
 
     where = f"on the first {segments} segments" if segments else "on the whole logs"
     while contested() and any(running(r) for r in runs.values()):
@@ -487,25 +471,26 @@ def _screen(nominal, lin, segs, u_max, sigma, pi_nom, scale, prior, guesses, ite
             r = runs[d]
             if not running(r):
                 continue
-            r["z"], r["cost"], it, r["converged"] = _lm(r["res"], r["normal"], r["z"],
-                                                       min(DELAY_ITERATIONS, iterations - r["it"]), tol=CHI2_TOL)
+            r["z"], r["cost"], it, r["converged"] = levenberg_marquardt(
+                r["res"], r["normal"], r["z"], min(DELAY_ITERATIONS, iterations - r["it"]), tol=CHI2_TOL)
             r["it"] += it
             if log:
                 log(f"delay {d} samples, {where}: residual cost {r['cost']:.6e} after {r['it']} iterations"
                     + (" (converged)" if r["converged"] else ""))
-    return {d: float(r["cost"]) for d, r in runs.items()}, {d: r["z"] for d, r in runs.items()}
+    return ({d: float(r["cost"]) for d, r in runs.items()}, {d: r["z"] for d, r in runs.items()},
+            [d for d, r in runs.items() if not out(r)])
 
 
 def _start(res, pi_nom, x0, guesses: dict):
     """Where a fit starts: of the nominal model and the ``guesses`` (name: linear parameters, or None), the one of
     lowest cost; the segments' start states ``x0``.  Returns z and the record of every cost."""
     z = np.concatenate([pi_nom, x0])
-    origin = {"method": "nominal", "cost_nominal": _cost(res, z)}
+    origin = {"method": "nominal", "cost_nominal": cost_of(res, z)}
     best = origin["cost_nominal"]
     for name, guess in guesses.items():
         if guess is not None:
             z_guess = np.concatenate([guess, x0])
-            origin["cost_" + name] = c = _cost(res, z_guess)
+            origin["cost_" + name] = c = cost_of(res, z_guess)
             if c < best:
                 z, best, origin["method"] = z_guess, c, name
     return z, origin
@@ -538,7 +523,7 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
     if log:
         log(f"  start: {origin['method'].replace('_', ' ')} ("
             + ", ".join(f"{k[5:].replace('_', ' ')} model cost {v:.6e}" for k, v in origin.items() if k != "method") + ")")
-    z, cost, it, converged = _lm(res, normal, z, iterations, log, tol=CHI2_TOL)
+    z, cost, it, converged = levenberg_marquardt(res, normal, z, iterations, log, tol=CHI2_TOL)
     if not converged:
         normal.last = None
     fcs = [i for i, name in enumerate(lay.names) if name.endswith(".fc")]
@@ -549,7 +534,7 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
     if log:
         log("  the linear-coordinate estimate is not physically consistent: its nearest consistent model")
     H = (normal.last[1] if normal.last is not None else normal(z, res(z))).H  # the converged iterate's
-    K = _solve_spd(H[P:, P:], H[P:, :P])  # the segment states' best shift per unit shift of pi: -K
+    K = solve_spd(H[P:, P:], H[P:, :P])  # the segment states' best shift per unit shift of pi: -K
     F = H[:P, :P] - H[:P, P:] @ K
     target = z[:P]
     k = 10 * lay.bodies
@@ -576,25 +561,7 @@ def _fit(nominal, lay, seg, u_max, sigma, pi_nom, scale, prior, iterations, log,
         return Normal(H, g, D.T @ prior_H @ D)
 
     normal_pi.last = None
-    z, cost, it2, converged = _lm(res, normal, np.concatenate([theta, x]), iterations, log, tol=CHI2_TOL)
+    z, cost, it2, converged = levenberg_marquardt(res, normal, np.concatenate([theta, x]), iterations, log, tol=CHI2_TOL)
     if not converged:
         normal_pi.last = None
     return lin_z(z), cost, it + it2, seg, res_pi, normal_pi, origin
-
-
-def _solve_spd(C, B):
-    """C^-1 B for the segment states' block of H (positive definite: each start state moves its own segment's
-    positions), by Cholesky; least squares where it is not."""
-    try:
-        L = np.linalg.cholesky(C)
-        return np.linalg.solve(L.T, np.linalg.solve(L, B))
-    except np.linalg.LinAlgError:
-        return np.linalg.lstsq(C, B, rcond=None)[0]
-
-
-def _cost(res, z) -> float:
-    """|res(z)|^2, inf where it is not finite."""
-    with np.errstate(over="ignore", invalid="ignore"):
-        r = np.asarray(res(z))
-        c = float(r @ r)
-    return c if np.isfinite(c) else float("inf")
