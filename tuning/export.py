@@ -61,6 +61,33 @@ def _per_joint(v, n):
     return [float(x) for x in (v * n if len(v) == 1 else v)]
 
 
+GAIN_SIGN = {"kp": (0.0, False), "kv": (0.0, True), "ki": (0.0, True)}  # lower bound, and whether it is allowed
+
+
+def _gains(gains, keys, n: int) -> dict:
+    """The tuned gains per joint, checked: one value or one per joint, each a finite number of the law's sign
+    (kp > 0, kv >= 0, ki >= 0); ValueError naming the field otherwise."""
+    if not isinstance(gains, dict):
+        raise ValueError(f"result: tuned.gains must be an object of kp, kv, ki (got {type(gains).__name__})")
+    out = {}
+    for k in keys:
+        v = gains.get(k, 0.0 if k == "ki" else None)
+        if v is None:
+            raise ValueError(f"result: tuned.gains.{k} is missing")
+        vals = v if isinstance(v, list) else [v]
+        if len(vals) not in (1, n):
+            raise ValueError(f"result: tuned.gains.{k} has {len(vals)} values for an arm of {n} joints (give 1 or {n})")
+        low, closed = GAIN_SIGN[k]
+        for j, x in enumerate(vals):
+            where = f"tuned.gains.{k}" + (f"[{j}]" if isinstance(v, list) else "")
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                raise ValueError(f"result: {where} must be a finite number (got {x!r})")
+            if x < low or (x == low and not closed):
+                raise ValueError(f"result: {where} must be {'>=' if closed else '>'} {low:g} (got {x!r})")
+        out[k] = [float(x) for x in (vals * n if len(vals) == 1 else vals)]
+    return out
+
+
 def plan(result: dict, fmt: str, *, control_toolbox: Optional[str] = None, approximate: bool = False) -> Export:
     """The export of ``result`` (a result.json's dict) to ``fmt``; ExportRefused where the target's law is not
     the tuned one (unless ``approximate``: then every difference is listed in ``Export.differences``)."""
@@ -77,11 +104,10 @@ def plan(result: dict, fmt: str, *, control_toolbox: Optional[str] = None, appro
     except (KeyError, TypeError) as exc:
         raise ValueError(f"result: not a result.json of python -m tuning.optimize (missing {exc})") from None
     n = cfg.n_joints
-    kp, kv = _per_joint(gains["kp"], n), _per_joint(gains["kv"], n)
-    ki = _per_joint(gains.get("ki", 0.0), n)
     law = cfg.law
     integrating = build_controller(cfg).integrating
-    ki = ki if integrating else [0.0] * n
+    checked = _gains(gains, ("kp", "kv", "ki") if integrating else ("kp", "kv"), n)
+    kp, kv, ki = checked["kp"], checked["kv"], checked.get("ki", [0.0] * n)
     if fmt == "schedule":
         return _plan_schedule(result, cfg, law, integrating)
     diffs = []
@@ -178,6 +204,11 @@ def _num(x: float) -> str:
     return s
 
 
+def _an_export(head: str) -> bool:
+    """Whether a file's first characters are an export's (its first or second line is _header's first)."""
+    return any(ln.lstrip("#<!- ").startswith("jaxarm export of ") for ln in head.splitlines()[:3])
+
+
 def _header(ex: Export, source: str, comment: str) -> list:
     exact = "exactly the tuned law" if not ex.differences else "NOT the tuned law: " + "; ".join(ex.differences)
     lines = [f"jaxarm export of {source}: law {ex.law}, control period {ex.period * 1e3:g} ms",
@@ -265,7 +296,7 @@ def _plan_schedule(result: dict, cfg, law: str, integrating: bool) -> Export:
     tuned = result["tuned"]
     lp = tuned.get("law_params", {})
     keys = ("kp", "kv", "ki") if integrating else ("kp", "kv")
-    base = {k: _per_joint(tuned["gains"].get(k, 0.0), n) for k in keys}
+    base = _gains(tuned["gains"], keys, n)
     try:
         weights = {k: np.asarray(lp[f"{k}_weights"], float).reshape(n, -1) for k in keys}
     except (KeyError, ValueError) as exc:
@@ -351,7 +382,10 @@ def build_parser() -> argparse.ArgumentParser:
                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("result", metavar="RESULT_JSON", help="result.json of python -m tuning.optimize")
     p.add_argument("--format", required=True, choices=FORMATS, help="the controller to write for")
-    p.add_argument("--out", required=True, metavar="FILE", help="file to write (.yaml, .xml, .sdf; schedule: .yaml)")
+    p.add_argument("--out", required=True, metavar="FILE",
+                   help="file to write (.yaml, .xml, .sdf; schedule: .yaml): not the input, and where it exists, an "
+                        "earlier export (replaced atomically) unless --force")
+    p.add_argument("--force", action="store_true", help="replace --out even where it is not an earlier export")
     p.add_argument("--control-toolbox", dest="control_toolbox", choices=tuple(CONTROL_TOOLBOX),
                    help="ros2_control: the control_toolbox release family (3: 3.0-4.4, Humble; 5.0: 5.0-5.4; "
                         "current: 5.7 and later); default: the one the result was tuned for, else current")
@@ -363,7 +397,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    from tuning import io
+
     try:
+        io.check_output_file(args.out, [args.result], _an_export, args.force)
         try:
             with open(args.result) as f:
                 result = json.load(f)
@@ -375,11 +412,16 @@ def main(argv=None) -> int:
             raise ValueError(f"result: {args.result!r} is not a result.json of python -m tuning.optimize")
         if args.control_toolbox and args.format != "ros2_control":
             raise ValueError("--control-toolbox applies to --format ros2_control only")
-        ex = plan(result, args.format, control_toolbox=args.control_toolbox, approximate=args.approximate)
+        try:
+            ex = plan(result, args.format, control_toolbox=args.control_toolbox, approximate=args.approximate)
+        except ValueError as exc:  # name the file: "result: FIELD ..." -> "result 'PATH': FIELD ..."
+            msg = str(exc)
+            raise ValueError(f"result {args.result!r}: {msg[8:]}" if msg.startswith("result: ") else msg) from None
         text = render(ex, os.path.basename(args.result))
-        from tuning import io
-
-        io.write_text(args.out, text)
+        try:
+            io.write_text(args.out, text)
+        except OSError as exc:
+            raise ValueError(f"out: cannot write {args.out!r} ({exc.strerror or exc})") from None
     except ValueError as exc:
         sys.stderr.write(f"{PROG}: error: {exc}\n")
         return 2

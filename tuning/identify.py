@@ -88,7 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "data do not determine is pulled toward (default: the last link's mass)")
     p.add_argument("--arm", required=True, help="the nominal arm: puma560, panda or a URDF file")
     p.add_argument("--tip", default="", help="URDF arm: the link that ends the chain")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (not one holding another tool's "
+                   "output, such as a tuning run's result.json, unless --force)")
+    p.add_argument("--force", action="store_true", help="write into --out even where it holds another tool's output")
     p.add_argument("--torque", choices=("applied", "commanded"), default="applied",
                    help="the logged torque: applied (measured, or commanded after the drive's limit) or commanded "
                         "(before it: the arm's limit is applied) (default applied)")
@@ -156,7 +158,7 @@ def _design(args) -> int:
     lower = np.where(given["lower"], lim["lower"], home - args.q_range)
     upper = np.where(given["upper"], lim["upper"], home + args.q_range)
     speed = np.where(given["velocity"], lim["velocity"], args.qd_max)
-    created = io.prepare_folder(args.out)
+    created = io.prepare_folder(args.out, "python -m tuning.identify --design", args.force)
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -391,7 +393,7 @@ def main(argv=None) -> int:
                     effort_topic=args.effort_topic, lower=bounds["lower"], upper=bounds["upper"])
         logs = [read_log(p, names, **read) for p in args.logs]
         payload_logs = [read_log(p, names, **read) for p in args.payload_log]
-        created = io.prepare_folder(args.out)
+        created = io.prepare_folder(args.out, "python -m tuning.identify", args.force)
     except ValueError as exc:
         sys.stderr.write(f"{PROG}: error: {exc}\n")
         return 2

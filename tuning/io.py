@@ -21,6 +21,7 @@ import os
 import signal
 import tempfile
 import threading
+from typing import Optional
 
 import numpy as np
 
@@ -117,11 +118,68 @@ def write_figure(fig, path: str, dpi: int = 120) -> None:
     write_atomic(path, buf.getvalue())
 
 
-def prepare_folder(path: str) -> bool:
+# Each tool's own record in its output folder (the file that says the folder is that tool's output)
+RECORDS = {"python -m tuning.optimize": "result.json", "python -m tuning.identify": "identified.json",
+           "python -m tuning.identify --design": "excitation.json"}
+
+
+def check_folder_owner(path: str, tool: str, force: Optional[bool] = False) -> None:
+    """Refuse ``path`` where it holds another tool's output (its record, RECORDS): writing there would replace
+    that run's files (a tuning run's config.toml, say).  ``force``: write anyway (None: the tool has no --force).
+    A folder holding ``tool``'s own earlier output is that output's to replace."""
+    if force or not os.path.isdir(path):
+        return
+    for other, record in RECORDS.items():
+        if other != tool and os.path.exists(os.path.join(path, record)):
+            raise ValueError(f"out: {path!r} holds the output of {other} ({record}), whose files this run would "
+                             "replace: choose another folder" + ("" if force is None else ", or pass --force"))
+
+
+def check_output_file(path: str, inputs, ours, force: bool = False, what: str = "out") -> None:
+    """Before anything is computed: ``path`` can take the file, is none of ``inputs``, and is absent, or is this
+    tool's own earlier output (``ours(text)`` true of its first 4 kB), or ``force``."""
+    real = os.path.realpath(path)
+    for src in inputs:
+        if os.path.exists(src) and os.path.realpath(src) == real:
+            raise ValueError(f"{what}: {path!r} is the input {src!r}; writing it would replace the input: choose "
+                             "another file")
+    if os.path.isdir(path):
+        raise ValueError(f"{what}: {path!r} is a folder; give a file name")
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        below = next((f for f in _parents(folder) if os.path.exists(f)), None)
+        if below is not None and not os.path.isdir(below):
+            raise ValueError(f"{what}: {path!r} lies below {below!r}, which is a file, not a folder")
+    elif not os.access(folder, os.W_OK):
+        raise ValueError(f"{what}: cannot write to folder {folder!r} (permission denied)")
+    if os.path.exists(path) and not force:
+        try:
+            with open(path, "rb") as f:
+                head = f.read(4096).decode("utf-8", "replace")
+        except OSError as exc:
+            raise ValueError(f"{what}: {path!r} cannot be read ({exc.strerror or exc})") from None
+        if not ours(head):
+            raise ValueError(f"{what}: {path!r} exists and is not this tool's earlier output; choose another file, "
+                             "or pass --force to replace it")
+
+
+def _parents(folder: str):
+    while True:
+        yield folder
+        up = os.path.dirname(folder)
+        if up == folder:
+            return
+        folder = up
+
+
+def prepare_folder(path: str, tool: str = "", force: Optional[bool] = False) -> bool:
     """Create ``path`` if needed and check it can be written, before anything is computed; whether it was
-    created (for :func:`discard_folder` when the run fails before writing into it)."""
+    created (for :func:`discard_folder` when the run fails before writing into it).  ``tool``: the writer, which
+    may not write into another tool's output (:func:`check_folder_owner`) unless ``force``."""
     if os.path.exists(path) and not os.path.isdir(path):
         raise ValueError(f"out: {path!r} exists and is not a folder")
+    if tool:
+        check_folder_owner(path, tool, force)
     created = not os.path.exists(path)
     try:
         os.makedirs(path, exist_ok=True)

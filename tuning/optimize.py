@@ -387,7 +387,7 @@ def _run(cfg, flags) -> int:
     if not is_writer():  # another process of a multi-process run: it computes, process 0 writes
         tune(cfg, fresh=flags.fresh, log=lambda s: None, notice=lambda s: None)
         return 0
-    io.prepare_folder(cfg.out)
+    io.prepare_folder(cfg.out, "python -m tuning.optimize", None)
     with io.FolderLock(cfg.out):  # held through the final writes, not only the optimisation
         result = tune(cfg, fresh=flags.fresh, log=log, notice=notice)
         io.raise_if_interrupted()  # a Ctrl-C that a callback dropped: the results are not written

@@ -178,7 +178,7 @@ def tune(
         if not is_writer():
             result = _tune(cfg, fresh=fresh, log=log, notice=notice or log, stop_after=stop_after)
         else:
-            io.prepare_folder(cfg.out)
+            io.prepare_folder(cfg.out, "python -m tuning.optimize", None)
             with io.FolderLock(cfg.out):
                 result = _tune(cfg, fresh=fresh, log=log, notice=notice or log, stop_after=stop_after)
     # XLA compilations of this run, and programs loaded from the persistent cache instead (jaxarm.cache)

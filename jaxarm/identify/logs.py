@@ -26,6 +26,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import zipfile
 from typing import NamedTuple, Optional, Sequence
 
 import numpy as np
@@ -188,8 +189,8 @@ def _columns(path: str, joints=(), topic=None, effort_topic=None) -> dict:
         try:
             with np.load(path, allow_pickle=False) as z:
                 cols = {k: np.asarray(z[k]) for k in z.files}
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"{path}: not a readable .npz archive ({exc})") from None
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # damaged, truncated or empty
+            raise ValueError(f"{path}: not a readable .npz archive ({type(exc).__name__}: {exc or 'no data'})") from None
         for k, v in cols.items():
             if v.ndim != 1:
                 raise ValueError(f"{path}: column {k!r} must be one-dimensional (got shape {v.shape})")
@@ -210,6 +211,11 @@ def _columns(path: str, joints=(), topic=None, effort_topic=None) -> dict:
     if not rows:
         raise ValueError(f"{path}: the file is empty")
     header = [h.strip() for h in rows[0]]
+    for sep, word in ((";", "semicolons"), ("\t", "tabs"), ("|", "vertical bars")):
+        if len(header) == 1 and sep in header[0]:
+            raise ValueError(f"{path}: the header is one column holding {word} ({header[0][:60]!r}): the log must be "
+                             "comma-separated, with decimal points (a spreadsheet's semicolon-and-decimal-comma "
+                             "export is not read)")
     if len(set(header)) != len(header):
         dup = sorted({h for h in header if header.count(h) > 1})
         raise ValueError(f"{path}: column(s) {dup} appear twice in the header")
