@@ -127,3 +127,11 @@ def test_export_output_paths_that_would_lose_data_or_cannot_be_written(tmp_path,
     assert export.main([str(src), *fmt, "--out", str(mine), "--force"]) == 0
     assert b"jaxarm export of" in mine.read_bytes()
     assert not list(tmp_path.glob(".tmp-*"))
+
+
+def test_a_toml_table_of_an_unknown_name_gets_its_error_and_no_warning_of_keys_outside_a_section(tmp_path, capsys):
+    from tuning import optimize
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[tune]\niterations = 3\n")
+    _refused(optimize, ["--config", str(cfg), "--out", str(tmp_path / "out")], tmp_path, capsys, "'tune'")

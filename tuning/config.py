@@ -247,7 +247,8 @@ class _Config:
             raise ValueError(f"config file {path!r} is not valid TOML: not UTF-8 text") from None
         except tomllib.TOMLDecodeError as exc:
             raise ValueError(f"config file {path!r} is not valid TOML: {exc}") from None
-        flat = sorted(k for k, v in d.items() if k != "scenarios" and not (k in SECTIONS and isinstance(v, dict)))
+        # (a table of another name is no key outside a section: from_dict refuses it, naming it)
+        flat = sorted(k for k, v in d.items() if k != "scenarios" and not isinstance(v, dict))
         if flat:
             shown = ", ".join(flat[:3]) + (f" and {len(flat) - 3} more" if len(flat) > 3 else "")
             deprecated(f"config file {path!r}: keys outside a section ({shown}) are read as before; put each in "
