@@ -329,3 +329,24 @@ def test_the_laws_and_the_analysis_take_a_general_arm():
     assert np.all(np.asarray(lo) > 0) and np.all(np.asarray(hi) >= np.asarray(lo))
     f = analysis.feasibility(sim)
     assert f["feasible"] and len(f["required"]) == 6
+
+
+def test_to_urdf_writes_the_limits_it_is_given_and_declares_none_it_does_not_know(tmp_path):
+    """An identified arm's URDF carries the nominal's limits: each finite one written, an unknown one left out (read
+    back as infinite), never a placeholder such as effort 1e6 that a tuner would take for the drive's limit."""
+    from jaxarm.plants import urdf_joint_limits
+
+    planar = os.path.join(os.path.dirname(__file__), "data", "planar_two_link.urdf")
+    arm = chain.from_urdf(planar)
+    lim = urdf_joint_limits(planar)
+    assert np.isinf(lim["effort"][0]) and lim["effort"][1] == 50.0  # the file declares the elbow's only
+    lim["velocity"][0] = 4.0  # and a joint with a speed limit but no effort limit
+    path = tmp_path / "arm.urdf"
+    path.write_text(chain.to_urdf(arm, limits=lim))
+    back = urdf_joint_limits(str(path))
+    for k in ("lower", "upper", "velocity", "effort"):
+        np.testing.assert_array_equal(back[k], lim[k])
+    text = path.read_text()
+    assert "1e6" not in text and '<limit velocity="4.0"/>' in text and 'effort="50.0"' in text, text
+    np.testing.assert_allclose(chain.from_urdf(str(path)).mass_matrix(jnp.array([0.3, -0.2])),
+                               arm.mass_matrix(jnp.array([0.3, -0.2])), rtol=1e-15)

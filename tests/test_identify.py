@@ -291,6 +291,10 @@ def test_the_delay_is_found_and_the_command_line_feeds_the_tuner(tmp_path):
     from tuning import arms
 
     assert cfg.u_max == arms.defaults(PLANAR)["u_max"]  # the nominal's limits, not the URDF writer's 1e6
+    from jaxarm.plants import urdf_joint_limits
+
+    back, nominal_limits = urdf_joint_limits(str(out / "identified.urdf")), urdf_joint_limits(PLANAR)
+    assert all(np.array_equal(back[k], nominal_limits[k]) for k in back)  # and so are the identified URDF's
     assert cfg.fc == pytest.approx([0.3, 0.2], abs=0.05) and [s["name"] for s in cfg.scenarios][0] == "identified"
     arm = build_plant(cfg)
     assert arm.joint_names == JOINTS and abs(by["elbow.armature"]["estimate"] - 0.02) < 3 * by["elbow.armature"][

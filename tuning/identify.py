@@ -440,7 +440,7 @@ def main(argv=None) -> int:
         io.write_json(path["result"], result)
         sys.stderr.write(f"{PROG}: error: {fit.failed}; no model written (see {path['result']} and {path['plot']})\n")
         return 1
-    io.write_text(path["urdf"], to_urdf(arm, name="identified"))
+    io.write_text(path["urdf"], to_urdf(arm, name="identified", limits=bounds))  # the nominal's, not placeholders
     io.write_text(path["config"], _config(fit, urdf_abs, names, limits))
     _plot(fit, path["plot"])
     times["write_s"] = time.perf_counter() - clock_write

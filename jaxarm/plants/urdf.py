@@ -268,12 +268,25 @@ def urdf_joint_limits(source: str, *, tip: Optional[str] = None) -> dict:
     return {k: np.asarray(v, float) for k, v in out.items()}
 
 
-def to_urdf(arm: SerialArm, name: Optional[str] = None) -> str:
+def to_urdf(arm: SerialArm, name: Optional[str] = None, limits: Optional[dict] = None) -> str:
     """The arm as URDF text (base link, one link per joint, a fixed tool link); viscous friction as damping.
 
-    Armature and Coulomb friction have no URDF element and are left out."""
+    Armature and Coulomb friction have no URDF element and are left out.  ``limits``: per joint ``lower``,
+    ``upper``, ``velocity``, ``effort`` (as :func:`urdf_joint_limits` returns them): each finite one is written, an
+    infinite one left out (no limit declared: :func:`urdf_joint_limits` reads it back as infinite; a reader that
+    requires ``effort`` and ``velocity``, as urdfdom does, refuses such a joint).  Without ``limits``, placeholder
+    limits wide enough not to bind (effort and velocity 1e6, position +-1e3), for a kinematic and dynamic model."""
     fmt = lambda v: " ".join(repr(float(x)) for x in np.asarray(v, float))  # noqa: E731
     fv = np.broadcast_to(np.asarray(arm.fv, float), (arm.n_joints,))
+    if limits is None:
+        limit = ['<limit effort="1e6" velocity="1e6" lower="-1e3" upper="1e3"/>'] * arm.n_joints
+    else:
+        keys = ("effort", "velocity", "lower", "upper")
+        vals = {k: np.broadcast_to(np.asarray(limits[k], float), (arm.n_joints,)) for k in keys}
+        limit = []
+        for i in range(arm.n_joints):
+            attrs = " ".join(f'{k}="{float(vals[k][i])!r}"' for k in keys if np.isfinite(vals[k][i]))
+            limit.append(f"<limit {attrs}/>" if attrs else "")
     out = [f'<robot name="{name or arm.name}">', '  <link name="base"/>']
     for i in range(arm.n_joints):
         I = np.asarray(arm.inertia[i], float).tolist()
@@ -286,7 +299,7 @@ def to_urdf(arm: SerialArm, name: Optional[str] = None) -> str:
         jname = arm.joint_names[i] if arm.joint_names else f"joint{i + 1}"
         out.append(f'  <joint name="{jname}" type="{jtype}"><parent link="{parent}"/><child link="link{i + 1}"/>'
                    f'<origin xyz="{fmt(arm.origin_pos[i])}" rpy="{fmt(matrix_rpy(arm.origin_rot[i]))}"/>'
-                   f'<axis xyz="{fmt(arm.axis[i])}"/><limit effort="1e6" velocity="1e6" lower="-1e3" upper="1e3"/>'
+                   f'<axis xyz="{fmt(arm.axis[i])}"/>{limit[i]}'
                    f'<dynamics damping="{float(fv[i])!r}"/></joint>')
     out.append('  <link name="tool"/>')
     out.append(f'  <joint name="tool" type="fixed"><parent link="link{arm.n_joints}"/><child link="tool"/>'
