@@ -249,7 +249,8 @@ def main(argv=None) -> int:
                    help="CPU devices the batch is split over (one per core by default)")
     args = p.parse_args(argv)
     if args.quick:
-        args.batches, args.steps, args.repeats, args.numpy_batch = [1, 100], 200, 2, 100
+        args.batches, args.steps, args.repeats, args.numpy_batch = [100], 200, 2, 100
+        args.dtypes = ["float32"]  # each row is a process of its own: the quick run checks them, it measures nothing
         args.arm_batch, args.arm_steps, args.public_batch = 100, 20, 256
         args.naive_batch, args.c_batch = min(args.naive_batch, 100), min(args.c_batch, 100)
     if args.steps < 1 or args.repeats < 1 or args.cores < 1 or any(b < 1 for b in args.batches):

@@ -118,23 +118,38 @@ def test_puma_pid_gains_tuned_from_one_command(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_the_puma_pd_gravity_command_that_hung_finishes(tmp_path):
-    """The command that hung in its margins report (two LAPACK eigenvalue calls side by side in one
-    program): its flags, a small budget, run as a user runs it, in a process that may not wait for ever."""
+    """The command that hung in its margins report (two LAPACK eigenvalue calls side by side in one program:
+    python -m tuning.optimize --arm puma560 --law pd_gravity --trajectory quintic --move-time 0.6 --duration 1
+    --u-max 50,100,50,10,10,10): its configuration's margins reports, the run's and every scenario's as the tuner
+    makes them, in a process of their own that may not wait for ever.  (The whole command on the PUMA runs in
+    test_puma_pid_gains_tuned_from_one_command; tests/test_linalg.py checks that no margins program holds a
+    LAPACK call.)"""
     import subprocess
     import sys
+    import textwrap
 
-    out = tmp_path / "puma"
-    cmd = [sys.executable, "-m", "tuning.optimize", "--arm", "puma560", "--law", "pd_gravity", "--trajectory",
-           "quintic", "--move-time", "0.6", "--duration", "1", "--u-max", "50,100,50,10,10,10",
-           "--iterations", "2", "--explore", "4", "--starts", "2", "--quiet", "--out", str(out)]
+    script = textwrap.dedent("""
+        import json
+        import jax
+        import jax.numpy as jnp
+        from tuning.config import TuneConfig
+        from tuning.params import to_params
+        from tuning.problem import build_problem
+        from tuning.report import margins_report, scenarios_report
+        cfg = TuneConfig(arm="puma560", law="pd_gravity", trajectory="quintic", move_time=0.6, duration=1.0,
+                         u_max=[50.0, 100.0, 50.0, 10.0, 10.0, 10.0]).validate()
+        problem = build_problem(cfg)
+        gains = to_params(jnp.asarray(problem.theta0, problem.final.dtype), problem.space)
+        print(json.dumps({"margins": margins_report(problem.final, gains),
+                          "scenarios": scenarios_report(problem, gains)}))
+    """)
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    done = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=1800)
+    done = subprocess.run([sys.executable, "-c", script], cwd=root, capture_output=True, text=True, timeout=1200)
     assert done.returncode == 0, done.stderr[-3000:]
-    r = json.loads((out / "result.json").read_text())
-    for which in ("initial", "tuned"):
-        m = r[which]["margins"]
-        assert "not_available" not in m and m["gain_margin"] > 1 and m["delay_margin"] >= 0
-        assert all(s["gain_margin"] is not None for s in r[which]["scenarios"])
+    r = json.loads(done.stdout.strip().splitlines()[-1])
+    m = r["margins"]
+    assert "not_available" not in m and m["gain_margin"] > 1 and m["delay_margin"] >= 0, m
+    assert len(r["scenarios"]) >= 4 and all(s["gain_margin"] is not None for s in r["scenarios"]), r["scenarios"]
 
 
 def test_arms_are_found_through_one_registry():
