@@ -84,7 +84,7 @@ def _gains(gains, keys, n: int) -> dict:
                 raise ValueError(f"result: {where} must be a finite number (got {x!r})")
             if x < low or (x == low and not closed):
                 raise ValueError(f"result: {where} must be {'>=' if closed else '>'} {low:g} (got {x!r})")
-        out[k] = [float(x) for x in (vals * n if len(vals) == 1 else vals)]
+        out[k] = _per_joint(vals, n)
     return out
 
 

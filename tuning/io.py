@@ -135,31 +135,31 @@ def check_folder_owner(path: str, tool: str, force: Optional[bool] = False) -> N
                              "replace: choose another folder" + ("" if force is None else ", or pass --force"))
 
 
-def check_output_file(path: str, inputs, ours, force: bool = False, what: str = "out") -> None:
+def check_output_file(path: str, inputs, ours, force: bool = False) -> None:
     """Before anything is computed: ``path`` can take the file, is none of ``inputs``, and is absent, or is this
     tool's own earlier output (``ours(text)`` true of its first 4 kB), or ``force``."""
     real = os.path.realpath(path)
     for src in inputs:
         if os.path.exists(src) and os.path.realpath(src) == real:
-            raise ValueError(f"{what}: {path!r} is the input {src!r}; writing it would replace the input: choose "
+            raise ValueError(f"out: {path!r} is the input {src!r}; writing it would replace the input: choose "
                              "another file")
     if os.path.isdir(path):
-        raise ValueError(f"{what}: {path!r} is a folder; give a file name")
+        raise ValueError(f"out: {path!r} is a folder; give a file name")
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         below = next((f for f in _parents(folder) if os.path.exists(f)), None)
         if below is not None and not os.path.isdir(below):
-            raise ValueError(f"{what}: {path!r} lies below {below!r}, which is a file, not a folder")
+            raise ValueError(f"out: {path!r} lies below {below!r}, which is a file, not a folder")
     elif not os.access(folder, os.W_OK):
-        raise ValueError(f"{what}: cannot write to folder {folder!r} (permission denied)")
+        raise ValueError(f"out: cannot write to folder {folder!r} (permission denied)")
     if os.path.exists(path) and not force:
         try:
             with open(path, "rb") as f:
                 head = f.read(4096).decode("utf-8", "replace")
         except OSError as exc:
-            raise ValueError(f"{what}: {path!r} cannot be read ({exc.strerror or exc})") from None
+            raise ValueError(f"out: {path!r} cannot be read ({exc.strerror or exc})") from None
         if not ours(head):
-            raise ValueError(f"{what}: {path!r} exists and is not this tool's earlier output; choose another file, "
+            raise ValueError(f"out: {path!r} exists and is not this tool's earlier output; choose another file, "
                              "or pass --force to replace it")
 
 

@@ -445,13 +445,12 @@ def _screen(nominal, lin, segs, u_max, sigma, pi_nom, scale, prior, guesses, ite
     ruled out."""
     runs = {}
 
-    def best():  # the lowest cost of the candidates that have run a round
-        return min([r["cost"] for r in runs.values() if r["it"]], default=math.inf)
-
     def out(r):  # ruled out: far above the best after a round, or converged and told apart from the converged best
-        lead = min(runs.values(), key=lambda q: q["cost"] if q["it"] else math.inf)
-        return r["it"] and (r["cost"] > DELAY_KEEP * best() or r["converged"] and lead["converged"]
-                            and r["cost"] - lead["cost"] > DELAY_CHI2 * lead["cost"] / r["dof"])
+        if not r["it"]:
+            return False
+        lead = min((q for q in runs.values() if q["it"]), key=lambda q: q["cost"])  # the best that has run a round
+        return r["cost"] > DELAY_KEEP * lead["cost"] or (r["converged"] and lead["converged"]
+                                                         and r["cost"] - lead["cost"] > DELAY_CHI2 * lead["cost"] / r["dof"])
 
     for d, seg in segs.items():
         res, normal = _residual_fns(nominal, lin, seg, u_max, sigma, pi_nom, scale, prior)
