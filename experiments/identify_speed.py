@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -70,11 +71,9 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, JAXARM_CACHE=cache)
         for kind in ["cold"] * args.repeats + ["warm"] * args.repeats:
-            if kind == "cold":  # an empty cache each time
-                for f in os.listdir(cache):
-                    path = os.path.join(cache, f)
-                    if os.path.isfile(path):
-                        os.remove(path)
+            if kind == "cold":  # an empty cache each time: XLA's programs and the kept lowered ones (programs/)
+                shutil.rmtree(cache)
+                os.mkdir(cache)
             out = os.path.join(args.out, f"run_{len(runs)}")
             t0 = time.perf_counter()
             done = subprocess.run([sys.executable, "-m", "tuning.identify", log, "--arm", args.arm, "--out", out,

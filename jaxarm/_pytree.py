@@ -8,6 +8,7 @@ when a user builds the object, never on tracers inside a transformation.
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import math
 from typing import Any
@@ -15,6 +16,24 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+
+def _aux_bytes(aux) -> bytes:
+    """A node's static fields as text that reads back equal (literals only), for jax.export's calling
+    convention (jaxarm.programs keeps exported programs whose arguments are these dataclasses)."""
+    text = repr(aux)
+    if ast.literal_eval(text) != aux:
+        raise TypeError(f"static fields {text} do not read back from their text")
+    return text.encode()
+
+
+def _serializable(cls) -> None:
+    try:
+        jax.export.register_pytree_node_serialization(
+            cls, serialized_name=f"{cls.__module__}.{cls.__qualname__}", serialize_auxdata=_aux_bytes,
+            deserialize_auxdata=lambda b: ast.literal_eval(b.decode()))
+    except ValueError:  # already registered (a module loaded twice)
+        pass
 
 
 def pytree_dataclass(cls=None, *, static: tuple[str, ...] = ()):
@@ -53,6 +72,7 @@ def pytree_dataclass(cls=None, *, static: tuple[str, ...] = ()):
             return obj
 
         jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
+        _serializable(cls)
         return cls
 
     return wrap if cls is None else wrap(cls)

@@ -9,8 +9,9 @@ through the rollout (jaxarm.identify), and writes to --out:
 
   identified.json  estimates with standard errors (null where the data do not determine a
                    parameter, with why), the combinations the data determine with theirs,
-                   residuals, delay, the nominal links projected to physical ones, and the
-                   stages' times (time_s: read, delay search, fit, covariance, write)
+                   residuals, delay, the nominal links projected to physical ones, the
+                   stages' times (time_s: read, delay search, fit, covariance, write), and
+                   the programs lowered or loaded from the cache (programs; jaxarm.programs)
   identified.urdf  the identified arm (without the payload, where one was fitted)
   config.toml      the tuner's configuration of it: the URDF, Coulomb friction, armature and
                    delay, the payload, and a scenario set from the uncertainty (friction +-2
@@ -400,7 +401,7 @@ def main(argv=None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from jaxarm import cache
+    from jaxarm import cache, programs
     from jaxarm.plants import to_urdf
 
     cache.enable()
@@ -428,6 +429,7 @@ def main(argv=None) -> int:
         "delay_search": fit.delay_search and {k: {str(d): c for d, c in v.items()} if isinstance(v, dict) else v
                                               for k, v in fit.delay_search.items()},
         "determined_combinations": fit.rank, "iterations": fit.iterations, "initial": fit.initial,
+        "programs": programs.Counter.counts(),
         "nominal_projected": [p.describe() for p in fit.projections],
         "parameters": [_parameter(fit, i) for i in range(len(fit.names))],
         "combinations": [{k: c[k] for k in ("text", "terms", "estimate", "stderr")} for c in fit.combinations],

@@ -46,6 +46,7 @@ from jaxarm.identify.model import (Spec, arm_of, consistent, initial_theta, layo
                                   payload_in_joint_frame, physical, payload_in_tool_frame, scales, theta_of_linear)
 from jaxarm.identify.uncertainty import combinations, failure
 from jaxarm.plants.serial import SerialArm
+from jaxarm.programs import persistent
 from jaxarm.rollout import rollout
 from jaxarm.simulation import Simulation
 from jaxarm.trajectory import SetPoint
@@ -149,13 +150,13 @@ def _segment(theta, x0, tau, loaded, base, u_max, lay, T, commanded):
 _STATIC = ("lay", "T", "commanded")
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC)
+@persistent(static_argnames=_STATIC)
 def _run(theta, x0s, tau, loaded, base, u_max, lay, T, commanded):
     return jax.vmap(_segment, in_axes=(None, 0, 0, 0) + (None,) * 5)(theta, x0s, tau, loaded, base, u_max, lay, T,
                                                                     commanded)
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC)
+@persistent(static_argnames=_STATIC)
 def _derivatives(theta, x0s, tau, loaded, base, u_max, lay, T, commanded):
     jac = jax.jacfwd(_segment, argnums=(0, 1))
     return jax.vmap(jac, in_axes=(None, 0, 0, 0) + (None,) * 5)(theta, x0s, tau, loaded, base, u_max, lay, T,
