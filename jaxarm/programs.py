@@ -10,14 +10,17 @@ the file and calls it: one primitive to trace, and XLA's compilation answered by
 
 The key is exact: the function's module and name; every static argument and the structure of the
 traced ones (their pytree nodes with their static fields, and each leaf's shape, dtype and weak
-type), read by :func:`fingerprint`, which refuses a value it cannot read exactly; jaxarm's version
-and a digest of its source files (so an edited checkout never loads an older program); the
-versions of jax and jaxlib; the backend; and the configuration that shapes a lowering
-(``jax_enable_x64``, the default matmul precision).  A different static structure lowers a new
+type, and a sharding over several devices), read by :func:`fingerprint`, which refuses a value it
+cannot read exactly; jaxarm's version and a digest of the source files of jaxarm and the tuner (so
+an edited checkout never loads an older program); the versions of jax and jaxlib; the backend and
+its device count; and the configuration that shapes a lowering (``jax_enable_x64``, the default
+matmul precision).  A closure (:func:`kept`: the tuner's judge and optimiser step) is keyed by its
+code and every value it closes over, read the same way.  A different static structure lowers a new
 program; values that are traced arguments (gains, parameters, logs) do not.
 
-A call under a transformation (inside ``jit``, ``vmap``, ``grad``) and a call while the cache is off
-are passed to the jitted function unchanged.  A file that cannot be read is set aside with a
+A call under a transformation (inside ``jit``, ``vmap``, ``grad``), a call while the cache is off, and
+a call in a job of several processes (``jaxarm.distributed``) are passed to the jitted function
+unchanged.  A file that cannot be read is set aside with a
 warning and the program lowered again; one that cannot be written only costs the next run a trace.
 """
 
@@ -27,6 +30,7 @@ import dataclasses
 import functools
 import hashlib
 import inspect
+import json
 import os
 import tempfile
 import warnings
@@ -40,13 +44,17 @@ SUFFIX = ".jaxexport"
 _HERE = Path(__file__).resolve().parent
 
 
+PACKAGES = (_HERE, _HERE.parent / "tuning")  # jaxarm, and the tuner beside it, whose closures are kept too
+
+
 @functools.lru_cache(maxsize=None)
 def source_digest() -> str:
-    """A digest of every Python source file of the jaxarm package (names and contents)."""
+    """A digest of every Python source file of the jaxarm and tuning packages (names and contents)."""
     h = hashlib.sha256()
-    for path in sorted(_HERE.rglob("*.py")):
-        h.update(str(path.relative_to(_HERE)).encode())
-        h.update(path.read_bytes())
+    for root in PACKAGES:
+        for path in sorted(root.rglob("*.py")):
+            h.update(str(path.relative_to(root.parent)).encode())
+            h.update(path.read_bytes())
     return h.hexdigest()
 
 
@@ -63,8 +71,9 @@ def fingerprint(value) -> str:
     """An exact text of a static value: equal texts for equal values, of the same types.
 
     Reads None, bool, int, float (by its hex form), complex, str, bytes, tuples, lists, dicts, named
-    tuples, dataclasses, enums, numpy arrays and scalars (dtype, shape and bytes), numpy dtypes,
-    and functions (module and name); raises TypeError on anything else.
+    tuples, dataclasses, enums, numpy and JAX arrays and scalars (dtype, shape and bytes), numpy dtypes,
+    types, and functions (module, name, line, a digest of their code, their defaults and the values they
+    close over; partials by their parts); raises TypeError on anything else.
     """
     t = type(value)
     name = f"{t.__module__}.{t.__qualname__}"
@@ -90,9 +99,24 @@ def fingerprint(value) -> str:
         return f"{name}({','.join(f'{f.name}={fingerprint(getattr(value, f.name))}' for f in dataclasses.fields(value))})"
     if isinstance(value, __import__("enum").Enum):
         return f"{name}.{value.name}"
-    if inspect.isfunction(value) or inspect.isbuiltin(value):
-        return f"function:{value.__module__}.{value.__qualname__}"
+    if isinstance(value, functools.partial):
+        return f"{name}({fingerprint(value.func)},{fingerprint(value.args)},{fingerprint(value.keywords)})"
+    if inspect.isfunction(value):  # its code, where it is, its defaults and what it closes over
+        code = value.__code__
+        cells = tuple(c.cell_contents for c in value.__closure__ or ())
+        return (f"function:{value.__module__}.{value.__qualname__}@{code.co_firstlineno}:{_code_text(code)}"
+                f"({fingerprint(value.__defaults__)},{fingerprint(value.__kwdefaults__)},{fingerprint(cells)})")
+    if inspect.isbuiltin(value) or isinstance(value, (np.ufunc, type)):
+        return f"{name}:{getattr(value, '__module__', '')}.{getattr(value, '__qualname__', value.__name__)}"
     raise TypeError(f"jaxarm.programs: no exact fingerprint for a static value of type {name}")
+
+
+def _code_text(code) -> str:
+    """A digest of a code object: its bytecode, names and constants (nested code objects read the same way)."""
+    consts = [_code_text(c) if inspect.iscode(c) else repr(c) for c in code.co_consts]
+    text = "|".join([code.co_code.hex(), repr(code.co_names), repr(code.co_varnames), repr(code.co_freevars),
+                     *consts])
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def _tree_text(treedef) -> str:
@@ -109,7 +133,8 @@ def _tree_text(treedef) -> str:
 
 def _leaf_text(leaf) -> str:
     aval = jax.typeof(leaf)
-    return f"{aval.dtype}{tuple(aval.shape)}{'w' if getattr(aval, 'weak_type', False) else ''}"
+    sharding = f"@{leaf.sharding}" if isinstance(leaf, jax.Array) and len(leaf.sharding.device_set) > 1 else ""
+    return f"{aval.dtype}{tuple(aval.shape)}{'w' if getattr(aval, 'weak_type', False) else ''}{sharding}"
 
 
 @functools.lru_cache(maxsize=None)
@@ -142,11 +167,67 @@ class Counter:
         return {"lowered": cls.lowered, "loaded": cls.loaded}
 
 
+MAGIC = b"jaxarm-program 1\n"
+
+
+def _type_name(kind) -> str:
+    return f"{kind.__module__}:{kind.__qualname__}"
+
+
+def _node_types(treedef, into: set) -> set:
+    """The node types of a pytree structure that are neither JAX's own containers nor None."""
+    if treedef.num_nodes == 1 and treedef.num_leaves == 1:
+        return into
+    data = treedef.node_data()
+    if data is not None and data[0] not in (tuple, list, dict, type(None)):
+        into.add(data[0])
+    for c in treedef.children():
+        _node_types(c, into)
+    return into
+
+
+def _serializable(kind) -> None:
+    """Register a named tuple for jax.export's calling convention (a pytree_dataclass registers itself)."""
+    from jax._src.export import _export
+
+    if kind in _export.serialization_registry:
+        return
+    if issubclass(kind, tuple) and hasattr(kind, "_fields"):
+        jax.export.register_namedtuple_serialization(kind, serialized_name=_type_name(kind))
+    else:
+        raise TypeError(f"jaxarm.programs: the pytree node {_type_name(kind)} cannot be serialised")
+
+
+def _import_type(name: str):
+    import importlib
+
+    module, qualname = name.split(":")
+    obj = importlib.import_module(module)
+    for part in qualname.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _pack(exported) -> bytes:
+    kinds = _node_types(exported.in_tree, set()) | _node_types(exported.out_tree, set())
+    for k in kinds:
+        _serializable(k)
+    header = json.dumps(sorted(_type_name(k) for k in kinds)).encode()
+    return MAGIC + header + b"\n" + bytes(exported.serialize())
+
+
 def _read(path: Path):
     try:
-        return jax.export.deserialize(bytearray(path.read_bytes()))
+        data = path.read_bytes()
     except FileNotFoundError:
         return None
+    try:
+        if not data.startswith(MAGIC):
+            raise ValueError("not a jaxarm program")
+        header, blob = data[len(MAGIC):].split(b"\n", 1)
+        for name in json.loads(header):  # the node types its calling convention names, registered before reading
+            _serializable(_import_type(name))
+        return jax.export.deserialize(bytearray(blob))
     except Exception as exc:  # a damaged or foreign file: set aside, lowered again
         warnings.warn(f"jaxarm: ignoring the unreadable program {path} ({type(exc).__name__}: {exc})", stacklevel=3)
         try:
@@ -171,49 +252,82 @@ def _write(path: Path, blob: bytes) -> None:
         warnings.warn(f"jaxarm: could not keep the program {path} ({exc})", stacklevel=3)
 
 
+class _Kept:
+    """A jitted function whose programs are kept in :func:`folder` under a key (the module docstring)."""
+
+    def __init__(self, jitted, label: str, name: str, static: tuple):
+        self.jitted, self.label, self.name, self.static = jitted, label, name, static
+        self.memo: dict = {}
+
+    def _call_for(self, args, kwargs):
+        """The callable for these arguments (a kept program's, else the jitted function) and the keyword
+        arguments it takes."""
+        where = folder()
+        fixed = {k: kwargs.pop(k) for k in self.static if k in kwargs}
+        leaves, tree = jax.tree.flatten((args, kwargs))
+        plain = functools.partial(self.jitted, **fixed)
+        if where is None or jax.process_count() > 1 or any(isinstance(x, jax.core.Tracer) for x in leaves):
+            return plain  # (several processes: each would lower its own part of a global program)
+        try:
+            key = "\n".join([self.label, _version(), source_digest(), jax.__version__, jax.lib.__version__,
+                             jax.default_backend(), str(jax.device_count()), str(jax.config.jax_enable_x64),
+                             str(jax.config.jax_default_matmul_precision), _tree_text(tree),
+                             ";".join(_leaf_text(x) for x in leaves), fingerprint(sorted(fixed.items()))])
+        except TypeError:  # a static value without an exact fingerprint: this call is not kept
+            return plain
+        digest = hashlib.sha256(key.encode()).hexdigest()[:32]
+        call = self.memo.get(digest)
+        if call is None:
+            path = where / f"{self.name}-{digest}{SUFFIX}"
+            exported = _read(path)
+            if exported is None:
+                exported = jax.export.export(self.jitted)(*args, **kwargs, **fixed)
+                try:
+                    blob = _pack(exported)
+                except TypeError as exc:  # a calling convention jax.export cannot write: traced in every run
+                    warnings.warn(f"jaxarm: {self.name}: not kept ({exc})", stacklevel=3)
+                    call = self.memo[digest] = plain
+                    return call
+                _write(path, blob)
+                Counter.lowered += 1
+            else:
+                Counter.loaded += 1
+            call = self.memo[digest] = jax.jit(exported.call)
+        return call
+
+    def __call__(self, *args, **kwargs):
+        return self._call_for(args, kwargs)(*args, **kwargs)
+
+    def lower(self, *args, **kwargs):
+        """As ``jax.jit(fn).lower``: ``.compile()`` on the result gives the program for these arguments."""
+        return self._call_for(args, kwargs).lower(*args, **kwargs)
+
+
 def persistent(fn: Optional[Callable] = None, *, static_argnames: tuple = ()):
     """``jax.jit(fn, static_argnames=...)`` whose programs outlive the process (module docstring).
 
     Static arguments must be passed by keyword.  ``wrapped.jitted`` is the plain jitted function.  A function
-    outside the jaxarm package is keyed by its own file's digest besides, not by the files it calls into.
+    outside the jaxarm and tuning packages is keyed by its own file's digest besides, not by the files it calls into.
     """
     if fn is None:
         return functools.partial(persistent, static_argnames=static_argnames)
-    static = tuple(static_argnames)
-    jitted = jax.jit(fn, static_argnames=static)
     label = f"{fn.__module__}.{fn.__qualname__}"
     source = inspect.getsourcefile(fn)
-    if source and not Path(source).resolve().is_relative_to(_HERE):  # outside jaxarm: its own file's digest too
+    if source and not any(Path(source).resolve().is_relative_to(r) for r in PACKAGES):  # its own file's digest too
         label += ":" + hashlib.sha256(Path(source).read_bytes()).hexdigest()
-    memo: dict = {}
-
-    @functools.wraps(fn)
-    def wrapped(*args, **kwargs):
-        where = folder()
-        fixed = {k: kwargs.pop(k) for k in static if k in kwargs}
-        leaves, tree = jax.tree.flatten((args, kwargs))
-        if where is None or any(isinstance(x, jax.core.Tracer) for x in leaves):
-            return jitted(*args, **kwargs, **fixed)
-        try:
-            key = "\n".join([label, _version(), source_digest(), jax.__version__, jax.lib.__version__,
-                             jax.default_backend(), str(jax.config.jax_enable_x64),
-                             str(jax.config.jax_default_matmul_precision), _tree_text(tree),
-                             ";".join(_leaf_text(x) for x in leaves), fingerprint(sorted(fixed.items()))])
-        except TypeError:  # a static value without an exact fingerprint: this call is not kept
-            return jitted(*args, **kwargs, **fixed)
-        digest = hashlib.sha256(key.encode()).hexdigest()[:32]
-        call = memo.get(digest)
-        if call is None:
-            path = where / f"{fn.__name__}-{digest}{SUFFIX}"
-            exported = _read(path)
-            if exported is None:
-                exported = jax.export.export(jitted)(*args, **kwargs, **fixed)
-                _write(path, exported.serialize())
-                Counter.lowered += 1
-            else:
-                Counter.loaded += 1
-            call = memo[digest] = jax.jit(exported.call)
-        return call(*args, **kwargs)
-
-    wrapped.jitted = jitted
+    kept_fn = _Kept(jax.jit(fn, static_argnames=tuple(static_argnames)), label, fn.__name__, tuple(static_argnames))
+    wrapped = functools.wraps(fn)(lambda *a, **k: kept_fn(*a, **k))
+    wrapped.jitted = kept_fn.jitted
     return wrapped
+
+
+def kept(fn: Callable, key, name: str):
+    """``jax.jit(fn)`` for a closure, its programs kept under ``name`` and ``key``: a value whose
+    :func:`fingerprint` determines everything ``fn`` closes over (a tuning problem and its options), read with
+    jaxarm's source digest.  A key without an exact fingerprint leaves the function as ``jax.jit`` makes it."""
+    try:
+        label = f"{name}:{fingerprint(key)}"
+    except TypeError as exc:
+        warnings.warn(f"jaxarm: {name}: not kept ({exc})", stacklevel=2)
+        return jax.jit(fn)
+    return _Kept(jax.jit(fn), hashlib.sha256(label.encode()).hexdigest(), name, ())

@@ -170,3 +170,42 @@ def test_a_warm_identification_loads_its_programs_and_gives_the_same_model(tmp_p
     assert warm["programs"] == {"lowered": 0, "loaded": cold["programs"]["lowered"]}
     assert [p["estimate"] for p in warm["parameters"]] == [p["estimate"] for p in cold["parameters"]]
     assert warm["residual_rms_rad"] == cold["residual_rms_rad"]
+
+
+def test_a_closure_is_keyed_by_its_code_and_what_it_closes_over(kept):
+    def make(a, k):
+        return lambda x: x * a + k
+
+    a = np.arange(3.0)
+    programs.kept(make(a, 1.0), make(a, 1.0), "closure")(jnp.ones(3))
+    programs.kept(make(a.copy(), 1.0), make(a.copy(), 1.0), "closure")(jnp.ones(3))  # equal values: loaded
+    assert programs.Counter.counts() == {"lowered": 1, "loaded": 1}
+    b = a.copy()
+    b[2] = np.nextafter(2.0, 3.0)
+    got = programs.kept(make(b, 1.0), make(b, 1.0), "closure")(jnp.ones(3))  # one value one bit away: lowered
+    assert programs.Counter.counts() == {"lowered": 2, "loaded": 1} and got[2] == b[2] + 1.0
+    with pytest.warns(UserWarning, match="not kept"):  # a key it cannot read exactly: the plain jit
+        f = programs.kept(make(a, 1.0), object(), "closure")
+    assert np.array_equal(f(jnp.ones(3)), a + 1.0) and programs.Counter.counts() == {"lowered": 2, "loaded": 1}
+
+
+@pytest.mark.slow
+def test_a_warm_tuning_run_loads_its_judge_and_step_and_gives_the_same_gains(tmp_path):
+    """Two processes run one short tuning on one cache: the second traces neither the judge nor the optimiser
+    step, and ends at the same gains bit for bit; a run of another structure (more starts) lowers anew."""
+    env = dict(os.environ, JAXARM_CACHE=str(tmp_path / "cache"))
+    base = ["--duration", "0.5", "--iterations", "3", "--starts", "2", "--explore", "off", "--polish", "off",
+            "--quiet"]
+    runs = []
+    for k, extra in enumerate([[], [], ["--starts", "4"]]):
+        out = tmp_path / f"run{k}"
+        done = subprocess.run([sys.executable, "-m", "tuning.optimize", *base, *extra, "--out", str(out)], env=env,
+                              capture_output=True, text=True, timeout=900)
+        assert done.returncode == 0, done.stderr
+        runs.append(json.load(open(out / "result.json")))
+    cold, warm, other = (r["compilations"] for r in runs)
+    assert cold["kept_lowered"] >= 2 and cold["kept_loaded"] == 0, cold
+    assert warm["kept_lowered"] == 0 and warm["kept_loaded"] == cold["kept_lowered"], warm
+    assert runs[1]["tuned"]["gains"] == runs[0]["tuned"]["gains"]
+    assert runs[1]["history"]["train_cost"] == runs[0]["history"]["train_cost"]
+    assert other["kept_lowered"] >= 2, other

@@ -278,8 +278,10 @@ def format_report(r: dict) -> str:
                  f"{polished})")
     progs = r.get("compilations")
     if progs:
+        kept = (f"; {progs['kept_loaded']} loaded without tracing, {progs['kept_lowered']} traced and kept"
+                if "kept_loaded" in progs else "")
         lines.append(f"programs: {progs['compiled']} compiled, {progs['loaded_from_cache']} loaded from the "
-                     "compilation cache")
+                     f"compilation cache{kept}")
     return "\n".join(lines)
 
 

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxarm as ja
-from jaxarm import analysis
+from jaxarm import analysis, programs
 from tuning import costs, scenarios
 from tuning.build import build_simulation
 from tuning.options import AUTO, AUTO_NOISE_STEP, DEFAULT_DISK_MARGIN, DEFAULT_OVERSHOOT, INF
@@ -356,7 +356,7 @@ def batched_judge(problem: Problem) -> Callable:
         ok = _feasible_of(con, s, r, ratios)
         return agg, ok, c, s, jnp.where(jnp.isfinite(obj), obj, costs.DIVERGED_COST)
 
-    return jax.jit(jax.vmap(one))
+    return programs.kept(jax.vmap(one), one, "judge")  # keyed by what it closes over: the problem
 
 
 def choose_grad_mode(candidates: dict, repeats: int = 2):

@@ -25,7 +25,7 @@ import numpy as np
 import optax
 
 import jaxarm as ja
-from jaxarm import analysis
+from jaxarm import analysis, programs
 from jaxarm.cache import CompileCounter, release_if_crowded
 from jaxarm.distributed import global_array, is_multiprocess, is_writer, to_host
 from jaxarm.parallel import batch_sharding
@@ -174,15 +174,19 @@ def tune(
     # a process that tunes again and again (an experiment, a notebook) would otherwise keep every
     # earlier run's programs mapped until XLA crashes at the kernel's limit (jaxarm.cache)
     release_if_crowded()
-    with CompileCounter() as programs:
+    kept0 = programs.Counter.counts()
+    with CompileCounter() as counted:
         if not is_writer():
             result = _tune(cfg, fresh=fresh, log=log, notice=notice or log, stop_after=stop_after)
         else:
             io.prepare_folder(cfg.out, "python -m tuning.optimize", None)
             with io.FolderLock(cfg.out):
                 result = _tune(cfg, fresh=fresh, log=log, notice=notice or log, stop_after=stop_after)
-    # XLA compilations of this run, and programs loaded from the persistent cache instead (jaxarm.cache)
-    result["compilations"] = {"compiled": programs.compiled, "loaded_from_cache": programs.loaded}
+    # XLA compilations of this run, and programs loaded from the persistent cache instead (jaxarm.cache); the
+    # programs kept across runs (jaxarm.programs) lowered and kept, or loaded without tracing
+    kept = {k: v - kept0[k] for k, v in programs.Counter.counts().items()}
+    result["compilations"] = {"compiled": counted.compiled, "loaded_from_cache": counted.loaded,
+                              "kept_lowered": kept["lowered"], "kept_loaded": kept["loaded"]}
     return result
 
 
@@ -278,7 +282,8 @@ class _Run:
     def compiled_step(self, mode, thetas):
         init, step, per_start = make_step(self.problem, self.cfg, mode)
         state = self.place(init(thetas))
-        return jax.jit(step).lower(thetas, state).compile(), state, per_start
+        # kept across runs, keyed by what the step closes over (the problem, the optimiser and its options)
+        return programs.kept(step, step, f"step_{mode}").lower(thetas, state).compile(), state, per_start
 
     def start(self, fresh: bool):
         """(state, compiled step, rollouts per start and step): from the checkpoint, or afresh."""
