@@ -259,6 +259,13 @@ class _Kept:
         self.jitted, self.label, self.name, self.static = jitted, label, name, static
         self.memo: dict = {}
 
+    def key_text(self, tree, leaves, fixed) -> str:
+        """The text whose digest names the program for these arguments (the module docstring)."""
+        return "\n".join([self.label, _version(), source_digest(), jax.__version__, jax.lib.__version__,
+                          jax.default_backend(), str(jax.device_count()), str(jax.config.jax_enable_x64),
+                          str(jax.config.jax_default_matmul_precision), _tree_text(tree),
+                          ";".join(_leaf_text(x) for x in leaves), fingerprint(sorted(fixed.items()))])
+
     def _call_for(self, args, kwargs):
         """The callable for these arguments (a kept program's, else the jitted function) and the keyword
         arguments it takes."""
@@ -269,10 +276,7 @@ class _Kept:
         if where is None or jax.process_count() > 1 or any(isinstance(x, jax.core.Tracer) for x in leaves):
             return plain  # (several processes: each would lower its own part of a global program)
         try:
-            key = "\n".join([self.label, _version(), source_digest(), jax.__version__, jax.lib.__version__,
-                             jax.default_backend(), str(jax.device_count()), str(jax.config.jax_enable_x64),
-                             str(jax.config.jax_default_matmul_precision), _tree_text(tree),
-                             ";".join(_leaf_text(x) for x in leaves), fingerprint(sorted(fixed.items()))])
+            key = self.key_text(tree, leaves, fixed)
         except TypeError:  # a static value without an exact fingerprint: this call is not kept
             return plain
         digest = hashlib.sha256(key.encode()).hexdigest()[:32]

@@ -33,8 +33,9 @@ is reported as failed, with the likely causes: identified.json and fit.png are w
 no model, and the exit status is 1.
 
 On the 2-core machine a PUMA 560's 20 s log at 1 kHz (delays 0-2; medians of 3,
-python -m experiments.identify_speed) took 94.1 s cold and 81.4 s warm; warm: read 2.4 s, delay
-search 26.3 s, fit 48.1 s, covariance 0.7 s, write 2.2 s.
+python -m experiments.identify_speed) took 121.8 s cold and 75.7 s warm; warm: read 3.6 s, delay
+search 16.1 s, fit 48.0 s, covariance 0.8 s, write 4.1 s. A warm run loads the programs an earlier
+run lowered (kept in the compilation cache's folder; the cache extra) instead of tracing them.
 
 With --design (and no LOG) it writes instead an excitation trajectory to run on the arm and log:
 a finite Fourier series per joint from rest at the arm's home pose, keeping its position, speed and
