@@ -185,7 +185,7 @@ def test_a_7_joint_arm_is_identified_from_mujoco_logs():
 
     nominal = _nominal("panda")
     truth = arm_logs.true_arm(nominal, seed=0)
-    q_d, qd_d = arm_logs.reference(nominal.n_joints, HOME["panda"], 4.0, T, seed=0, amplitude=0.3)
+    q_d, qd_d = arm_logs.reference(nominal.n_joints, HOME["panda"], 2.5, T, seed=0, amplitude=0.3)
     q, tau = arm_logs.run(truth, q_d, qd_d, T, carried=False)
     log = Log("panda", np.arange(len(q)) * T, arm_logs.measured(q, 1, 1e-5, 0.0, np.random.default_rng(0)), None, tau,
               joint_names(nominal), "applied")
@@ -255,3 +255,40 @@ def test_a_failed_fit_is_named_with_the_noise_given_or_estimated():
     assert why.startswith("the fit does not reach the noise: joint 2's residual is 8e-05 rad RMS, 8 times") and "(given)" in why
     assert "joint 1's" in failure(np.array([1e-3, 1e-5]), None, logs, (0,)) and "third differences" in failure(
         np.array([1e-3, 1e-5]), None, logs, (0,))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["puma560", "panda"])
+def test_the_delay_and_the_parameters_are_found_over_several_seeds(name):
+    """Seeds 1 and 2 (seed 0 is the Panda test above and, for the PUMA, the worked example's): each a true arm of
+    its own (every inertial parameter, viscous friction and armature changed) driven along an excitation of its
+    own by MuJoCo, 2.5 s at 1 kHz, read one sample late with 1e-5 rad of noise.  Every seed finds the delay among
+    0, 1 and 2 and reaches the noise; over the seeds together at least 90 % of the parameters identifiable on
+    their own, and of the combinations the data determine, fall within 3 standard errors of the truth."""
+    pytest.importorskip("mujoco")
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from jaxarm.identify import Log, identify
+
+    nominal = _nominal(name)
+    z_par, z_comb = [], []
+    for seed in (1, 2):
+        truth = arm_logs.true_arm(nominal, seed=seed)
+        q_d, qd_d = arm_logs.reference(nominal.n_joints, HOME[name], 2.5, T, seed=seed,
+                                       amplitude=0.3 if name == "panda" else 0.5)
+        q, tau = arm_logs.run(truth, q_d, qd_d, T, carried=False)
+        rng = np.random.default_rng(seed)
+        log = Log(name, np.arange(len(q)) * T, arm_logs.measured(q, 1, 1e-5, 0.0, rng), None, tau,
+                  joint_names(nominal), "applied")
+        fit = identify([log], nominal, delays=(0, 1, 2), sigma_q=1e-5)
+        assert fit.delay == 1 and fit.failed is None, (seed, fit.rss_by_delay, fit.failed)
+        assert np.all(fit.rms < 2e-5), (seed, fit.rms)
+        true = arm_logs.true_linear(truth.arm)
+        z_par += [abs(e - true[k]) / s for k, e, s, ok in zip(fit.names, fit.estimate, fit.stderr, fit.identifiable)
+                  if ok]
+        z_comb += [abs(c["estimate"] - sum(v * true[k] for k, v in c["terms"].items())) / c["stderr"]
+                   for c in fit.combinations]
+    z_par, z_comb = np.array(z_par), np.array(z_comb)
+    assert len(z_par) >= 40 and np.mean(z_par < 3) >= 0.9, sorted(z_par)[-5:]
+    assert len(z_comb) >= 60 and np.mean(z_comb < 3) >= 0.9, sorted(z_comb)[-5:]
