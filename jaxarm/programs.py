@@ -285,10 +285,12 @@ class _Kept:
             path = where / f"{self.name}-{digest}{SUFFIX}"
             exported = _read(path)
             if exported is None:
-                exported = jax.export.export(self.jitted)(*args, **kwargs, **fixed)
                 try:
+                    exported = jax.export.export(self.jitted)(*args, **kwargs, **fixed)
                     blob = _pack(exported)
-                except TypeError as exc:  # a calling convention jax.export cannot write: traced in every run
+                except (TypeError, ValueError, NotImplementedError) as exc:
+                    # what jax.export cannot carry (a calling convention, a custom call it does not guarantee
+                    # stable): traced in every run, as by jax.jit
                     warnings.warn(f"jaxarm: {self.name}: not kept ({exc})", stacklevel=3)
                     call = self.memo[digest] = plain
                     return call
@@ -304,13 +306,17 @@ class _Kept:
 
     def lower(self, *args, **kwargs):
         """As ``jax.jit(fn).lower``: ``.compile()`` on the result gives the program for these arguments."""
-        return self._call_for(args, kwargs).lower(*args, **kwargs)
+        call = self._call_for(args, kwargs)
+        if isinstance(call, functools.partial):  # the plain jit, its static arguments bound
+            return call.func.lower(*args, **kwargs, **call.keywords)
+        return call.lower(*args, **kwargs)
 
 
 def persistent(fn: Optional[Callable] = None, *, static_argnames: tuple = ()):
     """``jax.jit(fn, static_argnames=...)`` whose programs outlive the process (module docstring).
 
-    Static arguments must be passed by keyword.  ``wrapped.jitted`` is the plain jitted function.  A function
+    Static arguments must be passed by keyword.  ``.jitted`` is the plain jitted function, ``.lower`` lowers as
+    ``jax.jit``'s does.  A function
     outside the jaxarm and tuning packages is keyed by its own file's digest besides, not by the files it calls into.
     """
     if fn is None:
@@ -320,9 +326,8 @@ def persistent(fn: Optional[Callable] = None, *, static_argnames: tuple = ()):
     if source and not any(Path(source).resolve().is_relative_to(r) for r in PACKAGES):  # its own file's digest too
         label += ":" + hashlib.sha256(Path(source).read_bytes()).hexdigest()
     kept_fn = _Kept(jax.jit(fn, static_argnames=tuple(static_argnames)), label, fn.__name__, tuple(static_argnames))
-    wrapped = functools.wraps(fn)(lambda *a, **k: kept_fn(*a, **k))
-    wrapped.jitted = kept_fn.jitted
-    return wrapped
+    kept_fn.__doc__, kept_fn.__wrapped__ = fn.__doc__, fn
+    return kept_fn
 
 
 def kept(fn: Callable, key, name: str):

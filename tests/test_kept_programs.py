@@ -129,8 +129,12 @@ def test_transformed_calls_and_a_cache_that_is_off_use_the_plain_jit(kept, monke
     ys = jax.vmap(lambda y: f(jnp.arange(3.0), y))(jnp.arange(2.0))
     assert ys.shape == (2, 3) and jax.jit(lambda x: f(x, 1.0))(jnp.arange(3.0)).shape == (3,)
     assert jax.grad(lambda y: f(jnp.arange(3.0), y).sum())(1.0) == pytest.approx(3 * np.cos(1.0))
-    monkeypatch.setattr(programs, "folder", lambda: None)  # as while the compilation cache is off
-    f(jnp.arange(3.0), 1.0)
+    monkeypatch.setattr(programs, "folder", lambda: None)  # as while the compilation cache is off, or without
+    f(jnp.arange(3.0), 1.0)  # flatbuffers
+    assert np.array_equal(f.lower(jnp.arange(3.0), 1.0, k=3).compile()(jnp.arange(3.0), 1.0), 3 * np.arange(3.0)
+                          + np.sin(1.0))
+    step = programs.kept(lambda x: 2 * x, "a closure", "closure")
+    assert np.array_equal(step.lower(jnp.ones(2)).compile()(jnp.ones(2)), [2.0, 2.0])
     assert programs.Counter.counts() == {"lowered": 0, "loaded": 0} and not kept.exists()
 
 
