@@ -73,7 +73,8 @@ def fingerprint(value) -> str:
     Reads None, bool, int, float (by its hex form), complex, str, bytes, tuples, lists, dicts, named
     tuples, dataclasses, enums, numpy and JAX arrays and scalars (dtype, shape and bytes), numpy dtypes,
     types, and functions (module, name, line, a digest of their code, their defaults and the values they
-    close over; partials by their parts); raises TypeError on anything else.
+    close over; for a function outside jaxarm and the tuner also the module-level values its code names);
+    partials by their parts; raises TypeError on anything else.
     """
     t = type(value)
     name = f"{t.__module__}.{t.__qualname__}"
@@ -102,13 +103,46 @@ def fingerprint(value) -> str:
     if isinstance(value, functools.partial):
         return f"{name}({fingerprint(value.func)},{fingerprint(value.args)},{fingerprint(value.keywords)})"
     if inspect.isfunction(value):  # its code, where it is, its defaults and what it closes over
-        code = value.__code__
-        cells = tuple(c.cell_contents for c in value.__closure__ or ())
-        return (f"function:{value.__module__}.{value.__qualname__}@{code.co_firstlineno}:{_code_text(code)}"
-                f"({fingerprint(value.__defaults__)},{fingerprint(value.__kwdefaults__)},{fingerprint(cells)})")
+        head = f"function:{value.__module__}.{value.__qualname__}@{value.__code__.co_firstlineno}"
+        if id(value) in _VISITING:  # a function met again inside itself (recursion): named, not read again
+            return head
+        _VISITING.add(id(value))
+        try:
+            code = value.__code__
+            cells = tuple(c.cell_contents for c in value.__closure__ or ())
+            # outside jaxarm and the tuner (whose files the source digest reads) also the globals it names
+            outside = "" if _inside(value) else fingerprint(_globals_named(value))
+            return (f"{head}:{_code_text(code)}({fingerprint(value.__defaults__)},"
+                    f"{fingerprint(value.__kwdefaults__)},{fingerprint(cells)}){outside}")
+        finally:
+            _VISITING.discard(id(value))
     if inspect.isbuiltin(value) or isinstance(value, (np.ufunc, type)):
         return f"{name}:{getattr(value, '__module__', '')}.{getattr(value, '__qualname__', value.__name__)}"
     raise TypeError(f"jaxarm.programs: no exact fingerprint for a static value of type {name}")
+
+
+_VISITING: set = set()  # the functions fingerprint() is reading now (a recursion names them only)
+
+
+def _inside(fn) -> bool:
+    """Whether ``fn`` is defined in jaxarm or the tuner, whose every source file the key's digest reads."""
+    source = inspect.getsourcefile(fn) if inspect.isfunction(fn) else None
+    return bool(source) and any(Path(source).resolve().is_relative_to(r) for r in PACKAGES)
+
+
+def _globals_named(fn) -> dict:
+    """The module-level values ``fn``'s code (and the code nested in it) names, modules by their names."""
+    names, todo = set(), [fn.__code__]
+    while todo:
+        code = todo.pop()
+        names.update(code.co_names)
+        todo.extend(c for c in code.co_consts if inspect.iscode(c))
+    out = {}
+    for k in sorted(names):
+        if k in fn.__globals__:
+            v = fn.__globals__[k]
+            out[k] = f"module:{v.__name__}" if inspect.ismodule(v) else v
+    return out
 
 
 def _code_text(code) -> str:
@@ -323,7 +357,7 @@ def persistent(fn: Optional[Callable] = None, *, static_argnames: tuple = ()):
         return functools.partial(persistent, static_argnames=static_argnames)
     label = f"{fn.__module__}.{fn.__qualname__}"
     source = inspect.getsourcefile(fn)
-    if source and not any(Path(source).resolve().is_relative_to(r) for r in PACKAGES):  # its own file's digest too
+    if source and not _inside(fn):  # its own file's digest too
         label += ":" + hashlib.sha256(Path(source).read_bytes()).hexdigest()
     kept_fn = _Kept(jax.jit(fn, static_argnames=tuple(static_argnames)), label, fn.__name__, tuple(static_argnames))
     kept_fn.__doc__, kept_fn.__wrapped__ = fn.__doc__, fn
@@ -336,7 +370,7 @@ def kept(fn: Callable, key, name: str):
     jaxarm's source digest.  A key without an exact fingerprint leaves the function as ``jax.jit`` makes it."""
     try:
         label = f"{name}:{fingerprint(key)}"
-    except TypeError as exc:
+    except (TypeError, RecursionError) as exc:
         warnings.warn(f"jaxarm: {name}: not kept ({exc})", stacklevel=2)
         return jax.jit(fn)
     return _Kept(jax.jit(fn), hashlib.sha256(label.encode()).hexdigest(), name, ())

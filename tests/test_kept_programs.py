@@ -196,20 +196,38 @@ def test_a_closure_is_keyed_by_its_code_and_what_it_closes_over(kept):
 @pytest.mark.slow
 def test_a_warm_tuning_run_loads_its_judge_and_step_and_gives_the_same_gains(tmp_path):
     """Two processes run one short tuning on one cache: the second traces neither the judge nor the optimiser
-    step, and ends at the same gains bit for bit; a run of another structure (more starts) lowers anew."""
+    step, and ends at the same gains and cost history bit for bit (another structure lowering anew is shown
+    above, in process)."""
     env = dict(os.environ, JAXARM_CACHE=str(tmp_path / "cache"))
-    base = ["--duration", "0.5", "--iterations", "3", "--starts", "2", "--explore", "off", "--polish", "off",
-            "--quiet"]
+    base = ["--duration", "0.3", "--iterations", "3", "--starts", "2", "--explore", "off", "--polish", "off",
+            "--scenario-set", "nominal", "--quiet"]
     runs = []
-    for k, extra in enumerate([[], [], ["--starts", "4"]]):
+    for k, extra in enumerate([[], []]):
         out = tmp_path / f"run{k}"
         done = subprocess.run([sys.executable, "-m", "tuning.optimize", *base, *extra, "--out", str(out)], env=env,
                               capture_output=True, text=True, timeout=900)
         assert done.returncode == 0, done.stderr
         runs.append(json.load(open(out / "result.json")))
-    cold, warm, other = (r["compilations"] for r in runs)
+    cold, warm = (r["compilations"] for r in runs)
     assert cold["kept_lowered"] >= 2 and cold["kept_loaded"] == 0, cold
     assert warm["kept_lowered"] == 0 and warm["kept_loaded"] == cold["kept_lowered"], warm
     assert runs[1]["tuned"]["gains"] == runs[0]["tuned"]["gains"]
     assert runs[1]["history"]["train_cost"] == runs[0]["history"]["train_cost"]
-    assert other["kept_lowered"] >= 2, other
+
+
+GAIN = 2.0
+
+
+def _law(x):  # a function outside jaxarm that reads a module-level value
+    return GAIN * x
+
+
+def test_a_function_outside_jaxarm_is_keyed_by_the_globals_it_reads_and_recursion_ends(monkeypatch):
+    before = programs.fingerprint(_law)
+    monkeypatch.setattr(sys.modules[__name__], "GAIN", 3.0)
+    assert programs.fingerprint(_law) != before
+
+    def countdown(k):  # a closure that names itself
+        return 0 if k == 0 else countdown(k - 1)
+
+    assert programs.fingerprint(countdown) == programs.fingerprint(countdown)
