@@ -200,6 +200,11 @@ class Counter:
     def counts(cls) -> dict:
         return {"lowered": cls.lowered, "loaded": cls.loaded}
 
+    @classmethod
+    def since(cls, before: dict) -> dict:
+        """The counts since ``before`` (an earlier :meth:`counts`): one run's, in a process that runs several."""
+        return {k: v - before[k] for k, v in cls.counts().items()}
+
 
 MAGIC = b"jaxarm-program 1\n"
 
@@ -350,8 +355,8 @@ def persistent(fn: Optional[Callable] = None, *, static_argnames: tuple = ()):
     """``jax.jit(fn, static_argnames=...)`` whose programs outlive the process (module docstring).
 
     Static arguments must be passed by keyword.  ``.jitted`` is the plain jitted function, ``.lower`` lowers as
-    ``jax.jit``'s does.  A function
-    outside the jaxarm and tuning packages is keyed by its own file's digest besides, not by the files it calls into.
+    ``jax.jit``'s does.  A function outside the jaxarm and tuning packages is keyed by its own file's digest
+    besides, not by the files it calls into.
     """
     if fn is None:
         return functools.partial(persistent, static_argnames=static_argnames)

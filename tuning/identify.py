@@ -406,6 +406,7 @@ def main(argv=None) -> int:
     from jaxarm.plants import to_urdf
 
     cache.enable()
+    kept0 = programs.Counter.counts()  # this run's, where main runs several times in one process
     log = (lambda s: None) if args.quiet else (lambda s: print(s, flush=True))
     clock_fit = time.perf_counter()
     try:
@@ -430,7 +431,7 @@ def main(argv=None) -> int:
         "delay_search": fit.delay_search and {k: {str(d): c for d, c in v.items()} if isinstance(v, dict) else v
                                               for k, v in fit.delay_search.items()},
         "determined_combinations": fit.rank, "iterations": fit.iterations, "initial": fit.initial,
-        "programs": programs.Counter.counts(),
+        "programs": programs.Counter.since(kept0),
         "nominal_projected": [p.describe() for p in fit.projections],
         "parameters": [_parameter(fit, i) for i in range(len(fit.names))],
         "combinations": [{k: c[k] for k in ("text", "terms", "estimate", "stderr")} for c in fit.combinations],

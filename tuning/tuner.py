@@ -184,7 +184,7 @@ def tune(
                 result = _tune(cfg, fresh=fresh, log=log, notice=notice or log, stop_after=stop_after)
     # XLA compilations of this run, and programs loaded from the persistent cache instead (jaxarm.cache); the
     # programs kept across runs (jaxarm.programs) lowered and kept, or loaded without tracing
-    kept = {k: v - kept0[k] for k, v in programs.Counter.counts().items()}
+    kept = programs.Counter.since(kept0)
     result["compilations"] = {"compiled": counted.compiled, "loaded_from_cache": counted.loaded,
                               "kept_lowered": kept["lowered"], "kept_loaded": kept["loaded"]}
     return result
