@@ -166,3 +166,39 @@ def test_the_tuner_builds_each_scenarios_plant_with_its_own_compliance():
     assert build_plant(TuneConfig(arm="puma560", fc=(0.3,) * 6)).fc_compliance is None
     with pytest.raises(ValueError, match="coulomb_model"):
         TuneConfig(coulomb_model="stiction").validate()
+
+
+def test_the_solutions_derivatives_are_its_finite_differences():
+    """stiction.solve differentiates as its solution does (the implicit function theorem), not through the Newton
+    passes: every input's forward and reverse derivatives, with joints sliding and sticking (two of six held, one
+    sliding at 1e-4 rad/s), equal central differences; the mass matrix's along a symmetric direction (the law reads
+    M as symmetric)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxarm.plants import stiction
+
+    arm = _arm("puma560")
+    rng = np.random.default_rng(1)
+    M = arm.mass_matrix(jnp.asarray(rng.normal(size=6) * 0.5))
+    R = stiction.default_compliance(M)
+    fc = jnp.asarray([0.5, 0.5, 0.5, 5.0, 5.0, 0.3])
+    qd = jnp.asarray([0.3, -0.2, 1e-4, 0.0, -1e-5, 0.1])
+    rhs = jnp.asarray(rng.normal(size=6) * 3)
+    args = [M, rhs, qd, fc, jnp.asarray(stiction.RATE), R]
+    a = stiction.solve(*args)
+    stick = np.abs(np.asarray(a + stiction.RATE * qd)) < np.asarray(R * fc)
+    assert stick.tolist() == [False, False, False, True, True, False]
+    E = rng.normal(size=(6, 6))
+    directions = [jnp.asarray(E + E.T)] + [jnp.asarray(rng.normal(size=np.shape(x))) for x in args[1:]]
+    for i, d in enumerate(directions):
+        def along(t):
+            return stiction.solve(*[x + t * d if j == i else x for j, x in enumerate(args)])
+
+        forward = np.asarray(jax.jvp(along, (0.0,), (1.0,))[1])
+        reverse = np.asarray(jax.jacrev(along)(0.0))
+        h = 1e-6 / max(1.0, float(jnp.max(jnp.abs(d))))
+        central = (np.asarray(along(h)) - np.asarray(along(-h))) / (2 * h)
+        scale = max(np.max(np.abs(central)), 1.0)
+        assert np.max(np.abs(forward - central)) < 1e-6 * scale, (i, forward, central)
+        np.testing.assert_allclose(reverse, forward, rtol=1e-12, atol=1e-12 * scale)
