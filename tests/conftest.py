@@ -47,3 +47,25 @@ def _release_programs():
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+# The files of the longest tests first (seconds of the suite's run on 2 cores, measured by --durations; the others
+# follow in their own order): pytest-xdist hands whole files to its two workers as each falls idle
+# (`--dist loadfile --no-loadscope-reorder`, .ci/run), so a long file started last would hold one worker while
+# the other waits, and started first is overlapped by the many short ones.
+LONGEST_FIRST = (
+    "test_worked_arm.py",  # 1202 s: the worked example on the PUMA 560
+    "test_experiments_identify.py",  # 1527 s: sysid_compare 761, identify_speed 385, the planar worked example 381
+    "test_identify_arms.py",  # 950 s: the PUMA and Panda over seeds, the 7-joint fit
+    "test_deployable.py",  # 561 s: the Panda's default gains
+    "test_arms_tuning.py",  # 470 s: the PUMA commands
+    "test_identify.py",  # 415 s
+    "test_experiments.py",  # 300 s: the bench, noise_to_torque, time_to_result
+    "test_distributed.py",  # 266 s
+    "test_kept_programs.py",  # 196 s
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each file's own order kept
