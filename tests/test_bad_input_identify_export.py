@@ -139,3 +139,42 @@ def test_a_toml_table_of_an_unknown_name_gets_its_error_and_no_warning_of_keys_o
     cfg = tmp_path / "c.toml"
     cfg.write_text("[tune]\niterations = 3\n")
     _refused(optimize, ["--config", str(cfg), "--out", str(tmp_path / "out")], tmp_path, capsys, "'tune'")
+
+
+def test_a_folder_that_refuses_writes_is_named_before_anything_is_computed(tmp_path, capsys, monkeypatch):
+    """An output folder the filesystem will not write to: export's file and identification's folder are refused in
+    one line naming the folder and the reason, before any work, and nothing is written.  The check makes a file
+    there, as the write will, so it holds for root too (whom a permission bit does not stop, a read-only
+    filesystem does); as root, the filesystem's refusal is that file's creation failing with EROFS."""
+    import errno
+    import tempfile
+
+    from tuning import io as tio
+
+    src = _result_file(tmp_path)
+    log = _log(tmp_path)
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    if os.geteuid() == 0:
+        real = tempfile.mkstemp
+
+        def refuse(*args, dir=None, **kwargs):
+            if dir is not None and os.path.realpath(dir).startswith(str(locked)):
+                raise OSError(errno.EROFS, os.strerror(errno.EROFS), dir)
+            return real(*args, dir=dir, **kwargs)
+
+        monkeypatch.setattr(tio.tempfile, "mkstemp", refuse)
+        reason = os.strerror(errno.EROFS)
+    else:
+        locked.chmod(0o555)
+        reason = "Permission denied"
+    try:
+        _refused(export, [str(src), "--format", "ros2_control", "--out", str(locked / "gains.yaml")], tmp_path,
+                 capsys, f"cannot write to folder {str(locked)!r}", reason)
+        _refused(identify, [str(log), "--arm", PLANAR, "--out", str(locked / "id"), "--quiet"], tmp_path, capsys,
+                 "cannot write to folder", reason)
+        _refused(identify, [str(log), "--arm", PLANAR, "--out", str(locked), "--quiet"], tmp_path, capsys,
+                 f"cannot write to folder {str(locked)!r}", reason)
+    finally:
+        locked.chmod(0o755)
+    assert list(locked.iterdir()) == []

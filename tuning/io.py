@@ -150,8 +150,8 @@ def check_output_file(path: str, inputs, ours, force: bool = False) -> None:
         below = next((f for f in _parents(folder) if os.path.exists(f)), None)
         if below is not None and not os.path.isdir(below):
             raise ValueError(f"out: {path!r} lies below {below!r}, which is a file, not a folder")
-    elif not os.access(folder, os.W_OK):
-        raise ValueError(f"out: cannot write to folder {folder!r} (permission denied)")
+    else:  # a file made and removed there, as the write will (a permission bit, a read-only filesystem, a quota)
+        _probe(folder)
     if os.path.exists(path) and not force:
         try:
             with open(path, "rb") as f:
@@ -181,15 +181,32 @@ def prepare_folder(path: str, tool: str = "", force: Optional[bool] = False) -> 
     if tool:
         check_folder_owner(path, tool, force)
     created = not os.path.exists(path)
+    new = [f for f in _parents(os.path.abspath(path)) if not os.path.exists(f)]  # the folders makedirs will make
     try:
         os.makedirs(path, exist_ok=True)
-        with ctrl_c_held():  # the probe never outlives a Ctrl-C
-            fd, probe = tempfile.mkstemp(dir=path, prefix=TMP_PREFIX, suffix="probe")
+        _probe(path)
+    except (OSError, ValueError) as exc:
+        for folder in new:  # deepest first: none left behind
+            try:
+                os.rmdir(folder)
+            except OSError:
+                break
+        if isinstance(exc, ValueError):
+            raise
+        raise ValueError(f"out: cannot write to folder {path!r}: {exc.strerror or exc}") from None
+    return created
+
+
+def _probe(folder: str) -> None:
+    """Raise ValueError, naming ``folder``, unless a file can be made in it (made and removed at once; never left
+    behind by a Ctrl-C)."""
+    try:
+        with ctrl_c_held():
+            fd, probe = tempfile.mkstemp(dir=folder, prefix=TMP_PREFIX, suffix="probe")
             os.close(fd)
             os.unlink(probe)
     except OSError as exc:
-        raise ValueError(f"out: cannot write to folder {path!r}: {exc.strerror or exc}") from None
-    return created
+        raise ValueError(f"out: cannot write to folder {folder!r}: {exc.strerror or exc}") from None
 
 
 def discard_folder(path: str, created: bool) -> None:
