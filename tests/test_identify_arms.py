@@ -177,8 +177,8 @@ def test_a_7_joint_arm_is_identified_from_mujoco_logs():
     Coulomb friction as MuJoCo's frictionloss and a payload log) is identified in tests/test_worked_arm.py, by the
     worked example.  Not here: the Panda with frictionloss and a payload log, which cost more than the suite's
     budget holds (docs/identify.md: at frictionloss 0.05-0.15 N m and a 1 kg payload, two 1.5 s logs, the fit
-    reaches the noise with every combination within 3 standard errors in 11.5 minutes cold on 2 cores; the
-    payload alone, 4.6 minutes), and at 0.25-0.75 N m its light wrist sticks and slips and the fit from the
+    reaches the noise with every combination within 3 standard errors in 5.5 minutes cold on 2 cores, about
+    twice that within the suite), and at 0.25-0.75 N m its light wrist sticks and slips and the fit from the
     nominal model does not reach the noise."""
     pytest.importorskip("mujoco")
     import jax
