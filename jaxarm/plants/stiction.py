@@ -66,7 +66,7 @@ def solve(M, rhs, qdot, fc, rate, compliance, iterations: int = ITERATIONS):
 
     Its derivatives are the solution's, by the implicit function theorem (:func:`_solve_jvp`), not those of the
     Newton passes: one solve per tangent instead of a tangent through every pass and line search (an
-    identification's Jacobian of 100 tangents cost 3.9 times as much through the passes)."""
+    identification's Jacobian of 100 tangents cost 3.7 times as much through the passes)."""
     return _solve(int(iterations), M, rhs, qdot, fc, rate, compliance)
 
 
