@@ -49,22 +49,21 @@ def rng():
     return np.random.default_rng(0)
 
 
-# The files of the longest tests first (seconds of the suite's run on 2 cores, measured by --durations; the others
-# follow in their own order): pytest-xdist hands whole files to its two workers as each falls idle
-# (`--dist loadfile --no-loadscope-reorder`, .ci/run), so a long file started last would hold one worker while
-# the other waits, and started first is overlapped by the many short ones.
+# The longest test files first (each file's seconds in a fresh-clone run of the whole suite on 2 cores, from
+# --durations, its slowest tests only; the other files follow in their own order): pytest-xdist hands whole files
+# to its two workers as each falls idle (`--dist loadfile --no-loadscope-reorder`, .ci/run), so a long file
+# started last would hold one worker while the other waits, and started first is overlapped by the short ones.
 LONGEST_FIRST = (
-    "test_worked_arm.py",  # 1202 s: the worked example on the PUMA 560
-    "test_experiments_identify.py",  # 1527 s: sysid_compare 761, identify_speed 385, the planar worked example 381
-    "test_identify_arms.py",  # 950 s: the PUMA and Panda over seeds, the 7-joint fit
-    "test_deployable.py",  # 561 s: the Panda's default gains
-    "test_arms_tuning.py",  # 470 s: the PUMA commands
-    "test_identify.py",  # 415 s
-    "test_experiments.py",  # 300 s: the bench, noise_to_torque, time_to_result
-    "test_distributed.py",  # 266 s
-    "test_kept_programs.py",  # 196 s
+    "test_experiments_identify.py",  # 1158 s: the planar worked example 554, identify_speed 330, sysid_compare 274
+    "test_worked_arm.py",  # 1139 s: the worked example on the PUMA 560
+    "test_identify_arms.py",  # 740 s: the PUMA and Panda over seeds, the 7-joint fit
+    "test_deployable.py",  # 492 s: the Panda's default gains
+    "test_arms_tuning.py",  # 396 s: the PUMA commands
+    "test_experiments.py",  # 323 s: the bench, noise_to_torque, time_to_result, the real loop
+    "test_identify.py",  # 197 s
+    "test_kept_programs.py",  # 135 s
+    "test_distributed.py",  # 133 s
 )
-
 
 def pytest_collection_modifyitems(config, items):
     rank = {name: i for i, name in enumerate(LONGEST_FIRST)}

@@ -159,7 +159,7 @@ def test_a_folder_that_refuses_writes_is_named_before_anything_is_computed(tmp_p
         real = tempfile.mkstemp
 
         def refuse(*args, dir=None, **kwargs):
-            if dir is not None and os.path.realpath(dir).startswith(str(locked)):
+            if dir is not None and os.path.realpath(dir).startswith(os.path.realpath(locked)):
                 raise OSError(errno.EROFS, os.strerror(errno.EROFS), dir)
             return real(*args, dir=dir, **kwargs)
 

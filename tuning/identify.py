@@ -160,7 +160,7 @@ def _design(args) -> int:
     lower = np.where(given["lower"], lim["lower"], home - args.q_range)
     upper = np.where(given["upper"], lim["upper"], home + args.q_range)
     speed = np.where(given["velocity"], lim["velocity"], args.qd_max)
-    created = io.prepare_folder(args.out, "python -m tuning.identify --design", args.force)
+    made = io.prepare_folder(args.out, "python -m tuning.identify --design", args.force)
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -175,7 +175,7 @@ def _design(args) -> int:
         d = design(nominal, Limits(lower, upper, speed, lim["effort"]), home, period=args.period,
                    harmonics=args.harmonics, steps=args.design_steps, seed=args.seed)
     except ValueError:
-        io.discard_folder(args.out, created)  # nothing half-written: not even the empty folder
+        io.discard_folder(made)  # nothing half-written: not even the empty folder
         raise
     t = np.arange(int(round(args.cycles * args.period * args.rate))) / args.rate
     q, qd, qdd = (np.asarray(x) for x in series(jnp.asarray(d.a), jnp.asarray(d.b), jnp.asarray(d.q0), d.period,
@@ -395,7 +395,7 @@ def main(argv=None) -> int:
                     effort_topic=args.effort_topic, lower=bounds["lower"], upper=bounds["upper"])
         logs = [read_log(p, names, **read) for p in args.logs]
         payload_logs = [read_log(p, names, **read) for p in args.payload_log]
-        created = io.prepare_folder(args.out, "python -m tuning.identify", args.force)
+        made = io.prepare_folder(args.out, "python -m tuning.identify", args.force)
     except ValueError as exc:
         sys.stderr.write(f"{PROG}: error: {exc}\n")
         return 2
@@ -414,7 +414,7 @@ def main(argv=None) -> int:
                        iterations=args.iterations, initial=args.initial.replace("-", "_"), payload_logs=payload_logs,
                        payload_nominal=None if args.payload_mass is None else (args.payload_mass,), log=log)
     except ValueError as exc:
-        io.discard_folder(args.out, created)
+        io.discard_folder(made)
         sys.stderr.write(f"{PROG}: error: {exc}\n")
         return 2
     clock_write = time.perf_counter()

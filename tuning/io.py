@@ -173,28 +173,25 @@ def _parents(folder: str):
 
 
 def prepare_folder(path: str, tool: str = "", force: Optional[bool] = False) -> bool:
-    """Create ``path`` if needed and check it can be written, before anything is computed; whether it was
-    created (for :func:`discard_folder` when the run fails before writing into it).  ``tool``: the writer, which
-    may not write into another tool's output (:func:`check_folder_owner`) unless ``force``."""
+    """Create ``path`` if needed and check it can be written, before anything is computed.  Returns the folders it
+    made, deepest first (empty where ``path`` existed), for :func:`discard_folder` when the run fails before
+    writing into them.  ``tool``: the writer, which may not write into another tool's output
+    (:func:`check_folder_owner`) unless ``force``."""
     if os.path.exists(path) and not os.path.isdir(path):
         raise ValueError(f"out: {path!r} exists and is not a folder")
     if tool:
         check_folder_owner(path, tool, force)
-    created = not os.path.exists(path)
-    new = [f for f in _parents(os.path.abspath(path)) if not os.path.exists(f)]  # the folders makedirs will make
+    made = [f for f in _parents(os.path.abspath(path)) if not os.path.exists(f)]  # what makedirs will make
     try:
-        os.makedirs(path, exist_ok=True)
+        try:
+            os.makedirs(path, exist_ok=True)
+        except OSError as exc:
+            raise ValueError(f"out: cannot write to folder {path!r}: {exc.strerror or exc}") from None
         _probe(path)
-    except (OSError, ValueError) as exc:
-        for folder in new:  # deepest first: none left behind
-            try:
-                os.rmdir(folder)
-            except OSError:
-                break
-        if isinstance(exc, ValueError):
-            raise
-        raise ValueError(f"out: cannot write to folder {path!r}: {exc.strerror or exc}") from None
-    return created
+    except ValueError:
+        discard_folder(made)  # none left behind
+        raise
+    return made
 
 
 def _probe(folder: str) -> None:
@@ -209,13 +206,14 @@ def _probe(folder: str) -> None:
         raise ValueError(f"out: cannot write to folder {folder!r}: {exc.strerror or exc}") from None
 
 
-def discard_folder(path: str, created: bool) -> None:
-    """Remove ``path`` where :func:`prepare_folder` created it and nothing has been written into it since."""
-    if created:
+def discard_folder(made) -> None:
+    """Remove the folders :func:`prepare_folder` made (``made``, deepest first) where nothing has been written into
+    them since: only empty folders go."""
+    for folder in made:
         try:
-            os.rmdir(path)  # only an empty folder goes
+            os.rmdir(folder)
         except OSError:
-            pass
+            return
 
 
 def remove_leftovers(path: str) -> list:

@@ -105,13 +105,10 @@ def _solve_jvp(iterations, primals, tangents):
     M, rhs, qdot, fc, rate, compliance = primals
     dM, drhs, dqdot, dfc, drate, dR = tangents
     a = _solve(iterations, M, rhs, qdot, fc, rate, compliance)
-    dtype = a.dtype
-    shape = rhs.shape
-    fc = jnp.broadcast_to(jnp.asarray(fc, dtype), shape)
-    R = jnp.broadcast_to(jnp.asarray(compliance, dtype), shape)
+    bc = lambda x: jnp.broadcast_to(jnp.asarray(x, a.dtype), a.shape)  # noqa: E731  (a scalar or (n,) to (n,))
+    fc, R = bc(fc), bc(compliance)
     z = a + rate * qdot
     stick = jnp.abs(z) < R * jnp.abs(fc)
-    bc = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), shape)  # noqa: E731
     dF_fixed = jnp.where(stick, (bc(drate) * qdot + rate * bc(dqdot)) / R - z * bc(dR) / (R * R),
                          jnp.sign(z) * jnp.sign(fc) * bc(dfc))
     K = M + jnp.diag(jnp.where(stick, 1.0 / R, 0.0))
