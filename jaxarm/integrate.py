@@ -5,6 +5,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxarm._pytree import tied_to
+
 
 def rk4_step(f, t, x, h, unroll: bool = True):
     """One classical 4th-order Runge-Kutta step of x' = f(t, x) (the book's TRESP, App. B).
@@ -30,6 +32,8 @@ def rk4_step(f, t, x, h, unroll: bool = True):
         k = f(t + ci * h, jax.tree.map(lambda a, b: a + ci * h * b, x, k))
         return (k, jax.tree.map(lambda s, b: s + wi * b, acc, k)), None
 
-    zero = jax.tree.map(jnp.zeros_like, x)
+    # the stage carry tied to x: batched, and with a tangent, wherever x is, so that every vmap and jvp
+    # layer traces the stages once (zeros alone would be found batched only after a first pass)
+    zero = tied_to(jax.tree.map(jnp.zeros_like, x), x)
     (_, acc), _ = jax.lax.scan(stage, (zero, zero), (c, w))
     return jax.tree.map(lambda a, s: a + h * s, x, acc)

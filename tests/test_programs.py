@@ -103,3 +103,63 @@ def test_a_tied_carry_is_unchanged_batched_from_the_start_and_traced_once_per_la
     # 50 samples: one scan (no segments), batched once; untied, the fixpoint needs more passes, one more
     # for each carry found to start unbatched and come out batched
     assert len(calls) == 1, len(calls)
+
+
+def _scans(jaxpr) -> int:
+    """The scans in ``jaxpr`` and in every jaxpr nested in it."""
+    from jax.extend import core
+
+    count = 0
+    for eqn in jaxpr.eqns:
+        count += eqn.primitive.name == "scan"
+        for p in eqn.params.values():
+            for sub in p if isinstance(p, (tuple, list)) else (p,):
+                if isinstance(sub, core.ClosedJaxpr):
+                    count += _scans(sub.jaxpr)
+                elif isinstance(sub, core.Jaxpr):
+                    count += _scans(sub)
+    return count
+
+
+def test_a_six_joint_rollout_s_loops_are_each_batched_and_differentiated_once():
+    """On the PUMA 560 the RK4 stages run as a loop of their own (jaxarm.integrate.rk4_step, unroll=False)
+    whose carry starts at zeros: tied to the state, it is batched and has a tangent from the start, so the
+    forward-mode Jacobian over a batch of gain sets (the tuner's shape: vmap over gains of vmap over tangents
+    of jvp) batches and differentiates every scan of the rollout once per layer.  Untied, each layer's
+    fixpoint traced the stages' body (the arm's dynamics, the largest part of the program) a second time."""
+    import jax
+    from jax._src.interpreters import ad, batching
+
+    problem = build_problem(TuneConfig(arm="puma560", duration=0.02, scenario_set="nominal"))
+    sim = problem.final
+    theta = jnp.asarray(np.repeat(np.asarray(problem.theta0, np.float32)[None], 2, 0))
+
+    def ise(t):
+        return jnp.sum(ja.evaluate(sim, to_params(t, problem.space)).ise)
+
+    def jac(th):
+        basis = jnp.eye(th.shape[1], dtype=th.dtype)
+        return jax.vmap(lambda t: jax.vmap(lambda v: jax.jvp(ise, (t,), (v,))[1])(basis))(th)
+
+    scans = _scans(jax.make_jaxpr(ise)(theta[0]).jaxpr)
+    assert scans >= 2, scans  # the samples' loop and the stages' (and the substeps' where the plant steps finer)
+    import sys
+
+    counts = {"batch": 0, "jvp": 0}
+    batch, jvp = batching.batch_jaxpr, ad.jvp_jaxpr
+    rules = {"batch": "_scan_batching_rule", "jvp": "_scan_jvp"}
+
+    def counting(name, fn):
+        def wrapped(*args, **kwargs):  # the calls of the scan's own rules (each fixpoint pass is one)
+            counts[name] += sys._getframe(1).f_code.co_name == rules[name]
+            return fn(*args, **kwargs)
+
+        return wrapped
+
+    batching.batch_jaxpr, ad.jvp_jaxpr = counting("batch", batch), counting("jvp", jvp)
+    try:
+        jax.make_jaxpr(jac)(theta)
+    finally:
+        batching.batch_jaxpr, ad.jvp_jaxpr = batch, jvp
+    # two vmap layers over every scan, one jvp
+    assert counts == {"batch": 2 * scans, "jvp": scans}, (counts, scans)
