@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from jaxarm.analysis.disk import frequency_grid, sensitivity
+from jaxarm.analysis.memo import memoised
 from jaxarm.linalg import host_radius
 
 CLASSICAL_POINTS = 800  # log-spaced frequencies over 6 decades below Nyquist, before the closed loop's own
@@ -61,6 +62,7 @@ def _bisect(g, j, a, b, bisections=BISECTIONS):
     return np.sqrt(a * b)
 
 
+@memoised(512)  # every configuration of a few gain sets: the margins report's and the loop picture's
 def joint_margins(A, B, C, T, *, points: int = CLASSICAL_POINTS) -> dict:
     """Classical margins of each joint's loop (the others closed) of one broken loop (A, B, C) at period T.
 

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxarm._pytree import tied_to
+from jaxarm.analysis.memo import memoised
 from jaxarm.linalg import host_radius, pivoted_solve
 
 DISK_POINTS = 400  # log-spaced frequencies from 1e-5 to 1 times the Nyquist frequency
@@ -121,6 +122,7 @@ def disk_range(alpha, skew=0.0):
     return lo, hi, np.degrees(np.arccos(cos))
 
 
+@memoised(16)  # the margins report's and the loop picture's
 def broken_loop_margins(A, B, C, T, *, skew: float = 0.0, omega=None, points: int = DISK_POINTS,
                         refinements: int = REFINEMENTS) -> dict:
     """Disk margins of the loops (A, B, C) (:func:`~jaxarm.analysis.sampled.broken_loop_matrix`), batched

@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from jaxarm.analysis.sampled import position_blocks
+from jaxarm.analysis.memo import memoised
 from jaxarm.linalg import host_radius
 
 SETTLING = 0.02  # the settling band, a share of the step
@@ -35,6 +36,7 @@ def setpoint_start(n, *, delay=0, velocity="measured", integral=True) -> np.ndar
     return start
 
 
+@memoised(4)  # the responses report's and the loop picture's (a few MB each)
 def step_responses(A, B, C, T, *, delay=0, velocity="measured", integral=True, horizon: float = HORIZON, D=None):
     """Per loop of the batch (A, B, C: (P, k, k), (P, k, n), (P, n, k)): the set-point step responses
     (P, N + 1, n) of each joint to its own step (error coordinates: from -1 towards 0) and the deviations

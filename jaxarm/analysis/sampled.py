@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxarm.linalg import expm, host_radius, lu_solve
+from jaxarm.analysis.memo import memoised
 from jaxarm.sensors import VELOCITY_SOURCES
 
 
@@ -243,6 +244,7 @@ def _closed_loops(Ad, Bd, kp, kv, ki, T, rate_pole, factors, delays, *, delay, v
     return jax.vmap(one)(Ad, Bd, kp, kv, ki, T, rate_pole, factors, delays)
 
 
+@memoised(32)  # a scenario with the nominal linear loop (noise, quantisation) reports the nominal's
 def _margins(Ad, Bd, kp, kv, ki, T, rate_pole, *, delay, velocity, integral, max_extra_delay, bisections):
     """:data:`MARGIN_KEYS` of loops batched along the first axis of every argument (numpy arrays).
 
