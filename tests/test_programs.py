@@ -127,6 +127,8 @@ def test_a_six_joint_rollout_s_loops_are_each_batched_and_differentiated_once():
     forward-mode Jacobian over a batch of gain sets (the tuner's shape: vmap over gains of vmap over tangents
     of jvp) batches and differentiates every scan of the rollout once per layer.  Untied, each layer's
     fixpoint traced the stages' body (the arm's dynamics, the largest part of the program) a second time."""
+    import sys
+
     import jax
     from jax._src.interpreters import ad, batching
 
@@ -143,8 +145,6 @@ def test_a_six_joint_rollout_s_loops_are_each_batched_and_differentiated_once():
 
     scans = _scans(jax.make_jaxpr(ise)(theta[0]).jaxpr)
     assert scans >= 2, scans  # the samples' loop and the stages' (and the substeps' where the plant steps finer)
-    import sys
-
     counts = {"batch": 0, "jvp": 0}
     batch, jvp = batching.batch_jaxpr, ad.jvp_jaxpr
     rules = {"batch": "_scan_batching_rule", "jvp": "_scan_jvp"}

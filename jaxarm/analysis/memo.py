@@ -3,8 +3,9 @@
 A tuning run reports the same loop more than once: the margins of the nominal loop, then of each
 scenario (a scenario that only adds noise or quantisation has the nominal linear loop), then the loop
 picture, which draws the curves behind those same margins and responses.  :func:`memoised` keeps a
-function's last results keyed by a digest of its arguments' values, defaults included (every array's dtype,
-shape and bytes; every other argument's ``repr``), so a repeat costs a hash instead of the eigenvalues again.
+function's last results keyed by the exact text of its arguments' values, defaults included
+(:func:`jaxarm.programs.fingerprint`, which also keys the programs kept across runs), so a repeat
+costs a hash instead of the eigenvalues again.
 
 The results are returned in fresh containers around read-only arrays: a caller cannot change what a
 later caller gets.
@@ -14,39 +15,20 @@ from __future__ import annotations
 
 import collections
 import functools
-import hashlib
 import inspect
 import threading
 
+import jax
 import numpy as np
 
-
-def _feed(h, x) -> None:
-    if isinstance(x, (list, tuple)):
-        h.update(f"{type(x).__name__}{len(x)}(".encode())
-        for v in x:
-            _feed(h, v)
-        h.update(b")")
-    elif isinstance(x, dict):
-        h.update(f"dict{len(x)}(".encode())
-        for k in sorted(x):
-            h.update(repr(k).encode())
-            _feed(h, x[k])
-        h.update(b")")
-    elif hasattr(x, "shape") and hasattr(x, "dtype"):  # numpy and JAX arrays, numpy scalars
-        a = np.ascontiguousarray(np.asarray(x))
-        h.update(f"array{a.dtype.str}{a.shape}".encode())
-        h.update(a.tobytes())
-    else:
-        h.update(f"{type(x).__name__}:{x!r}".encode())
+from jaxarm.programs import fingerprint
 
 
-def digest(args, kwargs) -> bytes:
-    """A digest of the values of ``args`` and ``kwargs``."""
-    h = hashlib.blake2b(digest_size=20)
-    _feed(h, args)
-    _feed(h, kwargs)
-    return h.digest()
+def key(bound: inspect.BoundArguments) -> str:
+    """The exact text of a call's arguments, defaults included (:func:`jaxarm.programs.fingerprint`: every
+    array by its dtype, shape and a digest of its bytes); a JAX array and a numpy array of the same values
+    are one argument."""
+    return fingerprint({k: np.asarray(v) if isinstance(v, jax.Array) else v for k, v in bound.arguments.items()})
 
 
 def _frozen(x):
@@ -65,7 +47,7 @@ def _frozen(x):
 
 
 def memoised(maxsize: int):
-    """Decorator: keep the last ``maxsize`` results of a function of host values, keyed by :func:`digest`."""
+    """Decorator: keep the last ``maxsize`` results of a function of host values, keyed by :func:`key`."""
 
     def wrap(fn):
         kept = collections.OrderedDict()
@@ -76,15 +58,15 @@ def memoised(maxsize: int):
         def call(*args, **kwargs):
             bound = signature.bind(*args, **kwargs)
             bound.apply_defaults()  # f(a, k=1), f(a, 1) and f(a) are one call
-            key = digest((), bound.arguments)
+            k = key(bound)
             with lock:
-                if key in kept:
-                    kept.move_to_end(key)
+                if k in kept:
+                    kept.move_to_end(k)
                     call.hits += 1
-                    return _frozen(kept[key])
+                    return _frozen(kept[k])
             out = _frozen(fn(*args, **kwargs))
             with lock:
-                kept[key] = out
+                kept[k] = out
                 while len(kept) > maxsize:
                     kept.popitem(last=False)
             return _frozen(out)

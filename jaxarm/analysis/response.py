@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxarm.analysis.sampled import position_blocks
 from jaxarm.analysis.memo import memoised
+from jaxarm.analysis.sampled import position_blocks
 from jaxarm.linalg import host_radius
 
 SETTLING = 0.02  # the settling band, a share of the step

@@ -13,8 +13,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxarm.linalg import expm, host_radius, lu_solve
 from jaxarm.analysis.memo import memoised
+from jaxarm.linalg import expm, host_radius, lu_solve
 from jaxarm.sensors import VELOCITY_SOURCES
 
 
